@@ -1,0 +1,422 @@
+"""Run records: the files one training run leaves in its folder, and how to read them back.
+
+A run folder is ``results/runs/<experiment>/<method>/<task>/seed<k>/`` with::
+
+    .hydra/config.yaml   Hydra's saved config (read here, written by Hydra)
+    manifest.json        provenance, written at start (`write_manifest`)
+    eval.csv             one row per evaluation episode (`EvalLog`, columns `EVAL_COLUMNS`)
+    train.csv            the logger's metrics (read only)
+    probes.npz           arrays of the final evaluation (path only; see the metrics modules)
+    summary.json         written last (`write_summary`); its presence marks the run complete
+
+Every write goes through `atomic_write_text`: a crash or preemption leaves either the old file or
+the new one, never a truncated file, so a resumed run and the aggregation can always trust what
+they read. Nothing here imports torch: records are read on machines that never train.
+"""
+
+from __future__ import annotations
+
+import csv
+import hashlib
+import importlib.metadata
+import io
+import json
+import math
+import os
+import subprocess
+import tempfile
+from collections.abc import Iterable, Mapping
+from dataclasses import dataclass
+from datetime import UTC, datetime
+from pathlib import Path
+from typing import Any
+
+import pandas as pd
+
+EVAL_COLUMNS: tuple[str, ...] = (
+    "method",
+    "task",
+    "seed",
+    "env_frames",
+    "episode",
+    "return",
+    "length",
+    "tec_work",
+    "tec_heat",
+    "msj",
+    "wall_s",
+)
+"""Column order of eval.csv (contract). `length` is in agent steps, `env_frames` in env frames."""
+
+_STR_COLUMNS = ("method", "task")
+_INT_COLUMNS = ("seed", "env_frames", "episode", "length")
+_FLOAT_COLUMNS = ("return", "tec_work", "tec_heat", "msj", "wall_s")
+
+SUMMARY_KEYS: tuple[str, ...] = (
+    "method",
+    "task",
+    "seed",
+    "budget",
+    "experiment",
+    "env_frames",
+    "final_return",
+    "final_return_std",
+    "updates",
+    "wall_s",
+    "status",
+)
+"""Keys every summary.json holds (contract)."""
+
+VERSIONED_PACKAGES: tuple[str, ...] = ("torch", "lightning", "mujoco", "dm-control", "hydra-core")
+
+EVAL_FILE = "eval.csv"
+TRAIN_FILE = "train.csv"
+SUMMARY_FILE = "summary.json"
+MANIFEST_FILE = "manifest.json"
+PROBES_FILE = "probes.npz"
+HYDRA_CONFIG = Path(".hydra") / "config.yaml"
+
+
+class RecordError(RuntimeError):
+    """A run record that cannot be read or does not follow the contract; the message names it."""
+
+    def __init__(self, path: Path | str, reason: str) -> None:
+        self.path = Path(path)
+        super().__init__(f"{self.path}: {reason}")
+
+
+# -- atomic writes ------------------------------------------------------------------------------
+
+
+def atomic_write_bytes(path: Path | str, data: bytes) -> None:
+    """Replace `path` by `data` atomically (temp file in the same folder, fsync, os.replace).
+
+    The temp file lives in the target folder because os.replace is only atomic within one
+    filesystem; it is removed if anything fails before the rename.
+    """
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    try:
+        with os.fdopen(fd, "wb") as handle:
+            handle.write(data)
+            handle.flush()
+            os.fsync(handle.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+    _fsync_dir(path.parent)
+
+
+def atomic_write_text(path: Path | str, text: str) -> None:
+    """Replace `path` by `text` (UTF-8) atomically; see `atomic_write_bytes`."""
+    atomic_write_bytes(path, text.encode("utf-8"))
+
+
+def atomic_write_json(path: Path | str, obj: Any) -> None:
+    """Write `obj` as indented, key-sorted JSON atomically (non-JSON values via str())."""
+    atomic_write_text(path, json.dumps(obj, indent=2, sort_keys=True, default=str) + "\n")
+
+
+def _fsync_dir(folder: Path) -> None:
+    # Persists the rename itself; not every platform/filesystem allows opening a directory.
+    try:
+        fd = os.open(folder, os.O_RDONLY)
+    except OSError:
+        return
+    try:
+        os.fsync(fd)
+    except OSError:
+        pass
+    finally:
+        os.close(fd)
+
+
+# -- manifest -----------------------------------------------------------------------------------
+
+
+def config_hash(config: Mapping[str, Any]) -> str:
+    """sha256 of the config as canonical JSON (sorted keys, no whitespace)."""
+    canonical = json.dumps(config, sort_keys=True, separators=(",", ":"), default=str)
+    return hashlib.sha256(canonical.encode("utf-8")).hexdigest()
+
+
+def git_state(cwd: Path | str | None = None) -> dict[str, Any]:
+    """Commit and dirty flag of the git checkout holding `cwd` (default: this package).
+
+    Returns ``{"commit": "unknown", "dirty": "unknown"}`` when git or the checkout is absent
+    (e.g. an installed wheel). Untracked files do not count as dirty: run folders and caches live
+    in the work tree.
+    """
+    cwd = Path(cwd) if cwd is not None else Path(__file__).resolve().parent
+    try:
+        commit = subprocess.run(
+            ["git", "rev-parse", "HEAD"], cwd=cwd, capture_output=True, text=True, timeout=10
+        )
+        status = subprocess.run(
+            ["git", "status", "--porcelain", "--untracked-files=no"],
+            cwd=cwd,
+            capture_output=True,
+            text=True,
+            timeout=10,
+        )
+    except (OSError, subprocess.SubprocessError):
+        return {"commit": "unknown", "dirty": "unknown"}
+    if commit.returncode != 0 or status.returncode != 0:
+        return {"commit": "unknown", "dirty": "unknown"}
+    return {"commit": commit.stdout.strip(), "dirty": bool(status.stdout.strip())}
+
+
+def package_versions(names: Iterable[str] = VERSIONED_PACKAGES) -> dict[str, str]:
+    """Installed distribution versions; "not installed" for an absent one."""
+    versions = {}
+    for name in names:
+        try:
+            versions[name] = importlib.metadata.version(name)
+        except importlib.metadata.PackageNotFoundError:
+            versions[name] = "not installed"
+    return versions
+
+
+def write_manifest(
+    run_dir: Path | str, config_dict: Mapping[str, Any], budget_name: str, device: str
+) -> dict[str, Any]:
+    """Write manifest.json (provenance of the run) and return its content.
+
+    Args:
+        run_dir: The run folder.
+        config_dict: The resolved config as plain containers (e.g. OmegaConf.to_container).
+        budget_name: Name of the budget preset (smoke, cpu, paper).
+        device: Human-readable device, e.g. "cpu" or "NVIDIA H100 80GB HBM3".
+    """
+    manifest = {
+        "git": git_state(),
+        "versions": package_versions(),
+        "device": device,
+        "config_sha256": config_hash(config_dict),
+        "budget": budget_name,
+        "start_time_utc": datetime.now(UTC).isoformat(timespec="seconds"),
+    }
+    atomic_write_json(Path(run_dir) / MANIFEST_FILE, manifest)
+    return manifest
+
+
+# -- eval.csv -----------------------------------------------------------------------------------
+
+
+def _format_cell(column: str, value: Any) -> str:
+    if column in _STR_COLUMNS:
+        return str(value)
+    if column in _INT_COLUMNS:
+        if isinstance(value, float) and not value.is_integer():
+            raise ValueError(f"eval column {column!r} needs an integer, got {value!r}")
+        return str(int(value))
+    if value is None or (isinstance(value, float) and math.isnan(value)):
+        return ""  # empty cell = not measured (pandas reads NaN)
+    return repr(float(value))  # shortest text that round-trips the float
+
+
+def _parse_cell(column: str, text: str) -> Any:
+    if column in _STR_COLUMNS:
+        return text
+    if column in _INT_COLUMNS:
+        return int(text)
+    return float(text) if text != "" else math.nan
+
+
+class EvalLog:
+    """eval.csv of one run: one row per evaluation episode, columns `EVAL_COLUMNS` in order.
+
+    Every change rewrites the whole file atomically (files are a few hundred rows), so the file on
+    disk is always complete. On resume, call `truncate_after` with the restored frame counter to
+    drop evaluations made after the checkpoint; re-running them then adds no duplicate rows.
+    """
+
+    def __init__(self, path: Path | str) -> None:
+        self.path = Path(path)
+        self._rows: list[dict[str, Any]] = self._load() if self.path.exists() else []
+
+    def _load(self) -> list[dict[str, Any]]:
+        try:
+            with self.path.open(newline="", encoding="utf-8") as handle:
+                reader = csv.DictReader(handle)
+                if tuple(reader.fieldnames or ()) != EVAL_COLUMNS:
+                    raise RecordError(
+                        self.path, f"header {reader.fieldnames} is not {list(EVAL_COLUMNS)}"
+                    )
+                return [{c: _parse_cell(c, row[c]) for c in EVAL_COLUMNS} for row in reader]
+        except (OSError, ValueError, csv.Error, TypeError) as error:
+            raise RecordError(self.path, f"unreadable eval log ({error})") from error
+
+    def rows(self) -> list[dict[str, Any]]:
+        """Copies of the rows in file order."""
+        return [dict(row) for row in self._rows]
+
+    def append(self, rows: list[dict[str, Any]]) -> None:
+        """Add rows (each with exactly the keys of `EVAL_COLUMNS`) and rewrite the file."""
+        checked = []
+        for row in rows:
+            keys = set(row)
+            if keys != set(EVAL_COLUMNS):
+                missing = sorted(set(EVAL_COLUMNS) - keys)
+                extra = sorted(keys - set(EVAL_COLUMNS))
+                raise ValueError(f"eval row keys differ: missing {missing}, unexpected {extra}")
+            checked.append({c: _parse_cell(c, _format_cell(c, row[c])) for c in EVAL_COLUMNS})
+        self._rows.extend(checked)
+        self._write()
+
+    def truncate_after(self, env_frames: int) -> int:
+        """Drop rows with ``env_frames > env_frames``; returns how many were dropped."""
+        kept = [row for row in self._rows if row["env_frames"] <= env_frames]
+        dropped = len(self._rows) - len(kept)
+        self._rows = kept
+        if dropped or not self.path.exists():
+            self._write()
+        return dropped
+
+    def _write(self) -> None:
+        buffer = io.StringIO()
+        writer = csv.writer(buffer, lineterminator="\n")
+        writer.writerow(EVAL_COLUMNS)
+        for row in self._rows:
+            writer.writerow([_format_cell(c, row[c]) for c in EVAL_COLUMNS])
+        atomic_write_text(self.path, buffer.getvalue())
+
+
+# -- summary ------------------------------------------------------------------------------------
+
+
+def write_summary(run_dir: Path | str, summary: Mapping[str, Any]) -> None:
+    """Write summary.json atomically; call it last, its presence marks the run complete.
+
+    Raises:
+        ValueError: If a key of `SUMMARY_KEYS` is missing.
+    """
+    missing = [key for key in SUMMARY_KEYS if key not in summary]
+    if missing:
+        raise ValueError(f"summary lacks keys {missing}")
+    atomic_write_json(Path(run_dir) / SUMMARY_FILE, dict(summary))
+
+
+def _read_json(path: Path) -> dict[str, Any]:
+    try:
+        content = json.loads(path.read_text(encoding="utf-8"))
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as error:
+        raise RecordError(path, f"unreadable JSON ({error})") from error
+    if not isinstance(content, dict):
+        raise RecordError(path, "expected a JSON object")
+    return content
+
+
+def is_complete(run_dir: Path | str) -> bool:
+    """Whether the run finished: summary.json exists, parses, and has status "complete"."""
+    path = Path(run_dir) / SUMMARY_FILE
+    if not path.exists():
+        return False
+    try:
+        return _read_json(path).get("status") == "complete"
+    except RecordError:
+        return False
+
+
+# -- reading whole runs -------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class RunRecord:
+    """Everything the aggregation needs from one run folder.
+
+    Attributes:
+        path: The run folder.
+        config: The Hydra config as nested dicts ({} if .hydra/config.yaml is absent).
+        eval: eval.csv with columns `EVAL_COLUMNS` (one row per evaluation episode).
+        train: train.csv, or None if absent.
+        summary: summary.json, or None while the run is incomplete.
+        probes: Path of probes.npz, or None if absent.
+    """
+
+    path: Path
+    config: dict[str, Any]
+    eval: pd.DataFrame
+    train: pd.DataFrame | None
+    summary: dict[str, Any] | None
+    probes: Path | None
+
+    @property
+    def complete(self) -> bool:
+        """Whether summary.json marks the run complete."""
+        return self.summary is not None and self.summary.get("status") == "complete"
+
+
+def _read_config(path: Path) -> dict[str, Any]:
+    from omegaconf import OmegaConf  # hydra-core's dependency; only needed when reading runs
+
+    try:
+        loaded = OmegaConf.load(path)
+    except Exception as error:  # omegaconf/yaml raise many types for bad files
+        raise RecordError(path, f"unreadable config ({error})") from error
+    try:
+        return OmegaConf.to_container(loaded, resolve=True)
+    except Exception:
+        # Hydra-only resolvers (${hydra:...}) cannot be resolved outside a Hydra app.
+        return OmegaConf.to_container(loaded, resolve=False)
+
+
+def _read_csv(path: Path) -> pd.DataFrame:
+    try:
+        return pd.read_csv(path)
+    except (OSError, UnicodeDecodeError, pd.errors.ParserError, pd.errors.EmptyDataError) as error:
+        raise RecordError(path, f"unreadable CSV ({error})") from error
+
+
+def read_eval(path: Path | str) -> pd.DataFrame:
+    """Read an eval.csv and check its columns.
+
+    Raises:
+        RecordError: Naming `path`, if it is unreadable or lacks a contract column.
+    """
+    path = Path(path)
+    frame = _read_csv(path)
+    missing = [c for c in EVAL_COLUMNS if c not in frame.columns]
+    if missing:
+        raise RecordError(path, f"eval log lacks columns {missing}")
+    try:
+        frame = frame.astype({c: "int64" for c in _INT_COLUMNS}).astype(
+            {c: "float64" for c in _FLOAT_COLUMNS}
+        )
+    except (ValueError, TypeError) as error:
+        raise RecordError(path, f"non-numeric or empty numeric cell ({error})") from None
+    return frame.astype({c: str for c in _STR_COLUMNS})
+
+
+def read_run(run_dir: Path | str) -> RunRecord:
+    """Read one run folder.
+
+    Raises:
+        RecordError: Naming the offending file, if eval.csv is absent or any file is unreadable.
+    """
+    run_dir = Path(run_dir)
+    eval_path = run_dir / EVAL_FILE
+    if not eval_path.exists():
+        raise RecordError(run_dir, "no eval.csv: not a run folder")
+    config_path = run_dir / HYDRA_CONFIG
+    train_path = run_dir / TRAIN_FILE
+    summary_path = run_dir / SUMMARY_FILE
+    probes_path = run_dir / PROBES_FILE
+    return RunRecord(
+        path=run_dir,
+        config=_read_config(config_path) if config_path.exists() else {},
+        eval=read_eval(eval_path),
+        train=_read_csv(train_path) if train_path.exists() else None,
+        summary=_read_json(summary_path) if summary_path.exists() else None,
+        probes=probes_path if probes_path.exists() else None,
+    )
+
+
+def find_runs(root: Path | str) -> list[Path]:
+    """Every folder below `root` (inclusive) that holds an eval.csv, sorted."""
+    root = Path(root)
+    if not root.exists():
+        return []
+    return sorted(path.parent for path in root.rglob(EVAL_FILE) if path.is_file())

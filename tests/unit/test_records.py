@@ -1,0 +1,141 @@
+"""Run records: atomic writes, the eval log on resume, and errors that name the bad file."""
+
+import json
+import os
+from pathlib import Path
+
+import pytest
+
+from phbench.results import records
+from phbench.results.records import EVAL_COLUMNS, EvalLog, RecordError
+
+
+def _row(env_frames: int, episode: int, ret: float = 1.5) -> dict:
+    return {
+        "method": "r2dreamer",
+        "task": "walker_walk",
+        "seed": 0,
+        "env_frames": env_frames,
+        "episode": episode,
+        "return": ret,
+        "length": 500,
+        "tec_work": 3.25,
+        "tec_heat": 1.0,
+        "msj": float("nan"),
+        "wall_s": 12.0,
+    }
+
+
+def test_atomic_write_leaves_only_the_target(tmp_path: Path) -> None:
+    target = tmp_path / "sub" / "a.json"
+    records.atomic_write_json(target, {"b": 1, "a": [1, 2]})
+    records.atomic_write_json(target, {"c": 2})
+    assert json.loads(target.read_text()) == {"c": 2}
+    assert sorted(p.name for p in target.parent.iterdir()) == ["a.json"]
+
+
+def test_atomic_write_failure_keeps_old_file_and_no_tmp(tmp_path: Path) -> None:
+    target = tmp_path / "a.json"
+    records.atomic_write_text(target, "old")
+
+    class Unserialisable:
+        def __str__(self) -> str:
+            raise RuntimeError("boom")
+
+    with pytest.raises(RuntimeError):
+        records.atomic_write_json(target, {"x": Unserialisable()})
+    assert target.read_text() == "old"
+    assert os.listdir(tmp_path) == ["a.json"]
+
+
+def test_eval_log_columns_roundtrip_and_resume_without_duplicates(tmp_path: Path) -> None:
+    path = tmp_path / "eval.csv"
+    log = EvalLog(path)
+    log.append([_row(0, 0), _row(0, 1)])
+    log.append([_row(1000, 0), _row(1000, 1)])
+    assert path.read_text().splitlines()[0] == ",".join(EVAL_COLUMNS)
+
+    # A resume from a checkpoint at 0 frames re-runs the evaluation at 1000.
+    resumed = EvalLog(path)
+    assert resumed.truncate_after(0) == 2
+    resumed.append([_row(1000, 0, 2.0), _row(1000, 1, 2.0)])
+    rows = EvalLog(path).rows()
+    keys = [(r["env_frames"], r["episode"]) for r in rows]
+    assert keys == [(0, 0), (0, 1), (1000, 0), (1000, 1)]
+    assert [r["return"] for r in rows] == [1.5, 1.5, 2.0, 2.0]
+    assert rows[0]["tec_work"] == 3.25 and rows[0]["msj"] != rows[0]["msj"]  # NaN kept as empty
+    frame = records.read_eval(path)
+    assert list(frame.columns) == list(EVAL_COLUMNS) and len(frame) == 4
+    assert not [p for p in tmp_path.iterdir() if p.name != "eval.csv"]
+
+
+def test_eval_log_rejects_rows_with_wrong_keys(tmp_path: Path) -> None:
+    row = _row(0, 0)
+    del row["msj"]
+    with pytest.raises(ValueError, match="msj"):
+        EvalLog(tmp_path / "eval.csv").append([row])
+    assert not (tmp_path / "eval.csv").exists()
+
+
+def test_summary_marks_completion(tmp_path: Path) -> None:
+    assert not records.is_complete(tmp_path)
+    with pytest.raises(ValueError, match="final_return"):
+        records.write_summary(tmp_path, {"method": "r2dreamer"})
+    summary = dict.fromkeys(records.SUMMARY_KEYS, 0) | {"status": "complete"}
+    records.write_summary(tmp_path, summary)
+    assert records.is_complete(tmp_path)
+    (tmp_path / "summary.json").write_text("{truncated")
+    assert not records.is_complete(tmp_path)
+
+
+def test_manifest_fields(tmp_path: Path) -> None:
+    config = {"seed": 0, "method": {"name": "r2dreamer"}}
+    manifest = records.write_manifest(tmp_path, config, "smoke", "cpu")
+    on_disk = json.loads((tmp_path / "manifest.json").read_text())
+    assert on_disk == manifest
+    assert set(manifest["versions"]) == set(records.VERSIONED_PACKAGES)
+    assert manifest["budget"] == "smoke" and manifest["device"] == "cpu"
+    reordered = {"method": {"name": "r2dreamer"}, "seed": 0}
+    assert manifest["config_sha256"] == records.config_hash(reordered)
+    assert manifest["config_sha256"] != records.config_hash(reordered | {"seed": 1})
+    assert set(manifest["git"]) == {"commit", "dirty"}
+    assert manifest["start_time_utc"].endswith("+00:00")
+
+
+def test_read_run_and_find_runs(tmp_path: Path) -> None:
+    run = tmp_path / "exp" / "r2dreamer" / "walker_walk" / "seed0"
+    EvalLog(run / "eval.csv").append([_row(0, 0)])
+    (run / ".hydra").mkdir()
+    (run / ".hydra" / "config.yaml").write_text(
+        "seed: 0\nmethod: {name: r2dreamer, display_name: R2-Dreamer}\nrun_name: ${method.name}\n"
+    )
+    (run / "train.csv").write_text("step,env_frames,train/ac/imag_reward\n1,4,0.5\n")
+    other = tmp_path / "exp" / "r2dreamer" / "walker_walk" / "seed1"
+    EvalLog(other / "eval.csv").append([_row(0, 0)])
+    assert records.find_runs(tmp_path) == [run, other]
+
+    record = records.read_run(run)
+    assert record.config["run_name"] == "r2dreamer"  # interpolations resolved
+    assert record.train["train/ac/imag_reward"].tolist() == [0.5]
+    assert record.summary is None and not record.complete and record.probes is None
+
+
+@pytest.mark.parametrize(
+    ("name", "content"),
+    [
+        ("eval.csv", "method,task\nr2dreamer,walker_walk\n"),
+        ("eval.csv", ""),
+        ("summary.json", "{not json"),
+        ("train.csv", '"unterminated\n1,2\n'),
+    ],
+)
+def test_corrupt_record_error_names_the_file(tmp_path: Path, name: str, content: str) -> None:
+    EvalLog(tmp_path / "eval.csv").append([_row(0, 0)])
+    (tmp_path / name).write_text(content)
+    with pytest.raises(RecordError, match=str(tmp_path / name)):
+        records.read_run(tmp_path)
+
+
+def test_missing_eval_is_not_a_run(tmp_path: Path) -> None:
+    with pytest.raises(RecordError, match="not a run folder"):
+        records.read_run(tmp_path)
