@@ -1,0 +1,1 @@
+"""Evaluation metrics: returns, imagination, phase volume, energy (TEC, MSJ), statistics."""
