@@ -52,3 +52,13 @@ def test_bootstrap_is_seeded_and_brackets_the_estimate() -> None:
     assert first[0] < stats.iqm(scores) < first[1]
     summary = stats.summarize(scores, random_state=7)
     assert (summary["iqm_low"], summary["iqm_high"]) == first and summary["n"] == 30
+
+
+@pytest.mark.parametrize("statistic", [stats.iqm, stats.mean])
+def test_batched_bootstrap_equals_per_replicate(statistic) -> None:
+    scores = [np.random.default_rng(5).normal(size=n) for n in (3, 5, 4)]
+    batched = stats.stratified_bootstrap_ci(scores, statistic, reps=300, random_state=2)
+    looped = stats.stratified_bootstrap_ci(
+        scores, lambda tasks: statistic(tasks), reps=300, random_state=2
+    )
+    assert batched == pytest.approx(looped, rel=1e-12)

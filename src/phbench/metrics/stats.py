@@ -95,10 +95,16 @@ def stratified_bootstrap_ci(
     """
     columns = _columns(scores)
     rng = np.random.default_rng(random_state)
-    # Indices for all replicates at once, per task: (reps, R_t).
+    # Indices for all replicates at once, per task: (reps, R_t). iqm and mean are evaluated on all
+    # replicates in one call; any other statistic once per replicate (same draws, same result).
     draws = [rng.integers(0, column.size, size=(reps, column.size)) for column in columns]
-    pairs = list(zip(columns, draws, strict=True))
-    replicates = np.array([statistic([col[draw[i]] for col, draw in pairs]) for i in range(reps)])
+    resampled = [column[draw] for column, draw in zip(columns, draws, strict=True)]  # (reps, R_t)
+    if statistic is iqm:
+        replicates = scipy_stats.trim_mean(np.concatenate(resampled, axis=1), 0.25, axis=1)
+    elif statistic is mean:
+        replicates = np.mean([sample.mean(axis=1) for sample in resampled], axis=0)
+    else:
+        replicates = np.array([statistic([s[i] for s in resampled]) for i in range(reps)])
     alpha = 100 * (1 - confidence) / 2
     low, high = np.percentile(replicates, [alpha, 100 - alpha])
     return float(low), float(high)

@@ -334,6 +334,7 @@ class RunRecord:
         train: train.csv, or None if absent.
         summary: summary.json, or None while the run is incomplete.
         probes: Path of probes.npz, or None if absent.
+        manifest: manifest.json, or None if absent.
     """
 
     path: Path
@@ -342,6 +343,7 @@ class RunRecord:
     train: pd.DataFrame | None
     summary: dict[str, Any] | None
     probes: Path | None
+    manifest: dict[str, Any] | None = None
 
     @property
     def complete(self) -> bool:
@@ -404,6 +406,7 @@ def read_run(run_dir: Path | str) -> RunRecord:
     train_path = run_dir / TRAIN_FILE
     summary_path = run_dir / SUMMARY_FILE
     probes_path = run_dir / PROBES_FILE
+    manifest_path = run_dir / MANIFEST_FILE
     return RunRecord(
         path=run_dir,
         config=_read_config(config_path) if config_path.exists() else {},
@@ -411,6 +414,7 @@ def read_run(run_dir: Path | str) -> RunRecord:
         train=_read_csv(train_path) if train_path.exists() else None,
         summary=_read_json(summary_path) if summary_path.exists() else None,
         probes=probes_path if probes_path.exists() else None,
+        manifest=_read_json(manifest_path) if manifest_path.exists() else None,
     )
 
 

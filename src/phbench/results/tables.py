@@ -1,0 +1,180 @@
+"""Render `TableData` as CSV and LaTeX, laid out like the paper.
+
+Layout (the same for every table): one block of sub-rows per method (or task group), our
+statistics first and the paper's reported numbers last, in a sub-row labelled "paper"; columns in
+the paper's order with an Avg column where the paper has one. The best value of the primary
+statistic is bold. Cells: ``--`` = no complete run, ``missing`` = an average over a row with a
+``--`` (never computed from the remaining cells), ``n/r`` = not reported by the paper. The caption
+states the budget, its env frames and the seeds per cell, and says plainly when the budget is not
+the paper's protocol.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+
+from phbench.results import records
+from phbench.results.aggregate import PAPER_BUDGET, PAPER_ENV_FRAMES, TASK_LABELS, TableData
+
+_STATUS_TEXT = {"missing": "--", "incomplete": "missing", "n/r": "n/r"}
+_LATEX_SPECIAL = {
+    "\\": r"\textbackslash{}",
+    "&": r"\&",
+    "%": r"\%",
+    "$": r"\$",
+    "#": r"\#",
+    "_": r"\_",
+    "{": r"\{",
+    "}": r"\}",
+    "~": r"\textasciitilde{}",
+    "^": r"\textasciicircum{}",
+}
+
+
+def latex_escape(text: str) -> str:
+    """Escape LaTeX's special characters (and write ± as math)."""
+    escaped = "".join(_LATEX_SPECIAL.get(char, char) for char in text)
+    return escaped.replace("±", r"$\pm$")
+
+
+def format_cell(cell: dict, decimals: int) -> str:
+    """Text of one cell: value, ``± std`` and ``[low, high]`` where present, or a status mark."""
+    if cell["status"] != "ok":
+        return _STATUS_TEXT[cell["status"]]
+    text = f"{cell['value']:.{decimals}f}"
+    if np.isfinite(cell["std"]):
+        text += f" ± {cell['std']:.{decimals}f}"
+    if np.isfinite(cell["low"]) and np.isfinite(cell["high"]):
+        text += f" [{cell['low']:.{decimals}f}, {cell['high']:.{decimals}f}]"
+    return text
+
+
+def bold_cells(data: TableData) -> set[tuple[str, str]]:
+    """(row, column) cells of the bold stat holding the best value (ties: all of them)."""
+    ours = data.cells[(data.cells["stat"] == data.bold_stat) & (data.cells["status"] == "ok")]
+    ours = ours[ours["column"].isin(list(data.higher_is_better))]
+    # Compare at the printed precision, so two cells that read the same are both bold.
+    ours = ours.assign(
+        shown=[
+            round(v, data.decimals[c]) for v, c in zip(ours["value"], ours["column"], strict=True)
+        ]
+    )
+    key = "column" if data.bold_axis == "column" else "row"
+    best = set()
+    for _, part in ours.groupby(key):
+        directions = {data.higher_is_better[c] for c in part["column"]}
+        if len(directions) != 1:
+            raise ValueError(
+                f"{data.name}: mixed bolding directions within {key} {part[key].iloc[0]}"
+            )
+        target = part["shown"].max() if directions.pop() else part["shown"].min()
+        best |= {
+            (r, c)
+            for r, c, v in zip(part["row"], part["column"], part["shown"], strict=True)
+            if v == target
+        }
+    return best
+
+
+def _frames_text(frames: tuple[int, ...]) -> str:
+    if not frames:
+        return "no complete runs"
+    if len(frames) == 1:
+        return f"{frames[0]:,} env frames"
+    return f"{frames[0]:,}-{frames[-1]:,} env frames (runs differ)"
+
+
+def caption(data: TableData) -> str:
+    """Caption text (plain): title, budget, env frames, seeds per cell, reproduction status."""
+    fewest, most = data.seeds_per_cell()
+    seeds = f"{fewest}" if fewest == most else f"{fewest}-{most}"
+    parts = [
+        f"{data.title}.",
+        f"Ours: budget '{data.budget}', {_frames_text(data.env_frames)}, {seeds} seed(s) per cell.",
+        f"Paper: {PAPER_ENV_FRAMES:,} env frames.",
+    ]
+    if data.budget != PAPER_BUDGET:
+        parts.append(
+            f"The '{data.budget}' budget is a pipeline check, NOT a reproduction of the paper; "
+            "its numbers are not comparable with the paper's."
+        )
+    return " ".join(parts + data.notes)
+
+
+def footnote(data: TableData) -> str:
+    """Legend of the status marks and the list of missing cells."""
+    text = "--: no complete run for the cell; missing: average not computed because a cell of "
+    text += "the row is missing; n/r: not reported in the paper."
+    if data.missing:
+        names = [
+            f"{data.row_labels.get(r, r)} / {data.column_labels.get(c, TASK_LABELS.get(c, c))}"
+            for r, c in data.missing
+        ]
+        text += " Missing: " + "; ".join(names) + "."
+    return text
+
+
+def display_frame(data: TableData, latex: bool = False) -> pd.DataFrame:
+    """The table as strings: index (row label, stat label), one column per `data.columns`."""
+    bold = bold_cells(data)
+    lookup = {(r.row, r.stat, r.column): r._asdict() for r in data.cells.itertuples(index=False)}
+    body, index = [], []
+    for row in data.rows:
+        for stat in data.stats:
+            line = []
+            for column in data.columns:
+                cell = lookup.get((row, stat, column))
+                text = format_cell(cell, data.decimals[column]) if cell else "n/r"
+                if latex:
+                    text = latex_escape(text)
+                    if stat == data.bold_stat and (row, column) in bold:
+                        text = rf"\textbf{{{text}}}"
+                line.append(text)
+            body.append(line)
+            labels = (data.row_labels.get(row, row), data.stat_labels.get(stat, stat))
+            index.append(tuple(latex_escape(x) for x in labels) if latex else labels)
+    headers = [data.column_labels.get(c, c) for c in data.columns]
+    if latex:
+        headers = [latex_escape(h) for h in headers]
+    names = [None, None] if latex else ["row", "statistic"]
+    return pd.DataFrame(body, index=pd.MultiIndex.from_tuples(index, names=names), columns=headers)
+
+
+def to_csv(data: TableData) -> str:
+    """CSV text: '#' lines with caption and legend, then the table (read with comment='#')."""
+    frame = display_frame(data).reset_index()
+    frame.insert(0, "id", [row for row in data.rows for _ in data.stats])
+    header = f"# {caption(data)}\n# {footnote(data)}\n"
+    return header + frame.to_csv(index=False, lineterminator="\n")
+
+
+def to_latex(data: TableData) -> str:
+    """LaTeX table (booktabs) through pandas' Styler, with the legend below the tabular."""
+    frame = display_frame(data, latex=True)
+    styler = frame.style
+    latex = styler.to_latex(
+        caption=latex_escape(caption(data)),
+        label=f"tab:{data.name}",
+        hrules=True,
+        column_format="ll" + "r" * len(data.columns),
+        position_float="centering",
+        multirow_align="naive",
+        clines="skip-last;data",
+        environment="table*",
+    )
+    # Styler rules off every row group, the last one included; the bottom rule suffices there.
+    latex = latex.replace(f"\\cline{{1-{len(data.columns) + 2}}}\n\\bottomrule", "\\bottomrule")
+    note = "\\par\\smallskip\n{\\footnotesize " + latex_escape(footnote(data)) + "}\n"
+    return latex.replace("\\end{tabular}\n", "\\end{tabular}\n" + note, 1)
+
+
+def write_table(data: TableData, out_dir: Path | str) -> tuple[Path, Path]:
+    """Write ``<name>.csv`` and ``<name>.tex`` atomically; returns their paths."""
+    out_dir = Path(out_dir)
+    csv_path, tex_path = out_dir / f"{data.name}.csv", out_dir / f"{data.name}.tex"
+    records.atomic_write_text(csv_path, to_csv(data))
+    records.atomic_write_text(tex_path, to_latex(data))
+    return csv_path, tex_path

@@ -1,0 +1,139 @@
+"""Aggregation of fixture runs into tables, compared with golden CSV/LaTeX files."""
+
+import gzip
+import importlib.util
+import io
+from pathlib import Path
+
+import pandas as pd
+import pytest
+
+from phbench.results import aggregate, records, tables
+
+REPO = Path(__file__).resolve().parents[2]
+GOLDEN = REPO / "tests" / "golden"
+REFERENCE = REPO / "results" / "reference"
+_spec = importlib.util.spec_from_file_location("fixture_runs", REPO / "tests/fixtures/runs.py")
+fixture = importlib.util.module_from_spec(_spec)
+_spec.loader.exec_module(fixture)
+
+
+@pytest.fixture(scope="module")
+def runs_root(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    return fixture.make_runs(tmp_path_factory.mktemp("runs"))
+
+
+@pytest.fixture(scope="module")
+def rendered(runs_root: Path) -> dict:
+    return {data.name: data for data in fixture.fixture_tables(runs_root, REFERENCE)}
+
+
+def _read(csv_text: str) -> pd.DataFrame:
+    return pd.read_csv(io.StringIO(csv_text), comment="#", dtype=str, keep_default_na=False)
+
+
+@pytest.mark.parametrize(
+    "name",
+    ["table1_returns", "table1_imagined", "table2_phase_volume", "table3_energy", "ablations"],
+)
+def test_table_matches_golden(rendered: dict, tmp_path: Path, name: str) -> None:
+    csv_path, tex_path = tables.write_table(rendered[name], tmp_path)
+    assert csv_path.read_text() == (GOLDEN / f"{name}.csv").read_text()
+    assert tex_path.read_text() == (GOLDEN / f"{name}.tex").read_text()
+    assert sorted(p.name for p in tmp_path.iterdir()) == [f"{name}.csv", f"{name}.tex"]
+
+
+def test_missing_cells_are_marked_not_averaged(rendered: dict) -> None:
+    table = _read(tables.to_csv(rendered["table1_returns"])).set_index(["id", "statistic"])
+    dreamer = table.loc[("dreamerv3", "ours: best of seeds")]
+    assert dreamer["Walker-W"] == "--" and dreamer["Avg"] == "missing"
+    # hrssm has only a run of another budget: every cell of ours is missing.
+    assert table.loc[("hrssm", "ours: best of seeds")]["Cheetah-Run"] == "--"
+    assert ("dreamerv3", "walker_walk") in rendered["table1_returns"].missing
+    # The incomplete seed 1 of PH-Dreamer on walker_walk is left out: one seed, its return.
+    cell = rendered["table1_returns"].cell("ph_dreamer", "best", "walker_walk")
+    assert cell["n"] == 1 and cell["value"] == fixture.final_return("ph_dreamer", "walker_walk", 0)
+    tex = tables.to_latex(rendered["table1_returns"])
+    assert "DreamerV3 / Walker-W" in tex and "& -- &" in tex
+
+
+def test_paper_numbers_in_paper_rows(rendered: dict) -> None:
+    table = _read(tables.to_csv(rendered["table1_returns"])).set_index(["id", "statistic"])
+    paper = table.loc[("ph_dreamer", "paper: best of seeds")]
+    assert (paper["Cheetah-Run"], paper["Walker-W"], paper["Avg"]) == ("798.6", "967.2", "789.2")
+    imagined = _read(tables.to_csv(rendered["table1_imagined"])).set_index(["id", "statistic"])
+    assert imagined.loc[("r2dreamer", "paper"), "Cheetah-Run"] == "594.8 ± 77.3"
+    energy = _read(tables.to_csv(rendered["table3_energy"])).set_index(["id", "statistic"])
+    assert energy.loc[("ph_dreamer", "paper"), "TEC vs R2 (%)"] == "-7.80"
+    phase = _read(tables.to_csv(rendered["table2_phase_volume"])).set_index(["id", "statistic"])
+    assert phase.loc[("cheetah_run", "paper"), "Delta S (%)"] == "7.35"
+
+
+def test_caption_states_budget_and_not_a_reproduction(rendered: dict) -> None:
+    caption = tables.caption(rendered["table1_returns"])
+    assert "budget 'smoke'" in caption and "1,000 env frames" in caption
+    assert "1-2 seed(s) per cell" in caption and "NOT a reproduction" in caption
+    paper_like = rendered["table1_returns"]
+    paper_like.budget = "paper"
+    try:
+        assert "NOT a reproduction" not in tables.caption(paper_like)
+    finally:
+        paper_like.budget = fixture.BUDGET
+
+
+def test_best_is_bold_per_column_and_direction(rendered: dict) -> None:
+    assert tables.bold_cells(rendered["table1_returns"]) == {
+        ("ph_dreamer", "cheetah_run"),
+        ("ph_dreamer", "walker_walk"),
+        ("ph_dreamer", "avg"),
+    }
+    assert tables.bold_cells(rendered["table2_phase_volume"]) == {("cheetah_run", "ph_dreamer")}
+    assert tables.bold_cells(rendered["table3_energy"]) == {
+        ("ph_dreamer", "tec"),
+        ("ph_dreamer", "msj"),
+    }
+
+
+def test_table3_normalisation_on_fixture(rendered: dict) -> None:
+    # Fixture energies scale as 1.0 (R2) vs 0.9 (PH) on every task: -10% for both metrics.
+    data = rendered["table3_energy"]
+    assert data.cell("r2dreamer", "ours", "tec")["value"] == pytest.approx(100.0)
+    assert data.cell("ph_dreamer", "ours", "tec_change")["value"] == pytest.approx(-10.0)
+    assert data.cell("ph_dreamer", "ours", "msj")["value"] == pytest.approx(90.0)
+    assert data.cell("dreamerv3", "ours", "tec")["status"] == "incomplete"
+
+
+def test_scores_file_is_deterministic_and_complete(runs_root: Path, tmp_path: Path) -> None:
+    scores = aggregate.collect_scores(runs_root, fixture.EXPERIMENT)
+    complete_runs = scores.groupby(["method", "task", "seed", "budget"])["complete"].first()
+    assert complete_runs.sum() == 10 and (~complete_runs).sum() == 1  # 11 run folders
+    assert set(scores["budget"]) == {"smoke", "cpu"}
+    assert list(scores.columns) == [*records.EVAL_COLUMNS, "budget", "complete"]
+    first = aggregate.write_scores(scores, tmp_path / "a", fixture.EXPERIMENT)
+    second = aggregate.write_scores(scores, tmp_path / "b", fixture.EXPERIMENT)
+    assert [p.name for p in first] == ["fixture_cpu.csv.gz", "fixture_smoke.csv.gz"]
+    assert [p.read_bytes() for p in first] == [p.read_bytes() for p in second]
+    assert gzip.decompress(first[1].read_bytes()).startswith(b"method,task,seed,env_frames")
+    roundtrip = aggregate.read_scores(first[1])
+    assert len(roundtrip) == (scores["budget"] == "smoke").sum()
+
+
+def test_mixed_budgets_need_a_choice(runs_root: Path) -> None:
+    runs = aggregate.load_runs(runs_root, fixture.EXPERIMENT)
+    with pytest.raises(ValueError, match="several budgets"):
+        aggregate.table1_returns(runs)
+
+
+def test_display_name_comes_from_config(runs_root: Path) -> None:
+    runs = aggregate.load_runs(runs_root, fixture.EXPERIMENT)
+    custom = [r for r in runs if aggregate.run_identity(r)[0] == "r2dreamer"][0]
+    custom.config["method"]["display_name"] = "R2 (custom)"
+    assert aggregate.display_name("r2dreamer", [custom]) == "R2 (custom)"
+    assert aggregate.display_name("ph_dreamer_wo_explicit") == "PH-Dreamer w/o Explicit"
+
+
+def test_corrupt_run_is_named(tmp_path: Path) -> None:
+    run = fixture.make_runs(tmp_path) / fixture.EXPERIMENT / "r2dreamer" / "cheetah_run" / "seed0"
+    (run / "eval.csv").write_text("garbage\n")
+    with pytest.raises(records.RecordError, match=str(run / "eval.csv")):
+        aggregate.load_runs(tmp_path, fixture.EXPERIMENT)
