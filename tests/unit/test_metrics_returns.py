@@ -44,3 +44,21 @@ def test_learning_curves_interpolate_without_extrapolating() -> None:
     seed1 = curves[curves["seed"] == 1]
     assert seed1["env_frames"].tolist() == [0, 25, 50]
     np.testing.assert_allclose(seed1["return"], [4.0, 17.0, 30.0])
+
+
+def test_curve_bands_mean_and_bootstrap_extremes() -> None:
+    curves = pd.DataFrame(
+        {
+            "method": "a",
+            "task": "t",
+            "seed": [0, 0, 1, 1, 1],
+            "env_frames": [0.0, 50.0, 0.0, 50.0, 100.0],
+            "return": [0.0, 0.0, 1.0, 1.0, 3.0],
+        }
+    )
+    bands = returns.curve_bands(curves, reps=2000).set_index("env_frames")
+    assert bands.loc[0.0, "mean"] == 0.5 and bands.loc[0.0, "n_seeds"] == 2
+    # Two seeds: resampled means are 0, 0.5 or 1, so the 95% band spans [0, 1].
+    assert (bands.loc[50.0, "low"], bands.loc[50.0, "high"]) == (0.0, 1.0)
+    # Only seed 1 reaches 100 frames: the band collapses onto it.
+    assert bands.loc[100.0, ["mean", "low", "high", "n_seeds"]].tolist() == [3.0, 3.0, 3.0, 1]

@@ -8,7 +8,7 @@ from pathlib import Path
 import pandas as pd
 import pytest
 
-from phbench.results import aggregate, records, tables
+from phbench.results import aggregate, figures, records, tables
 
 REPO = Path(__file__).resolve().parents[2]
 GOLDEN = REPO / "tests" / "golden"
@@ -137,3 +137,20 @@ def test_corrupt_run_is_named(tmp_path: Path) -> None:
     (run / "eval.csv").write_text("garbage\n")
     with pytest.raises(records.RecordError, match=str(run / "eval.csv")):
         aggregate.load_runs(tmp_path, fixture.EXPERIMENT)
+
+
+def test_figures_written_as_png_and_pdf(runs_root: Path, tmp_path: Path) -> None:
+    runs = aggregate.load_runs(runs_root, fixture.EXPERIMENT)
+    paths = figures.figures_from_runs(runs, tmp_path, fixture.TASKS, budget=fixture.BUDGET)
+    names = sorted(p.name for p in paths)
+    stems = [
+        "energy_alignment",
+        "learning_curves",
+        "phase_space_cheetah_run",
+        "phase_space_walker_walk",
+    ]
+    assert names == sorted(f"{s}.{e}" for s in stems for e in ("pdf", "png"))
+    assert sorted(p.name for p in tmp_path.iterdir()) == names  # no temp files left
+    for path in paths:
+        head = path.read_bytes()[:8]
+        assert head.startswith(b"%PDF") if path.suffix == ".pdf" else head == b"\x89PNG\r\n\x1a\n"

@@ -94,3 +94,51 @@ def learning_curves(eval_rows: pd.DataFrame, grid: np.ndarray) -> pd.DataFrame:
     if not pieces:
         return pd.DataFrame(columns=[*RUN_KEYS, "env_frames", "return"])
     return pd.concat(pieces, ignore_index=True)
+
+
+def curve_bands(
+    curves: pd.DataFrame, reps: int = 2000, confidence: float = 0.95, random_state: int = 0
+) -> pd.DataFrame:
+    """Mean over seeds of learning curves with a percentile bootstrap CI over seeds.
+
+    Seeds are resampled with replacement (one draw of seed indices per replicate, shared by all
+    grid points, so a band is the spread of whole curves); at a grid point a replicate averages
+    the resampled seeds that reach it.
+
+    Args:
+        curves: Output of `learning_curves` (method, task, seed, env_frames, return).
+        reps: Bootstrap replicates.
+        confidence: Coverage of the band.
+        random_state: Seed of the numpy generator.
+
+    Returns:
+        One row per (method, task, env_frames) with mean, low, high, n_seeds.
+    """
+    rng = np.random.default_rng(random_state)
+    alpha = 100 * (1 - confidence) / 2
+    pieces = []
+    for (method, task), part in curves.groupby(["method", "task"], sort=False):
+        table = part.pivot_table(index="seed", columns="env_frames", values="return")  # (S, G)
+        values = table.to_numpy(dtype=np.float64)
+        draws = rng.integers(0, values.shape[0], size=(reps, values.shape[0]))
+        resampled = values[draws]  # (reps, S, G)
+        counts = np.isfinite(resampled).sum(axis=1)  # (reps, G)
+        sums = np.nansum(resampled, axis=1)
+        with np.errstate(invalid="ignore", divide="ignore"):
+            means = np.where(counts > 0, sums / counts, np.nan)
+        low, high = np.nanpercentile(means, [alpha, 100 - alpha], axis=0)
+        pieces.append(
+            pd.DataFrame(
+                {
+                    "method": method,
+                    "task": task,
+                    "env_frames": table.columns.to_numpy(dtype=np.float64),
+                    "mean": np.nanmean(values, axis=0),
+                    "low": low,
+                    "high": high,
+                    "n_seeds": np.isfinite(values).sum(axis=0),
+                }
+            )
+        )
+    columns = ["method", "task", "env_frames", "mean", "low", "high", "n_seeds"]
+    return pd.concat(pieces, ignore_index=True) if pieces else pd.DataFrame(columns=columns)
