@@ -52,11 +52,21 @@ def _spec(env: DMCEnv) -> dict[str, Any]:
     return spec
 
 
+def _worker_environ() -> dict[str, str]:
+    """Variables a worker sets before it loads GL (the fork server may predate the caller's)."""
+    return {
+        "MUJOCO_GL": os.environ.setdefault("MUJOCO_GL", "egl"),
+        # Mesa llvmpipe renders a 64x64 frame no faster on two threads than on one but burns
+        # ~50% more CPU doing it, which starves the other workers; GPU drivers ignore this.
+        "LP_NUM_THREADS": os.environ.get("LP_NUM_THREADS", "1"),
+    }
+
+
 def _worker(
-    conn: Connection, task: str, seed: int, env_kwargs: dict[str, Any], mujoco_gl: str
+    conn: Connection, task: str, seed: int, env_kwargs: dict[str, Any], environ: dict[str, str]
 ) -> None:
     """Subprocess main loop: build the env, then answer ("reset"|"step"|"close", payload)."""
-    os.environ["MUJOCO_GL"] = mujoco_gl
+    os.environ.update(environ)
     env = None
     try:
         env = DMCEnv(task, seed, **env_kwargs)
@@ -109,14 +119,14 @@ class VectorEnv:
         self._needs_reset = np.ones(len(self.seeds), dtype=bool)
         if parallel:
             ctx = mp.get_context("forkserver")
-            mujoco_gl = os.environ.setdefault("MUJOCO_GL", "egl")
+            environ = _worker_environ()
             for seed in self.seeds:
                 parent_conn, child_conn = ctx.Pipe()
                 proc = ctx.Process(
                     target=_worker,
                     name=f"dmc-{task}-seed{seed}",
                     daemon=True,
-                    args=(child_conn, task, seed, env_kwargs, mujoco_gl),
+                    args=(child_conn, task, seed, env_kwargs, environ),
                 )
                 proc.start()
                 child_conn.close()
@@ -136,6 +146,11 @@ class VectorEnv:
     @property
     def num_envs(self) -> int:
         return len(self.seeds)
+
+    @property
+    def worker_pids(self) -> list[int]:
+        """Process ids of the workers (empty in-process), e.g. to read their CPU time."""
+        return [proc.pid for proc in self._procs]
 
     @property
     def task(self) -> str:
