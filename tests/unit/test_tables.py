@@ -3,6 +3,7 @@
 import gzip
 import importlib.util
 import io
+import sys
 from pathlib import Path
 
 import pandas as pd
@@ -154,3 +155,48 @@ def test_figures_written_as_png_and_pdf(runs_root: Path, tmp_path: Path) -> None
     for path in paths:
         head = path.read_bytes()[:8]
         assert head.startswith(b"%PDF") if path.suffix == ".pdf" else head == b"\x89PNG\r\n\x1a\n"
+
+
+def test_reproduce_table1_no_run_matches_golden(
+    runs_root: Path, tmp_path: Path, monkeypatch
+) -> None:
+    monkeypatch.syspath_prepend(str(REPO / "reproduce"))
+    spec = importlib.util.spec_from_file_location("reproduce_table1", REPO / "reproduce/table1.py")
+    script = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(script)
+    argv = [
+        "--no-run",
+        "--experiment",
+        fixture.EXPERIMENT,
+        "--runs-root",
+        str(runs_root),
+        "--budget",
+        fixture.BUDGET,
+        "--scores-dir",
+        str(tmp_path / "scores"),
+        "--out",
+        str(tmp_path / "tables"),
+        "--reference",
+        str(REFERENCE),
+        "--methods",
+        "dreamerv3,hrssm,r2dreamer,ph_dreamer",
+        "--tasks",
+        ",".join(fixture.TASKS),
+    ]
+    script.main(argv)
+    for name in ("table1_returns", "table1_imagined"):
+        assert (tmp_path / "tables" / f"{name}.tex").read_text() == (
+            GOLDEN / f"{name}.tex"
+        ).read_text()
+    assert [p.name for p in (tmp_path / "scores").iterdir()] == ["fixture_smoke.csv.gz"]
+    command = sys.modules["_sweep"].train_command(
+        "table1", "paper", ["hydra/launcher=submitit_slurm"]
+    )
+    assert command[1:] == [
+        "-m",
+        "phbench.train",
+        "-m",
+        "experiment=table1",
+        "budget=paper",
+        "hydra/launcher=submitit_slurm",
+    ]
