@@ -32,6 +32,9 @@ def test_atomic_write_leaves_only_the_target(tmp_path: Path) -> None:
     records.atomic_write_json(target, {"c": 2})
     assert json.loads(target.read_text()) == {"c": 2}
     assert sorted(p.name for p in target.parent.iterdir()) == ["a.json"]
+    umask = os.umask(0)
+    os.umask(umask)
+    assert target.stat().st_mode & 0o777 == 0o666 & ~umask  # like any file, not owner-only
 
 
 def test_atomic_write_failure_keeps_old_file_and_no_tmp(tmp_path: Path) -> None:
