@@ -109,6 +109,18 @@ def test_calibration_keeps_multipliers_at_zero() -> None:
     torch.testing.assert_close(dual.mean_smooth, torch.tensor(-2.0))
 
 
+def test_end_calibration_needs_one_update_and_persists() -> None:
+    dual = DualAscent(calibration_updates=1000)
+    dual.end_calibration()
+    assert dual.calibrating  # no mean recorded yet
+    dual.step(torch.tensor(2.0), torch.tensor(-1.0))
+    dual.end_calibration()
+    assert not dual.calibrating
+    restored = DualAscent(calibration_updates=1000)
+    restored.load_state_dict(dual.state_dict())
+    assert not restored.calibrating
+
+
 def test_dual_ascent_raises_while_violated_and_never_negative() -> None:
     dual = DualAscent(calibration_updates=2)
     for _ in range(2):

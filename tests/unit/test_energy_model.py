@@ -190,6 +190,24 @@ def test_samples_alignment_and_episode_mask() -> None:
     assert current[per_sequence:].tolist() == [3, 4, 5, 10, 11]
 
 
+def test_histories_end_at_batch_steps_and_mask_episode_starts() -> None:
+    model = random_model(0)
+    T = 10
+    qpos, _, _ = labelled_batch(T=T)
+    is_first = torch.zeros(2, T)
+    is_first[0, 5] = 1  # window step 6
+    history, valid = model.histories(qpos, is_first)
+    assert history.shape == (2, T, 4, SPEC.dim)
+    t = torch.arange(T, dtype=torch.float64)
+    ends = history[..., -1, 0]  # batch step t ends its history at window step t + 1
+    torch.testing.assert_close(ends[:, 2:], (t[2:] + 1).expand(2, -1))
+    torch.testing.assert_close(history[:, 2:, :, 0], ends[:, 2:, None] + torch.arange(-3, 1.0))
+    assert not valid[:, :2].any()  # would need frames before the context step
+    assert valid[1, 2:].all()
+    # histories w-3..w cross window step 6 when it lies in w-2..w: w = 6, 7, 8 (t = 5, 6, 7)
+    assert valid[0].tolist() == [False, False, True, True, True, False, False, False, True, True]
+
+
 def test_loss_terms_and_gradient_only_into_energy_model() -> None:
     model = random_model(1)
     T = 16

@@ -61,14 +61,16 @@ class DualAscent(nn.Module):
 
     Args:
         calibration_updates: updates at the start of stage 2 with both multipliers at 0 that
-            only record `Cbar` (min(1000, 10% of the stage-2 updates)).
+            only record `Cbar` (at most 1000; `end_calibration` ends it earlier, at 10% of
+            the stage-2 frames, when the update count of stage 2 is not known in advance).
         lr: `eta_lambda`, the dual step size.
         margin: requested relative improvement; `eps = sign(Cbar) - margin`.
     """
 
     def __init__(self, calibration_updates: int, lr: float = 0.01, margin: float = 0.1) -> None:
         super().__init__()
-        self.calibration_updates, self.lr, self.margin = calibration_updates, lr, margin
+        self.lr, self.margin = lr, margin
+        self.register_buffer("calibration_updates", torch.tensor(calibration_updates))
         self.register_buffer("lambda_energy", torch.zeros(()))
         self.register_buffer("lambda_smooth", torch.zeros(()))
         self.register_buffer("mean_energy", torch.zeros(()))  # Cbar_e
@@ -78,7 +80,12 @@ class DualAscent(nn.Module):
     @property
     def calibrating(self) -> bool:
         """True while fewer than `calibration_updates` dual steps have been taken."""
-        return int(self.updates) < self.calibration_updates
+        return int(self.updates) < int(self.calibration_updates)
+
+    def end_calibration(self) -> None:
+        """End calibration now (after at least one recorded update); checkpointed."""
+        if self.calibrating and int(self.updates) > 0:
+            self.calibration_updates.copy_(self.updates)
 
     def normalised(self, c_energy: Tensor, c_smooth: Tensor) -> tuple[Tensor, Tensor]:
         """`Ctilde - eps` for both constraints (graphs kept). Shapes: (), () -> (), ()."""

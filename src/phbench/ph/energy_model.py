@@ -100,6 +100,14 @@ class JointSpec:
         return cls(tuple(kinds), rootx)
 
 
+def joint_spec_for_task(task: str) -> JointSpec:
+    """The JointSpec of a DMC task id such as `walker_walk` (loads the suite model, no render)."""
+    from dm_control import suite
+
+    domain, name = task.split("_", 1)
+    return JointSpec.from_physics(suite.load(domain, name).physics)
+
+
 def _mlp(in_dim: int, hidden: tuple[int, ...], out_dim: int) -> nn.Sequential:
     """Linear -> SiLU blocks, then a linear output; SiLU so that third derivatives exist (G14)."""
     layers: list[nn.Module] = []
@@ -374,6 +382,26 @@ class EnergyModel(nn.Module):
             "energy": energies[..., k - 1][valid],
             "energy_next": energies[..., k][valid],
         }
+
+    def histories(self, qpos: Tensor, is_first: Tensor) -> tuple[Tensor, Tensor]:
+        """The `q` history ending at every batch step, and whether it lies in one episode.
+
+        Batch step `t` is window step `w = t + 1` (see `samples`); its history is window steps
+        `w-k+1 .. w`, valid when `w >= k - 1` and no step in `w-k+2 .. w` starts an episode.
+
+        Shapes: qpos (B, T+1, d_q), is_first (B, T) -> history (B, T, k, d_q), valid (B, T).
+        """
+        B, T = is_first.shape
+        k = self.history
+        assert qpos.shape[:2] == (B, T + 1), (qpos.shape, is_first.shape)
+        first = torch.cat([is_first.new_zeros(B, 1), is_first], 1).bool()  # (B, T+1), by w
+        pad = k - 2  # batch steps t < k - 2 would need frames before the context step
+        history = qpos.unfold(1, k, 1).transpose(-1, -2)  # (B, T+2-k, k, d_q), t = k-2 .. T-1
+        crossing = first.unfold(1, k, 1)[..., 1:].any(-1)  # (B, T+2-k)
+        filler = history[:, :1].expand(B, pad, k, qpos.shape[-1])  # masked out below
+        history = torch.cat([filler, history], 1)  # (B, T, k, d_q)
+        valid = torch.cat([crossing.new_ones(B, pad), crossing], 1).logical_not()  # (B, T)
+        return history, valid
 
     def loss(
         self, qpos: Tensor, energy: Tensor, action: Tensor, is_first: Tensor, dt: float
