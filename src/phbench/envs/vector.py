@@ -200,7 +200,8 @@ class VectorEnv:
         return self._run([("reset", None)] * self.num_envs)
 
     def step(self, actions: np.ndarray) -> dict[str, np.ndarray]:
-        """Step every env; an env whose last observation had is_last=True is reset instead.
+        """Step every env; an env whose last observation had is_last=True (or that was never
+        reset) ignores its action and returns its reset observation instead.
 
         Shapes:
             actions (N, A) -> dict of (N, ...) arrays, keys as `DMCEnv` observations.
