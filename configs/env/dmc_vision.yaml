@@ -1,0 +1,6 @@
+# DeepMind Control from 64x64 pixels (methods.md §1.1).
+task: walker_walk                 # any dm_control suite task: cheetah_run, walker_stand, ...
+image_size: 64
+action_repeat: 2                  # env frames per agent step
+time_limit: 1000                  # env frames per episode
+camera: null                      # null: 0 (quadruped 2, fish 3)

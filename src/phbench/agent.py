@@ -1,0 +1,281 @@
+"""WorldModelAgent: the one training step and acting policy that every method shares.
+
+Read this file top-down: the hooks a method may override come first, the shared machinery
+(world-model pass, losses, imagination, optimisation, acting) after. Spec: methods.md §1.
+"""
+
+from __future__ import annotations
+
+import abc
+import contextlib
+from dataclasses import dataclass, field
+from typing import Any
+
+import lightning as L
+import numpy as np
+import torch
+from omegaconf import DictConfig, OmegaConf
+from torch import Tensor, nn
+
+from phbench.batch import Batch
+from phbench.behavior import ActorCritic, Imagination
+from phbench.nets.dists import TwoHot, bernoulli_log_prob
+from phbench.nets.encoder import ConvEncoder
+from phbench.nets.layers import MLP
+from phbench.nets.rssm import RSSM, State, categorical_kl
+from phbench.optim import LaProp, adaptive_clip_
+
+__all__ = ["Batch", "NonFiniteLossError", "State", "WorldModelAgent", "WorldModelPass"]
+
+
+class NonFiniteLossError(RuntimeError):
+    """Raised before the optimiser step when the summed loss is NaN or infinite."""
+
+
+@dataclass
+class WorldModelPass:
+    """What the posterior rollout over a batch produced.
+
+    Shapes: embed (B, T, E); post State (B, T, D), (B, T, S, K); post_logits, prior_logits
+    (B, T, S, K); feat (B, T, F). `extras` holds method-specific tensors (e.g. target branches).
+    """
+
+    embed: Tensor
+    post: State
+    post_logits: Tensor
+    prior_logits: Tensor
+    feat: Tensor
+    extras: dict[str, Any] = field(default_factory=dict)
+
+
+@dataclass
+class ActState:
+    """Acting state of N envs: the latent after the last observation and the last action."""
+
+    latent: State
+    action: Tensor
+
+
+class WorldModelAgent(L.LightningModule, abc.ABC):
+    """Encoder -> RSSM -> heads, with an actor-critic learned in imagination.
+
+    Subclasses implement `representation_losses` and may override the other hooks below.
+    Optimisation (one LaProp step over the summed scaled losses, with AGC), acting
+    (`act`: image (N, C, H, W) uint8 -> action (N, A)), metric names and checkpoint contents
+    are shared. Losses come back named and unscaled; `loss_scales[name]` weights each one.
+    """
+
+    def __init__(
+        self,
+        *,
+        name: str,
+        display_name: str,
+        obs_shape: tuple[int, int, int],
+        act_dim: int,
+        model: DictConfig,
+        optim: DictConfig,
+        loss_scales: dict[str, float],
+        kl_free: float = 1.0,
+        precision: str = "32",
+        env_spec: dict[str, Any] | None = None,
+        budget_frames: int = 0,
+    ) -> None:
+        super().__init__()
+        self.automatic_optimization = False  # one LaProp step per batch, with AGC
+        self.name, self.display_name = name, display_name
+        self.obs_shape, self.act_dim = tuple(obs_shape), act_dim
+        self.model_cfg = model
+        self.optim_cfg = optim
+        self.loss_scales = dict(OmegaConf.to_container(loss_scales) if isinstance(loss_scales, DictConfig) else loss_scales)
+        self.kl_free = kl_free
+        self.precision = str(precision)
+        self.env_spec = dict(env_spec or {})
+        self.budget_frames = int(budget_frames)
+        # Env frames seen so far; the loop sets it, schedules read it, checkpoints keep it.
+        self.register_buffer("env_frames", torch.zeros((), dtype=torch.long))
+
+        self.encoder = ConvEncoder(self.obs_shape, **model.encoder)  # (B, T, C, H, W) -> (B, T, E)
+        self.dynamics = self.build_dynamics(model)
+        self.feat_dim = self.dynamics.feat_dim
+        self.reward_head = MLP(self.feat_dim, model.units, 1, 255, outscale=0.0)
+        self.continue_head = MLP(self.feat_dim, model.units, 1, 1, outscale=1.0)
+        self.twohot = TwoHot()
+        self.behavior = ActorCritic(self.feat_dim, act_dim, units=model.units, **model.get("behavior", {}))
+        self._scaler = torch.amp.GradScaler("cuda", enabled=False)
+
+    # -- hooks a method may override ---------------------------------------------------------
+    def build_dynamics(self, model: DictConfig) -> RSSM:
+        """The latent dynamics; methods that change the RSSM override this."""
+        return RSSM(self.encoder.out_dim, self.act_dim, **model.rssm)
+
+    @abc.abstractmethod
+    def representation_losses(self, batch: Batch, wm: WorldModelPass) -> dict[str, Tensor]:
+        """The objective that shapes the latent space, as named unscaled losses."""
+
+    def auxiliary_losses(self, batch: Batch, wm: WorldModelPass) -> dict[str, Tensor]:
+        """Extra world-side losses (e.g. PH-Dreamer's shadow transition). Default: none."""
+        return {}
+
+    def actor_losses(self, batch: Batch, wm: WorldModelPass, imag: Imagination) -> dict[str, Tensor]:
+        """Extra actor-side losses (e.g. PH-Dreamer's energy constraints). Default: none."""
+        return {}
+
+    def on_update_end(self, metrics: dict[str, Tensor]) -> None:
+        """Called after the optimiser step (EMA targets, dual ascent, ...). Default: nothing."""
+
+    def online_images(self, batch: Batch) -> Tensor:
+        """Images the online encoder sees in training (HRSSM masks them). (B, T, C, H, W)."""
+        return batch.image
+
+    def imagination_start(self, batch: Batch, wm: WorldModelPass) -> State:
+        """Start states of imagination, also written back to the replay. (B, T, ...)."""
+        return wm.post
+
+    def evaluation_probes(self, trace: dict[str, np.ndarray], deter: np.ndarray) -> dict[str, np.ndarray]:
+        """Method-specific arrays for probes.npz from the final evaluation's first episode.
+
+        `trace` holds per agent step (T, ...) arrays: qpos, qvel, energy, action, is_first, ...;
+        `deter` (T, D) the posterior deter after each observation. Default: none.
+        """
+        return {}
+
+    def world_model_frozen(self) -> bool:
+        """True while the world model must not change (PH-Dreamer's stage 2)."""
+        return False
+
+    # -- shared machinery; methods do not override below this line -----------------------
+    def autocast(self) -> contextlib.AbstractContextManager:
+        """Mixed precision of the loss computation: fp16 on CUDA ("16-mixed"), bf16 if asked."""
+        device = self.device.type
+        if self.precision == "16-mixed" and device == "cuda":
+            return torch.autocast("cuda", torch.float16)
+        if self.precision == "bf16-mixed":
+            return torch.autocast(device, torch.bfloat16)
+        return contextlib.nullcontext()
+
+    def world_model_pass(self, batch: Batch) -> WorldModelPass:
+        """Encode the batch and filter it through the RSSM from the stored context latents."""
+        embed = self.encoder(self.online_images(batch))  # (B, T, E)
+        post, post_logits = self.dynamics.observe(embed, batch.action, batch.is_first, batch.init)
+        prior_logits = self.dynamics.prior_logits(post.deter)  # same h_t as the posterior
+        return WorldModelPass(embed, post, post_logits, prior_logits, self.dynamics.feat(post))
+
+    def world_model_losses(self, batch: Batch, wm: WorldModelPass) -> dict[str, Tensor]:
+        """KL dyn/rep with free bits, reward and continue likelihoods (methods.md §1.6)."""
+        kl_dyn = categorical_kl(wm.post_logits.detach(), wm.prior_logits)  # (B, T)
+        kl_rep = categorical_kl(wm.post_logits, wm.prior_logits.detach())
+        reward_logits = self.reward_head(wm.feat)
+        cont_logits = self.continue_head(wm.feat).squeeze(-1)
+        return {
+            "dyn": kl_dyn.clamp(min=self.kl_free).mean(),  # clamp: no gradient below free bits
+            "rep": kl_rep.clamp(min=self.kl_free).mean(),
+            "reward": -self.twohot.log_prob(reward_logits, batch.reward).mean(),
+            "cont": -bernoulli_log_prob(cont_logits, 1.0 - batch.is_terminal.float()).mean(),
+        }
+
+    def training_step(self, batch: Batch, batch_idx: int) -> dict[str, Tensor]:
+        """One update: all losses from the pre-update parameters, one backward, one step."""
+        self.behavior.update_slow_critic()
+        frozen = self.world_model_frozen()
+        losses: dict[str, Tensor] = {}
+        with self.autocast():
+            with torch.set_grad_enabled(not frozen):
+                wm = self.world_model_pass(batch)
+            if not frozen:
+                losses |= self.world_model_losses(batch, wm)
+                losses |= self.representation_losses(batch, wm)
+                losses |= self.auxiliary_losses(batch, wm)
+            start = self.imagination_start(batch, wm)  # (B, T, ...)
+            imag = self.behavior.imagine(self.dynamics, start.flatten(), self.reward_head, self.continue_head)
+            ac_losses, metrics = self.behavior.losses(imag)
+            losses |= ac_losses
+            bootstrap = imag.returns[:, 0].reshape(batch.shape)  # R_0 from each batch state
+            feat = wm.feat.detach() if frozen else wm.feat  # frozen: repval trains the critic only
+            losses["repval"] = self.behavior.replay_value_loss(
+                feat, batch.reward, batch.is_last, batch.is_terminal, bootstrap
+            )
+            losses |= self.actor_losses(batch, wm, imag)
+        metrics |= self.optimize(losses)
+        self.on_update_end(metrics)
+        self.log_metrics(losses, metrics)
+        return {"latent": start.detach()}
+
+    def scaled_total(self, losses: dict[str, Tensor]) -> Tensor:
+        missing = sorted(set(losses) - set(self.loss_scales))
+        if missing:
+            raise KeyError(
+                f"{self.name}: no loss scale for {missing}; add them to loss_scales in "
+                f"configs/method/{self.name}.yaml (known: {sorted(self.loss_scales)})"
+            )
+        return sum(self.loss_scales[k] * v.float() for k, v in losses.items())
+
+    def optimize(self, losses: dict[str, Tensor]) -> dict[str, Tensor]:
+        """Scaled sum -> backward -> AGC -> LaProp step (fp16 loss scaling on CUDA)."""
+        total = self.scaled_total(losses)
+        if not torch.isfinite(total):
+            bad = sorted(k for k, v in losses.items() if not torch.isfinite(v))
+            raise NonFiniteLossError(f"{self.name}: non-finite loss {bad} at env frame {int(self.env_frames)}")
+        optimizer = self.optimizers(use_pl_optimizer=False)
+        optimizer.zero_grad(set_to_none=True)
+        self.manual_backward(self._scaler.scale(total))
+        self._scaler.unscale_(optimizer)
+        grad_norm = adaptive_clip_(self.parameters(), self.optim_cfg.agc, self.optim_cfg.agc_pmin)
+        self._scaler.step(optimizer)
+        self._scaler.update()
+        return {"opt/grad_norm": grad_norm, "opt/loss_total": total.detach()}
+
+    def log_metrics(self, losses: dict[str, Tensor], metrics: dict[str, Tensor]) -> None:
+        logged = {f"train/loss/{k}": v.detach() for k, v in losses.items()}
+        logged |= {f"train/{k}": v for k, v in metrics.items()}
+        logged["env_frames"] = self.env_frames.float()
+        self.log_dict(logged, on_step=True, on_epoch=False)
+
+    def configure_optimizers(self) -> torch.optim.Optimizer:
+        params = [p for p in self.parameters() if p.requires_grad]
+        cfg = self.optim_cfg
+        self._scaler = torch.amp.GradScaler(
+            "cuda", enabled=self.precision == "16-mixed" and self.device.type == "cuda"
+        )
+        return LaProp(params, lr=cfg.lr, betas=tuple(cfg.betas), eps=cfg.eps, warmup=cfg.warmup)
+
+    # -- acting --------------------------------------------------------------------------------
+    def initial_act_state(self, num_envs: int) -> ActState:
+        return ActState(self.dynamics.initial(num_envs, self.device),
+                        torch.zeros(num_envs, self.act_dim, device=self.device))
+
+    @torch.no_grad()
+    def act(
+        self, obs: dict[str, np.ndarray], state: ActState | None, explore: bool
+    ) -> tuple[np.ndarray, ActState]:
+        """Filter one observation per env and pick actions (sample if explore, else the mean).
+
+        Shapes: obs["image"] (N, C, H, W) uint8, obs["is_first"] (N,) -> action (N, A) float32.
+        The returned state's `latent` is the posterior after seeing `obs` (stored in replay).
+        """
+        image = torch.as_tensor(obs["image"], device=self.device)
+        is_first = torch.as_tensor(obs["is_first"], device=self.device)
+        if state is None:
+            state = self.initial_act_state(image.shape[0])
+        with self.autocast():
+            embed = self.encoder(image[:, None])[:, 0]
+            latent = self.dynamics.obs_step(state.latent, state.action, embed, is_first)
+            latent = State(latent.deter.float(), latent.stoch.float())
+            policy = self.behavior.policy(self.dynamics.feat(latent))
+            action = policy.sample() if explore else policy.mean
+        action = action.float()
+        return action.cpu().numpy(), ActState(latent, action)
+
+    # -- checkpoints ---------------------------------------------------------------------------
+    def on_save_checkpoint(self, checkpoint: dict[str, Any]) -> None:
+        checkpoint["grad_scaler"] = self._scaler.state_dict()
+
+    def on_load_checkpoint(self, checkpoint: dict[str, Any]) -> None:
+        if checkpoint.get("grad_scaler"):
+            self._scaler.load_state_dict(checkpoint["grad_scaler"])
+
+    @property
+    def progress(self) -> float:
+        """Fraction of the env-frame budget done, in [0, 1] (schedules are fractions of it)."""
+        return min(1.0, float(self.env_frames) / max(self.budget_frames, 1))
+
+

@@ -1,0 +1,44 @@
+"""The replay batch every method trains on (methods.md §1.2 alignment)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+from torch import Tensor
+
+from phbench.nets.rssm import State
+
+
+@dataclass
+class Batch:
+    """B windows of T+1 consecutive replay steps; window step 0 is context only.
+
+    ```
+    window index w:   0          1          2      ...   T
+    batch step t:     (context)  0          1            T-1
+    image[:, t]     = observation of window step t+1
+    action[:, t]    = the action that led to image[:, t] (chosen after window step t)
+    qpos[:, w], energy[:, w] cover the whole window, context included (q histories)
+    init            = the latent stored at window step 0
+    ```
+
+    Shapes: image (B, T, C, H, W) uint8; action (B, T, A); reward, is_first, is_last,
+    is_terminal (B, T); qpos (B, T+1, nq); energy (B, T+1, 2) (potential, kinetic, joules);
+    init State (B, D), (B, S, K); env_index, start (B,) int64 (stream and position of w = 0).
+    """
+
+    image: Tensor
+    action: Tensor
+    reward: Tensor
+    is_first: Tensor
+    is_last: Tensor
+    is_terminal: Tensor
+    qpos: Tensor
+    energy: Tensor
+    init: State
+    env_index: Tensor
+    start: Tensor
+
+    @property
+    def shape(self) -> tuple[int, int]:
+        return tuple(self.reward.shape)

@@ -1,0 +1,93 @@
+"""train.csv: a Lightning logger that appends rows and survives resumes (design.md run records).
+
+Lightning's CSVLogger deletes an existing metrics file when it starts, which would erase the
+history of a resumed run; this one keeps it and drops only rows past the resumed frame.
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+from pathlib import Path
+from typing import Any
+
+from lightning.pytorch.loggers import Logger
+from lightning.pytorch.utilities import rank_zero_only
+
+from phbench.results.records import atomic_write_text
+
+
+class TrainCSVLogger(Logger):
+    """Rows of logged metrics in `<run_dir>/train.csv`; new columns rewrite the file atomically."""
+
+    def __init__(self, run_dir: Path, flush_every: int = 100) -> None:
+        super().__init__()
+        self.path = Path(run_dir) / "train.csv"
+        self.flush_every = flush_every
+        self.pending: list[dict[str, Any]] = []
+        self.columns: list[str] = self._read_header()
+
+    @property
+    def name(self) -> str:
+        return "train"
+
+    @property
+    def version(self) -> str:
+        return ""
+
+    def _read_header(self) -> list[str]:
+        if not self.path.exists():
+            return []
+        with open(self.path, newline="") as handle:
+            return next(csv.reader(handle), [])
+
+    @rank_zero_only
+    def log_hyperparams(self, params: Any, *args: Any, **kwargs: Any) -> None:
+        """The resolved config is saved by Hydra in .hydra/; nothing to do."""
+
+    @rank_zero_only
+    def log_metrics(self, metrics: dict[str, float], step: int | None = None) -> None:
+        self.pending.append({"step": step, **metrics})
+        if len(self.pending) >= self.flush_every:
+            self.save()
+
+    @rank_zero_only
+    def save(self) -> None:
+        if not self.pending:
+            return
+        keys = {key for row in self.pending for key in row}
+        new = sorted(keys - set(self.columns))
+        if new or not self.path.exists():
+            rows = self._read_rows() + self.pending
+            self.columns = ["step", "env_frames"] + sorted(
+                {k for row in rows for k in row} - {"step", "env_frames"})
+            self._write(rows)
+        else:
+            with open(self.path, "a", newline="") as handle:
+                csv.DictWriter(handle, self.columns).writerows(self.pending)
+        self.pending = []
+
+    @rank_zero_only
+    def finalize(self, status: str) -> None:
+        self.save()
+
+    def truncate_after(self, env_frames: int) -> None:
+        """Drop rows logged after `env_frames` (they are replayed by a resumed run)."""
+        if not self.path.exists():
+            return
+        rows = [r for r in self._read_rows() if r.get("env_frames") in ("", None)
+                or float(r["env_frames"]) <= env_frames]
+        self._write(rows)
+
+    def _read_rows(self) -> list[dict[str, Any]]:
+        if not self.path.exists():
+            return []
+        with open(self.path, newline="") as handle:
+            return list(csv.DictReader(handle))
+
+    def _write(self, rows: list[dict[str, Any]]) -> None:
+        buffer = io.StringIO()
+        writer = csv.DictWriter(buffer, self.columns, extrasaction="ignore")
+        writer.writeheader()
+        writer.writerows(rows)
+        atomic_write_text(self.path, buffer.getvalue())

@@ -1,0 +1,295 @@
+"""OnlineLoop: environment interaction around Lightning's training loop (design.md data flow).
+
+Before each update it steps the training envs with the agent until the replayed-to-collected
+ratio reaches `train_ratio`; it evaluates every `eval_every_frames`, checkpoints every
+`checkpoint_every_frames` (with the replay beside the checkpoint) and stops the Trainer once the
+env-frame budget is reached, after a final evaluation. Frames, not `global_step`, count.
+"""
+
+from __future__ import annotations
+
+import os
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import lightning as L
+import numpy as np
+import torch
+from tqdm.auto import tqdm
+
+from phbench.agent import WorldModelAgent
+from phbench.data.replay import Replay
+from phbench.envs import VectorEnv
+from phbench.metrics.energy import EpisodePhysics
+from phbench.results.records import EvalLog, write_summary
+
+REPLAY_FILE = "replay.npz"
+
+
+@dataclass
+class LoopSettings:
+    """Counts of the loop, all in env frames except the batch geometry and the ratio."""
+
+    budget_frames: int
+    eval_every_frames: int
+    eval_episodes: int
+    checkpoint_every_frames: int
+    batch_size: int
+    batch_length: int
+    train_ratio: float
+    action_repeat: int
+
+
+class OnlineLoop(L.Callback):
+    """Collect, evaluate, checkpoint and stop; see the module docstring."""
+
+    def __init__(
+        self,
+        train_env: VectorEnv,
+        eval_env: VectorEnv,
+        replay: Replay,
+        settings: LoopSettings,
+        run_dir: Path,
+        run_info: dict[str, Any],
+        progress: bool = True,
+    ) -> None:
+        self.train_env, self.eval_env, self.replay = train_env, eval_env, replay
+        self.settings = settings
+        self.run_dir = Path(run_dir)
+        self.run_info = run_info  # method, task, seed, budget, experiment: eval rows / summary
+        self.eval_log = EvalLog(self.run_dir / "eval.csv")
+        self.agent: WorldModelAgent | None = None
+        self.trainer: L.Trainer | None = None
+        self.show_progress = progress
+        # Counters saved in checkpoints.
+        self.env_frames = 0
+        self.agent_steps = 0
+        self.updates = 0
+        self.next_eval_frames = 0
+        self.next_checkpoint_frames = settings.checkpoint_every_frames
+        self.wall_s = 0.0
+        self.last_eval_return = float("nan")
+        # Transient acting state (a resumed run starts fresh episodes).
+        self.obs: dict[str, np.ndarray] | None = None
+        self.act_state = None
+        self.episode_return = np.zeros(train_env.num_envs)
+        self.finished = False
+        self._clock = time.perf_counter()
+        self._bar: tqdm | None = None
+
+    # -- Lightning hooks -----------------------------------------------------------------------
+    def setup(self, trainer: L.Trainer, pl_module: L.LightningModule, stage: str) -> None:
+        self.trainer, self.agent = trainer, pl_module
+
+    def on_train_start(self, trainer: L.Trainer, pl_module: L.LightningModule) -> None:
+        self._clock = time.perf_counter()
+        if self.show_progress:
+            self._bar = tqdm(total=self.settings.budget_frames, initial=self.env_frames,
+                             unit="frame", dynamic_ncols=True, desc=self.run_info["method"])
+        self.ensure_ready()
+
+    def ensure_ready(self) -> None:
+        """Collect until every stream holds one window; evaluate at frame 0 if due."""
+        self.maybe_evaluate()
+        while not self.replay.can_sample(self.settings.batch_length + 1):
+            self.collect_step()
+
+    def on_train_batch_start(self, trainer, pl_module, batch, batch_idx) -> None:
+        s = self.settings
+        replayed = (self.updates + 1) * s.batch_size * s.batch_length
+        while self.agent_steps * s.train_ratio < replayed and self.env_frames < s.budget_frames:
+            self.collect_step()
+        self.agent.env_frames.fill_(self.env_frames)
+
+    def on_train_batch_end(self, trainer, pl_module, outputs, batch, batch_idx) -> None:
+        self.updates += 1
+        latent = outputs["latent"]  # (B, T, ...) start states of this update
+        positions = batch.start[:, None].cpu().numpy() + 1 + np.arange(batch.reward.shape[1])
+        self.replay.write_latents(batch.env_index.cpu().numpy(), positions, self.latent_arrays(latent))
+        self.maybe_evaluate()
+        if self.env_frames >= self.settings.budget_frames:
+            self.finish()
+            trainer.should_stop = True
+        elif self.env_frames >= self.next_checkpoint_frames:
+            self.save_checkpoint()
+            self.next_checkpoint_frames += self.settings.checkpoint_every_frames
+        self.update_progress()
+
+    def on_exception(self, trainer, pl_module, exception: BaseException) -> None:
+        """Save the last finite state before a NaN stops the run (no update was applied)."""
+        from phbench.agent import NonFiniteLossError
+
+        if isinstance(exception, NonFiniteLossError):
+            self.save_checkpoint()
+
+    def on_train_end(self, trainer, pl_module) -> None:
+        if self._bar is not None:
+            self._bar.close()
+
+    # -- collection ----------------------------------------------------------------------------
+    def collect_step(self) -> None:
+        """One lock-step agent step of every training env, stored in the replay."""
+        env = self.train_env
+        if self.obs is None:
+            self.obs = env.reset()
+        action, self.act_state = self.agent.act(self.obs, self.act_state, explore=True)
+        obs = self.obs
+        stored_action = np.where(obs["is_last"][:, None], 0.0, action).astype(np.float32)
+        self.replay.add({
+            "image": obs["image"],
+            "action": stored_action,
+            "reward": obs["reward"].astype(np.float32),
+            "is_first": obs["is_first"],
+            "is_last": obs["is_last"],
+            "is_terminal": obs["is_terminal"],
+            "qpos": obs["qpos"].astype(np.float32),
+            "energy": obs["energy"].astype(np.float32),
+            **self.latent_arrays(self.act_state.latent),
+        })
+        self.obs = env.step(action)
+        new_frames = int(self.obs["env_steps"].sum())
+        self.env_frames += new_frames
+        self.agent_steps += env.num_envs
+        self.episode_return += self.obs["reward"]
+        if self.obs["is_last"].any():
+            for i in np.flatnonzero(self.obs["is_last"]):
+                self.log_row({"train/episode_return": float(self.episode_return[i])})
+                self.episode_return[i] = 0.0
+        if self._bar is not None:
+            self._bar.update(new_frames)
+
+    @staticmethod
+    def latent_arrays(latent) -> dict[str, np.ndarray]:
+        """Replay storage of latents: deter as float16, stoch as class indices (uint8)."""
+        return {
+            "deter": latent.deter.detach().to(torch.float16).cpu().numpy(),
+            "stoch": latent.stoch.detach().argmax(-1).to(torch.uint8).cpu().numpy(),
+        }
+
+    # -- evaluation ----------------------------------------------------------------------------
+    def maybe_evaluate(self) -> None:
+        if self.env_frames >= self.next_eval_frames and self.env_frames < self.settings.budget_frames:
+            self.evaluate(final=False)
+            every = self.settings.eval_every_frames
+            self.next_eval_frames = (self.env_frames // every + 1) * every
+
+    @torch.no_grad()
+    def evaluate(self, final: bool) -> list[dict[str, Any]]:
+        """Run `eval_episodes` deterministic episodes; append one eval.csv row per episode.
+
+        The final evaluation also records the first episode's trajectory for the probes.
+        """
+        env, agent = self.eval_env, self.agent
+        started = time.perf_counter()
+        rows: list[dict[str, Any]] = []
+        trace: dict[str, list[np.ndarray]] = {}
+        episode = 0
+        while episode < self.settings.eval_episodes:
+            obs = env.reset()
+            state = None
+            physics = [EpisodePhysics(env.nv) for _ in range(env.num_envs)]
+            returns = np.zeros(env.num_envs)
+            lengths = np.zeros(env.num_envs, dtype=np.int64)
+            done = np.zeros(env.num_envs, dtype=bool)
+            while not done.all():
+                action, state = agent.act(obs, state, explore=False)
+                if final and episode == 0:
+                    self.record_trace(trace, obs, action, state)
+                obs = env.step(action)
+                for i in np.flatnonzero(~done):
+                    physics[i].add({k: v[i] for k, v in obs.items()})
+                returns += np.where(done, 0.0, obs["reward"])
+                lengths += ~done
+                done |= obs["is_last"]
+            if final and episode == 0:
+                self.record_trace(trace, obs, np.zeros_like(action), state)
+            for i in range(min(env.num_envs, self.settings.eval_episodes - episode)):
+                rows.append({
+                    **{k: self.run_info[k] for k in ("method", "task", "seed")},
+                    "env_frames": self.env_frames, "episode": episode, "return": returns[i],
+                    "length": int(lengths[i]), **physics[i].result(),
+                    "wall_s": time.perf_counter() - started,
+                })
+                episode += 1
+        self.eval_log.append(rows)
+        self.last_eval_return = float(np.mean([r["return"] for r in rows]))
+        self.log_row({"eval/return": self.last_eval_return})
+        if final:
+            self.write_probes({k: np.stack(v) for k, v in trace.items()})
+        return rows
+
+    @staticmethod
+    def record_trace(trace: dict[str, list[np.ndarray]], obs, action, state) -> None:
+        """Per agent step of eval env 0: what the probes and the physics test need."""
+        for key in ("image", "qpos", "qvel", "energy", "is_first", "reward",
+                    "trace_qvel", "trace_qacc", "trace_actuator_force"):
+            trace.setdefault(key, []).append(np.asarray(obs[key][0]))
+        trace.setdefault("action", []).append(np.asarray(action[0], dtype=np.float32))
+        trace.setdefault("deter", []).append(state.latent.deter[0].float().cpu().numpy())
+
+    def write_probes(self, trace: dict[str, np.ndarray]) -> None:
+        """probes.npz: the final evaluation trajectory, its latents and method probes."""
+        deter = trace.pop("deter")  # (T, D): posterior after each observation
+        probes = {k: v for k, v in trace.items() if k != "image"}
+        probes["deter_phys"] = deter[:, : deter.shape[1] // 4]
+        probes |= self.agent.evaluation_probes(trace, deter)
+        tmp = self.run_dir / "probes.tmp.npz"
+        with open(tmp, "wb") as handle:
+            np.savez_compressed(handle, **probes)
+        os.replace(tmp, self.run_dir / "probes.npz")
+
+    # -- end of run, checkpoints, logging ------------------------------------------------------
+    def finish(self) -> None:
+        if self.finished:
+            return
+        rows = self.evaluate(final=True)
+        self.wall_s += time.perf_counter() - self._clock
+        self._clock = time.perf_counter()
+        returns = np.array([r["return"] for r in rows])
+        self.save_checkpoint()
+        write_summary(self.run_dir, {
+            **{k: self.run_info[k] for k in ("method", "task", "seed", "budget", "experiment")},
+            "env_frames": self.env_frames, "final_return": float(returns.mean()),
+            "final_return_std": float(returns.std()), "updates": self.updates,
+            "wall_s": round(self.wall_s, 1), "status": "complete",
+        })
+        self.finished = True
+
+    def save_checkpoint(self) -> None:
+        """checkpoints/last.ckpt + replay snapshot, each written atomically."""
+        folder = self.run_dir / "checkpoints"
+        folder.mkdir(parents=True, exist_ok=True)
+        self.replay.save(folder / REPLAY_FILE)
+        tmp = folder / "last.ckpt.tmp"
+        self.trainer.save_checkpoint(tmp)
+        os.replace(tmp, folder / "last.ckpt")
+
+    def state_dict(self) -> dict[str, Any]:
+        return {
+            "env_frames": self.env_frames, "agent_steps": self.agent_steps, "updates": self.updates,
+            "next_eval_frames": self.next_eval_frames,
+            "next_checkpoint_frames": self.next_checkpoint_frames,
+            "wall_s": self.wall_s + time.perf_counter() - self._clock,
+            "last_eval_return": self.last_eval_return,
+        }
+
+    def load_state_dict(self, state: dict[str, Any]) -> None:
+        """Resume: counters from the checkpoint, replay from its snapshot, no duplicate evals."""
+        for key, value in state.items():
+            setattr(self, key, value)
+        self.replay.load(self.run_dir / "checkpoints" / REPLAY_FILE)
+        self.eval_log.truncate_after(self.env_frames)
+
+    def log_row(self, metrics: dict[str, float]) -> None:
+        logger = self.trainer.logger if self.trainer is not None else None
+        if logger is not None:
+            logger.log_metrics({**metrics, "env_frames": self.env_frames}, step=self.updates)
+
+    def update_progress(self) -> None:
+        if self._bar is None:
+            return
+        elapsed = self.wall_s + time.perf_counter() - self._clock
+        self._bar.set_postfix(updates=self.updates, fps=f"{self.env_frames / max(elapsed, 1e-9):.0f}",
+                              eval=f"{self.last_eval_return:.1f}", refresh=False)

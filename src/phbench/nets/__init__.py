@@ -1,0 +1,1 @@
+"""Stateless building blocks shared by every method: layers, encoder, RSSM, distributions."""

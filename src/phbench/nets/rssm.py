@@ -1,0 +1,175 @@
+"""Recurrent state-space model with a block GRU and discrete latents (methods.md §1.4).
+
+State: deter h (B, D) and stoch z (B, S, K) one-hot. feat = [flatten(z), h], F = S*K + D.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import torch
+import torch.nn.functional as F
+from torch import Tensor, nn
+
+from phbench.nets.layers import MLP, BlockLinear, RMSNorm, init_backbone_, trunc_normal_
+
+
+@dataclass
+class State:
+    """A latent state; leading dims are free: deter (..., D), stoch (..., S, K)."""
+
+    deter: Tensor
+    stoch: Tensor
+
+    def detach(self) -> State:
+        return State(self.deter.detach(), self.stoch.detach())
+
+    def flatten(self) -> State:
+        """Merge all leading dims: (B, T, ...) -> (B*T, ...)."""
+        return State(self.deter.reshape(-1, self.deter.shape[-1]),
+                     self.stoch.reshape(-1, *self.stoch.shape[-2:]))
+
+
+def scale_action(action: Tensor) -> Tensor:
+    """a / max(|a|, 1) with the divisor under stop-gradient (methods.md §1.3)."""
+    return action / action.abs().clamp(min=1.0).detach()
+
+
+class RSSM(nn.Module):
+    """Block-GRU RSSM with straight-through Gumbel-softmax categorical latents and 1% unimix."""
+
+    def __init__(
+        self,
+        embed_dim: int,
+        act_dim: int,
+        *,
+        stoch: int,
+        classes: int,
+        deter: int,
+        hidden: int,
+        blocks: int,
+        img_layers: int,
+        obs_layers: int,
+        unimix: float,
+    ) -> None:
+        super().__init__()
+        self.stoch, self.classes, self.deter_dim, self.blocks = stoch, classes, deter, blocks
+        self.unimix = unimix
+        self.feat_dim = stoch * classes + deter
+        # GRU input projections of h, z, a (each Linear -> RMSNorm -> SiLU to `hidden`).
+        self.in_deter = MLP(deter, hidden, 1)
+        self.in_stoch = MLP(stoch * classes, hidden, 1)
+        self.in_action = MLP(act_dim, hidden, 1)
+        per_block = deter // blocks + 3 * hidden
+        self.gru_hidden = BlockLinear(blocks * per_block, deter, blocks)
+        self.gru_norm = RMSNorm(deter)
+        self.gru_gates = BlockLinear(deter, 3 * deter, blocks)
+        self.prior_net = MLP(deter, hidden, img_layers, stoch * classes)
+        # The posterior's first layer acts on [h, e]; it is split into an h part and an e part
+        # so the e part can be applied to the whole sequence at once, outside the time loop.
+        self.post_deter = nn.Linear(deter, hidden)
+        self.post_embed = nn.Linear(embed_dim, hidden, bias=False)
+        for layer in (self.post_deter, self.post_embed):
+            trunc_normal_(layer.weight, deter + embed_dim)  # fan-in of the concatenated layer
+        nn.init.zeros_(self.post_deter.bias)
+        self.post_rest = nn.Sequential(RMSNorm(hidden), nn.SiLU())
+        self.post_extra = MLP(hidden, hidden, obs_layers - 1)
+        self.post_out = nn.Linear(hidden, stoch * classes)
+        init_backbone_(self.post_out)
+
+    # -- state helpers -----------------------------------------------------------------------
+    def initial(self, batch: int, device: torch.device | None = None) -> State:
+        """Zero initial state (the reference's effective initial state, methods.md §1.4)."""
+        return State(
+            torch.zeros(batch, self.deter_dim, device=device),
+            torch.zeros(batch, self.stoch, self.classes, device=device),
+        )
+
+    @staticmethod
+    def feat(state: State) -> Tensor:
+        """(..., S, K) + (..., D) -> (..., F)."""
+        return torch.cat([state.stoch.flatten(-2).to(state.deter.dtype), state.deter], -1)
+
+    def sample(self, logits: Tensor) -> Tensor:
+        """Straight-through Gumbel-softmax sample of unimix probabilities. (..., S, K)."""
+        probs = F.softmax(logits.float(), -1)
+        probs = (1 - self.unimix) * probs + self.unimix / self.classes
+        return F.gumbel_softmax(torch.log(probs), tau=1.0, hard=True)
+
+    # -- transitions ---------------------------------------------------------------------------
+    def core(self, deter: Tensor, stoch: Tensor, action: Tensor) -> Tensor:
+        """h_t = f(h_{t-1}, z_{t-1}, a_{t-1}). Shapes: (N, D), (N, S, K), (N, A) -> (N, D)."""
+        N = deter.shape[0]
+        shared = torch.cat(
+            [
+                self.in_deter(deter),
+                self.in_stoch(stoch.flatten(-2).to(deter.dtype)),
+                self.in_action(scale_action(action)),
+            ],
+            -1,
+        )  # (N, 3*hidden)
+        G = self.blocks
+        per_block = torch.cat(
+            [deter.reshape(N, G, -1), shared[:, None].expand(N, G, shared.shape[-1])], -1
+        )  # (N, G, D/G + 3*hidden)
+        x = F.silu(self.gru_norm(self.gru_hidden(per_block.reshape(N, -1))))
+        gates = self.gru_gates(x).reshape(N, G, 3, -1)  # block g's outputs: reset, cand, update
+        reset, cand, update = (gates[:, :, i].reshape(N, -1) for i in range(3))
+        reset = torch.sigmoid(reset)
+        cand = torch.tanh(reset * cand)
+        update = torch.sigmoid(update - 1.0)
+        return update * cand + (1 - update) * deter
+
+    def prior_logits(self, deter: Tensor) -> Tensor:
+        """(..., D) -> (..., S, K)."""
+        return self.prior_net(deter).reshape(*deter.shape[:-1], self.stoch, self.classes)
+
+    def post_logits(self, deter: Tensor, embed_proj: Tensor) -> Tensor:
+        """Posterior logits from h and the pre-projected embedding. (..., D), (..., hidden)."""
+        x = self.post_extra(self.post_rest(self.post_deter(deter) + embed_proj))
+        return self.post_out(x).reshape(*deter.shape[:-1], self.stoch, self.classes)
+
+    def observe(
+        self, embed: Tensor, action: Tensor, is_first: Tensor, state: State
+    ) -> tuple[State, Tensor]:
+        """Filter a sequence from `state`.
+
+        `action[:, t]` is the action that led to observation t (replay alignment, methods.md
+        §1.2); at `is_first[:, t]` state and action are reset to zero before the step.
+        Shapes: embed (B, T, E), action (B, T, A), is_first (B, T), state (B, ...) ->
+        posterior State with deter (B, T, D), stoch (B, T, S, K); post logits (B, T, S, K).
+        """
+        B, T, _ = embed.shape
+        assert action.shape[:2] == (B, T) and is_first.shape == (B, T), (action.shape, is_first.shape)
+        embed_proj = self.post_embed(embed)  # (B, T, hidden), hoisted out of the time loop
+        keep = (~is_first.bool()).to(embed_proj.dtype)[..., None]  # (B, T, 1)
+        deter, stoch = state.deter, state.stoch
+        deters, stochs, logits = [], [], []
+        for t in range(T):
+            mask = keep[:, t]
+            deter = self.core(deter * mask, stoch * mask[..., None], action[:, t] * mask)
+            logit = self.post_logits(deter, embed_proj[:, t])
+            stoch = self.sample(logit).to(deter.dtype)
+            deters.append(deter)
+            stochs.append(stoch)
+            logits.append(logit)
+        post = State(torch.stack(deters, 1), torch.stack(stochs, 1))
+        return post, torch.stack(logits, 1)
+
+    def obs_step(self, state: State, action: Tensor, embed: Tensor, is_first: Tensor) -> State:
+        """One filtering step for acting. Shapes: (N, ...), action (N, A), embed (N, E), (N,)."""
+        post, _ = self.observe(embed[:, None], action[:, None], is_first[:, None], state)
+        return State(post.deter[:, 0], post.stoch[:, 0])
+
+    def img_step(self, state: State, action: Tensor) -> State:
+        """One prior step (imagination). Shapes: state (N, ...), action (N, A) -> State (N, ...)."""
+        deter = self.core(state.deter, state.stoch, action)
+        stoch = self.sample(self.prior_logits(deter)).to(deter.dtype)
+        return State(deter, stoch)
+
+
+def categorical_kl(logits_p: Tensor, logits_q: Tensor) -> Tensor:
+    """KL(p || q) of categoricals from raw logits, summed over groups. (..., S, K) -> (...)."""
+    log_p = F.log_softmax(logits_p.float(), -1)
+    log_q = F.log_softmax(logits_q.float(), -1)
+    return (log_p.exp() * (log_p - log_q)).sum((-2, -1))
