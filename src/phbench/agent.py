@@ -123,6 +123,10 @@ class WorldModelAgent(L.LightningModule, abc.ABC):
     def on_update_end(self, metrics: dict[str, Tensor]) -> None:
         """Called after the optimiser step (EMA targets, dual ascent, ...). Default: nothing."""
 
+    def adjust_gradients(self) -> None:
+        """Called between backward (unscaled gradients) and AGC, e.g. to freeze a parameter
+        that must stay in the optimiser (DreamerPro's prototypes). Default: nothing."""
+
     def online_images(self, batch: Batch) -> Tensor:
         """Images the online encoder sees in training (HRSSM masks them). (B, T, C, H, W)."""
         return batch.image
@@ -219,6 +223,7 @@ class WorldModelAgent(L.LightningModule, abc.ABC):
         optimizer.zero_grad(set_to_none=True)
         self.manual_backward(self._scaler.scale(total))
         self._scaler.unscale_(optimizer)
+        self.adjust_gradients()
         grad_norm = adaptive_clip_(self.parameters(), self.optim_cfg.agc, self.optim_cfg.agc_pmin)
         self._scaler.step(optimizer)
         self._scaler.update()
