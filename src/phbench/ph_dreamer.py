@@ -1,0 +1,243 @@
+"""PH-Dreamer: R2-Dreamer plus port-Hamiltonian structure on the latent and on the body's energy.
+
+Paper: "PH-Dreamer" (port-Hamiltonian world models; the spec's ../paper/ph-dreamer.tex), §3.1-3.3;
+methods.md §2.6 for every value and §3 (G1-G26) for the gaps the paper leaves and our answers.
+
+Stage 1 (env frames < `stage2_fraction` x budget), one backward of
+    L_R2 + lambda_PH(s) L_PH + L_energy
+with R2-Dreamer's Barlow-Twins objective (the same `phbench.objectives` function), the implicit
+shadow transition of Eq. 3 on `h^phys` (§2.6.1) and the explicit energy model of Eqs. 4-6 on
+`qpos` (§2.6.2-3). Stage 2: the world model, PH module and energy model are frozen (the shared
+agent skips every world-model loss) and the actor trains on L_AC plus the Lagrangian energy and
+smoothness constraints of Eqs. 7-8, with projected dual ascent after each step (§2.6.4).
+
+Ablations (§2.6.7): `implicit: false` drops the shadow transition; `explicit: false` drops the
+energy model and the constraints, keeping the two-stage freeze.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+import torch
+from omegaconf import DictConfig
+from torch import Tensor, nn
+
+from phbench.agent import Batch, WorldModelAgent, WorldModelPass
+from phbench.behavior import Imagination
+from phbench.nets.layers import init_backbone_
+from phbench.objectives import barlow_twins_loss
+from phbench.ph.constraints import DualAscent, energy_constraints
+from phbench.ph.energy_model import EnergyModel, JointSpec, joint_spec_for_task
+from phbench.ph.ph_rssm import ShadowTransition, scale_action
+
+DEVIATIONS: tuple[str, ...] = (
+    "J, R, G of Eq. 3 are constant matrices (J_raw - J_raw^T, R_raw R_raw^T, G), not functions "
+    "of x (G2)",
+    "the energy model is trained on MuJoCo energy[0] + energy[1] plus next-q and next-momentum "
+    "consistency; the paper does not say how it is trained (G11)",
+    "q is physics.data.qpos, rootx handled translation-invariantly (G9)",
+    "constraints are evaluated on replay posterior states with real q histories (G18)",
+    "constraints are normalised by their calibration means, eps = sign(Cbar) - 0.1 (G17)",
+    "stage 2 keeps the replay value loss (critic only), as the R2 code base does",
+)
+
+
+class PHDreamer(WorldModelAgent):
+    """R2-Dreamer with the implicit PH shadow transition, the energy model and stage 2.
+
+    Args:
+        barlow_lambda: off-diagonal weight of the Barlow-Twins loss (as R2-Dreamer).
+        implicit: build the shadow transition (§2.6.1).
+        explicit: build the energy model and the stage-2 constraints (§2.6.2-4).
+        stage2_fraction: budget fraction at which the world model freezes (G16).
+        ph: `state_dim`, `hidden`, `lambda_max`, `anneal_fraction`, `grad_into_rssm`.
+        energy: `history`, `hidden`, `tcn_channels`, `action_hidden`, `decay`.
+        constraints: `samples`, `calibration_updates`, `calibration_fraction`, `dual_lr`,
+            `margin`, `log_mean_action`.
+        **base: the shared `WorldModelAgent` arguments (env_spec must hold `task`, `agent_dt`).
+    """
+
+    def __init__(
+        self,
+        *,
+        barlow_lambda: float,
+        implicit: bool,
+        explicit: bool,
+        stage2_fraction: float,
+        ph: DictConfig | dict,
+        energy: DictConfig | dict,
+        constraints: DictConfig | dict,
+        **base: Any,
+    ) -> None:
+        super().__init__(**base)
+        if not {"task", "agent_dt"} <= set(self.env_spec):
+            raise ValueError(f"{self.name} needs env_spec task and agent_dt, got {self.env_spec}")
+        self.barlow_lambda = barlow_lambda
+        self.stage2_fraction = stage2_fraction
+        self.dt = float(self.env_spec["agent_dt"])  # both clocks: agent control period (G6, G12)
+        self.projector = nn.Linear(self.feat_dim, self.encoder.out_dim, bias=False)  # F -> E
+        init_backbone_(self.projector)
+
+        self.lambda_max, self.anneal_fraction = ph["lambda_max"], ph["anneal_fraction"]
+        self.grad_into_rssm = bool(ph["grad_into_rssm"])
+        self.shadow: ShadowTransition | None = None
+        if implicit:
+            phys_dim = self.dynamics.deter_dim // 4  # GRU blocks 0-1 at size12M (G4)
+            self.shadow = ShadowTransition(phys_dim, self.act_dim, ph["state_dim"], ph["hidden"])
+
+        self.energy_model: EnergyModel | None = None
+        self.dual: DualAscent | None = None
+        self.constraint_cfg = dict(constraints)
+        if explicit:
+            joints = self.joint_spec()
+            self.energy_model = EnergyModel(joints, self.act_dim, **dict(energy))
+            self.dual = DualAscent(
+                constraints["calibration_updates"], constraints["dual_lr"], constraints["margin"]
+            )
+        self._constraint_values: tuple[Tensor, Tensor] | None = None
+
+    def joint_spec(self) -> JointSpec:
+        """Joint kinds from env_spec when the env provides them, else from the suite model."""
+        if "joint_kinds" in self.env_spec:
+            joints = JointSpec(tuple(self.env_spec["joint_kinds"]), self.env_spec.get("rootx"))
+        else:
+            joints = joint_spec_for_task(self.env_spec["task"])
+        if "nq" in self.env_spec and joints.dim != int(self.env_spec["nq"]):
+            raise ValueError(
+                f"joint spec has {joints.dim} coordinates, env nq={self.env_spec['nq']}"
+            )
+        return joints
+
+    # -- schedules -----------------------------------------------------------------------------
+    def world_model_frozen(self) -> bool:
+        """Stage 2: env frames >= stage2_fraction x budget (no stage 2 without a budget)."""
+        return self.budget_frames > 0 and self.progress >= self.stage2_fraction
+
+    def ph_weight(self) -> float:
+        """`lambda_PH(s) = lambda_max min(1, s / (anneal_fraction S))` (paper: linear; G7)."""
+        return self.lambda_max * min(1.0, self.progress / self.anneal_fraction)
+
+    def calibration_over(self) -> bool:
+        """True once `calibration_fraction` of the stage-2 frames have passed (G17)."""
+        stage2 = 1.0 - self.stage2_fraction
+        end = self.stage2_fraction + self.constraint_cfg["calibration_fraction"] * stage2
+        return self.progress >= end
+
+    # -- hooks -------------------------------------------------------------------------------
+    def representation_losses(self, batch: Batch, wm: WorldModelPass) -> dict[str, Tensor]:
+        projected = self.projector(wm.feat).flatten(0, 1)  # (B*T, E)
+        target = wm.embed.detach().flatten(0, 1)  # the detach is essential (methods.md §2.2)
+        return {"barlow": barlow_twins_loss(projected, target, self.barlow_lambda)}
+
+    def auxiliary_losses(self, batch: Batch, wm: WorldModelPass) -> dict[str, Tensor]:
+        """Stage 1: `lambda_PH L_PH` (logged as `ph`) and `L_energy`, both fp32."""
+        losses: dict[str, Tensor] = {}
+        logged: dict[str, Tensor | float] = {}
+        if self.shadow is not None:
+            raw, stats = self.shadow.loss(
+                wm.post.deter, batch.action, batch.is_first, self.dt, self.grad_into_rssm
+            )
+            weight = self.ph_weight()
+            losses["ph"] = weight * raw  # the curriculum weight multiplies loss_scales.ph
+            logged |= {"ph/loss_unweighted": raw.detach(), "ph/lambda": weight}
+            logged |= {f"ph/{k}": v for k, v in stats.items()}
+        if self.energy_model is not None:
+            energy = batch.energy.sum(-1)  # potential + kinetic, (B, T+1) joules
+            losses["energy"], stats = self.energy_model.loss(
+                batch.qpos, energy, batch.action, batch.is_first, self.dt
+            )
+            logged |= {f"energy/{k}": v for k, v in stats.items()}
+        self.log_dict({f"train/{k}": v for k, v in logged.items()}, on_step=True, on_epoch=False)
+        return losses
+
+    def actor_losses(
+        self, batch: Batch, wm: WorldModelPass, imag: Imagination
+    ) -> dict[str, Tensor]:
+        """Stage 2: `lambda_e (Ctilde_e - eps_e) + lambda_s (Ctilde_s - eps_s)` on replay states.
+
+        Samples (G18): batch posterior states whose `q` history lies in one episode, at most
+        `constraints.samples` of them; `a = pi(sg(feat))` reparameterised and scaled as in the
+        RSSM, so the constraint gradient reaches the actor through `a` only.
+        """
+        if self.energy_model is None or not self.world_model_frozen():
+            return {}
+        self.energy_model.requires_grad_(False)  # frozen at stage 2: gradients reach only `a`
+        history, valid = self.energy_model.histories(batch.qpos, batch.is_first)  # (B, T, ...)
+        feat, history = wm.feat.detach()[valid], history[valid]  # (M, F), (M, k, d_q)
+        limit = int(self.constraint_cfg["samples"])
+        if len(feat) > limit:
+            keep = torch.randperm(len(feat), device=feat.device)[:limit]
+            feat, history = feat[keep], history[keep]
+        if len(feat) == 0:
+            return {}
+        policy = self.behavior.policy(feat)
+        action = scale_action(policy.rsample().float())  # (M, A)
+        c_energy, c_smooth = energy_constraints(self.energy_model, history, action, self.dt)
+        penalty, stats = self.dual.penalty(c_energy, c_smooth)
+        self._constraint_values = (c_energy.detach(), c_smooth.detach())
+        if self.constraint_cfg.get("log_mean_action", True):  # G19: what evaluation executes
+            mean_action = scale_action(policy.mean.detach().float())
+            mean_e, mean_s = energy_constraints(self.energy_model, history, mean_action, self.dt)
+            stats |= {
+                "c_energy_mean_action": mean_e.detach(),
+                "c_smooth_mean_action": mean_s.detach(),
+            }
+        stats["samples"] = float(len(feat))
+        self.log_dict(
+            {f"train/constraints/{k}": v for k, v in stats.items()}, on_step=True, on_epoch=False
+        )
+        return {"constraints": penalty}
+
+    def on_update_end(self, metrics: dict[str, Tensor]) -> None:
+        """Stage 2: freeze the energy normalisers; one dual step from this batch's constraints."""
+        if not self.world_model_frozen() or self.energy_model is None:
+            return
+        self.energy_model.freeze()
+        if self._constraint_values is not None:
+            if self.calibration_over():
+                self.dual.end_calibration()
+            self.dual.step(*self._constraint_values)
+            self._constraint_values = None
+
+    # -- probes ---------------------------------------------------------------------------------
+    @torch.no_grad()
+    def evaluation_probes(
+        self, trace: dict[str, np.ndarray], deter: np.ndarray
+    ) -> dict[str, np.ndarray]:
+        """`ph_x` (T, N) and the energy alignment arrays (T,) in joules (methods.md §4.7).
+
+        In the trace, `action[t]` is chosen after observation `t` and executed until `t + 1`;
+        `energy_pred_next[t]` is `Hhat_{t+1}` made at `t`, NaN where the history is invalid.
+        """
+        probes: dict[str, np.ndarray] = {}
+        device = self.device
+        if self.shadow is not None:
+            probes["ph_x"] = (
+                self.shadow.project(torch.as_tensor(deter, device=device)).cpu().numpy()
+            )
+        if self.energy_model is not None:
+            qpos = torch.as_tensor(trace["qpos"], device=device, dtype=torch.float32)  # (T, d_q)
+            is_first = torch.as_tensor(trace["is_first"], device=device).bool()  # (T,)
+            action = torch.as_tensor(trace["action"], device=device, dtype=torch.float32)
+            # The trace as one window: window step w = trace step t (batch step t - 1).
+            history, valid = self.energy_model.histories(qpos[None], is_first[None, 1:])
+            history, valid = history[0], valid[0]  # (T-1, k, d_q), (T-1,): trace steps 1..T-1
+            current = np.full(len(qpos), np.nan)
+            post_action = np.full(len(qpos), np.nan)
+            steps = torch.nonzero(valid).squeeze(-1)
+            if len(steps):
+                with torch.enable_grad():  # the field needs grad_q H
+                    energy_t, energy_next, _, _ = self.energy_model.step(
+                        history[steps], action[steps + 1].clamp(-1, 1), self.dt
+                    )
+                index = (steps + 1).cpu().numpy()
+                current[index] = self.energy_model.denormalise(energy_t).detach().cpu().numpy()
+                post_action[index] = (
+                    self.energy_model.denormalise(energy_next).detach().cpu().numpy()
+                )
+            probes["energy_true"] = np.asarray(trace["energy"], dtype=np.float64).sum(-1)
+            probes["energy_pred_current"] = current
+            probes["energy_pred_next"] = post_action
+        return probes
