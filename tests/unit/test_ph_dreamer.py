@@ -1,0 +1,162 @@
+"""PH-Dreamer's hooks on the shared agent: which losses exist in which stage, where gradients go."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+from hydra import compose, initialize_config_dir
+from hydra.utils import instantiate
+from omegaconf import OmegaConf
+
+from phbench.batch import Batch
+
+CONFIGS = Path(__file__).resolve().parents[2] / "configs"
+B, T, A, NQ = 2, 10, 6, 9
+WALKER = {
+    "task": "walker_walk",
+    "nq": NQ,
+    "act_dim": A,
+    "agent_dt": 0.05,
+    "joint_kinds": ("slide", "slide") + ("hinge",) * 7,
+    "rootx": 1,
+}
+BUDGET = 2000
+STAGE1, STAGE2 = 100, 1700  # env frames: 5% and 85% of the budget
+
+
+def build(method: str, env_spec: dict | None = None):
+    with initialize_config_dir(str(CONFIGS), version_base=None):
+        cfg = compose("train", overrides=[f"method={method}", "model=tiny"])
+    scales = OmegaConf.to_container(cfg.loss_scales) | OmegaConf.to_container(
+        cfg.method.loss_scales
+    )
+    torch.manual_seed(0)
+    return instantiate(
+        cfg.method,
+        obs_shape=(3, 64, 64),
+        act_dim=A,
+        model=cfg.model,
+        optim=cfg.optim,
+        loss_scales=scales,
+        kl_free=cfg.kl_free,
+        precision="32",
+        env_spec=dict(env_spec or WALKER),
+        budget_frames=BUDGET,
+        _recursive_=False,
+    )
+
+
+def fake_batch(agent) -> Batch:
+    torch.manual_seed(1)
+    is_first = torch.zeros(B, T)
+    is_first[0, 5] = 1
+    return Batch(
+        image=torch.randint(0, 255, (B, T, 3, 64, 64), dtype=torch.uint8),
+        action=torch.randn(B, T, A),
+        reward=torch.randn(B, T),
+        is_first=is_first,
+        is_last=torch.zeros(B, T),
+        is_terminal=torch.zeros(B, T),
+        qpos=0.05 * torch.randn(B, T + 1, NQ).cumsum(1),
+        energy=100 * torch.rand(B, T + 1, 2),
+        init=agent.dynamics.initial(B, "cpu"),
+        env_index=torch.zeros(B, dtype=torch.long),
+        start=torch.zeros(B, dtype=torch.long),
+    )
+
+
+def update(agent, frames: int) -> tuple[dict[str, torch.Tensor], set[str]]:
+    """The agent's real `training_step`, with the optimiser step replaced by a bare backward."""
+    agent.env_frames.fill_(frames)
+    seen: dict[str, torch.Tensor] = {}
+
+    def backward_only(losses: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
+        seen.update(losses)
+        agent.zero_grad(set_to_none=True)
+        agent.scaled_total(losses).backward()
+        return {}
+
+    agent.optimize = backward_only
+    agent.log_metrics = lambda losses, metrics: None
+    agent.training_step(fake_batch(agent), 0)
+    moved = {
+        name.split(".")[0]
+        for name, p in agent.named_parameters()
+        if p.grad is not None and p.grad.abs().sum() > 0
+    }
+    return seen, moved
+
+
+@pytest.mark.filterwarnings("ignore")
+def test_stage1_trains_both_branches_and_stage2_only_the_actor_critic() -> None:
+    agent = build("ph_dreamer")
+    losses, moved = update(agent, STAGE1)
+    assert {"barlow", "ph", "energy"} <= set(losses) and "constraints" not in losses
+    assert all(torch.isfinite(v) for v in losses.values())
+    assert {"encoder", "dynamics", "projector", "shadow", "energy_model"} <= moved
+    losses, moved = update(agent, STAGE2)
+    assert set(losses) == {"policy", "value", "repval", "constraints"}
+    assert moved == {"behavior"}  # frozen world model, PH module and energy model
+    assert agent.energy_model.frozen and int(agent.dual.updates) == 1
+
+
+@pytest.mark.filterwarnings("ignore")
+def test_curriculum_weight_is_linear_then_flat() -> None:
+    agent = build("ph_dreamer")
+    weights = []
+    for frames in (0, 100, 200, 400, 1000):
+        agent.env_frames.fill_(frames)
+        weights.append(agent.ph_weight())
+    assert weights == pytest.approx([0.0, 0.25, 0.5, 1.0, 1.0])
+
+
+@pytest.mark.filterwarnings("ignore")
+@pytest.mark.parametrize(
+    ("method", "present", "absent"),
+    [
+        ("ph_dreamer_wo_implicit", {"energy"}, {"ph"}),
+        ("ph_dreamer_wo_explicit", {"ph"}, {"energy"}),
+    ],
+)
+def test_ablations_drop_one_branch(method: str, present: set, absent: set) -> None:
+    agent = build(method)
+    losses, _ = update(agent, STAGE1)
+    assert present <= set(losses) and not absent & set(losses)
+    assert (agent.shadow is None) == ("ph" in absent)
+    assert (agent.energy_model is None) == ("energy" in absent)
+    losses, moved = update(agent, STAGE2)  # both keep the two-stage freeze
+    assert moved == {"behavior"}
+    assert ("constraints" in losses) == (agent.energy_model is not None)
+
+
+@pytest.mark.filterwarnings("ignore")
+def test_evaluation_probes_shapes_and_invalid_histories() -> None:
+    agent = build("ph_dreamer")
+    update(agent, STAGE1)  # the normalisers hold real statistics
+    steps = 20
+    is_first = np.zeros(steps, dtype=bool)
+    is_first[0] = True
+    trace = {
+        "qpos": 0.05 * np.random.default_rng(0).standard_normal((steps, NQ)).cumsum(0),
+        "energy": np.random.default_rng(1).random((steps, 2)),
+        "action": np.zeros((steps, A), dtype=np.float32),
+        "is_first": is_first,
+    }
+    deter = np.random.default_rng(2).standard_normal((steps, agent.dynamics.deter_dim))
+    probes = agent.evaluation_probes(trace, deter.astype(np.float32))
+    assert probes["ph_x"].shape == (steps, 32)
+    for key in ("energy_true", "energy_pred_current", "energy_pred_next"):
+        assert probes[key].shape == (steps,)
+    assert np.isnan(probes["energy_pred_current"][:3]).all()  # no full history yet
+    assert np.isfinite(probes["energy_pred_current"][3:]).all()
+    np.testing.assert_allclose(probes["energy_true"], trace["energy"].sum(-1))
+
+
+@pytest.mark.filterwarnings("ignore")
+def test_joint_spec_from_suite_when_env_spec_lacks_it() -> None:
+    spec = {k: v for k, v in WALKER.items() if k not in ("joint_kinds", "rootx")}
+    agent = build("ph_dreamer_wo_implicit", spec)
+    assert agent.energy_model.joints.rootx == 1 and agent.energy_model.joints.dim == NQ
