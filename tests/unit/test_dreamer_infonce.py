@@ -1,0 +1,104 @@
+"""Dreamer-InfoNCE: properties of the contrastive loss and one update on a tiny agent."""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import pytest
+import torch
+from hydra import compose, initialize_config_dir
+from hydra.utils import instantiate
+from omegaconf import OmegaConf
+
+from baselines.dreamer_infonce import infonce_loss
+from phbench.batch import Batch
+
+CONFIGS = Path(__file__).resolve().parents[2] / "configs"
+B, T, A = 4, 16, 6
+
+
+def build_agent(method: str):
+    with initialize_config_dir(str(CONFIGS), version_base=None):
+        cfg = compose("train", overrides=[f"method={method}", "model=tiny"])
+    scales = OmegaConf.to_container(cfg.loss_scales) | OmegaConf.to_container(
+        cfg.method.loss_scales
+    )
+    torch.manual_seed(0)
+    agent = instantiate(
+        cfg.method,
+        obs_shape=(3, 64, 64),
+        act_dim=A,
+        model=cfg.model,
+        optim=cfg.optim,
+        loss_scales=scales,
+        _recursive_=False,
+    )
+    # Minimal stand-ins for what a Trainer provides to a manual-optimisation module.
+    optimizer = agent.configure_optimizers()
+    agent.optimizers = lambda use_pl_optimizer=True: optimizer
+    agent.manual_backward = lambda loss: loss.backward()
+    agent.log_dict = lambda *args, **kwargs: None
+    return agent
+
+
+def random_batch(agent) -> Batch:
+    generator = torch.Generator().manual_seed(1)
+    is_first = torch.zeros(B, T)
+    is_first[:, 0] = 1
+    is_first[1, 7] = 1  # an episode boundary inside a window
+    return Batch(
+        image=torch.randint(0, 256, (B, T, 3, 64, 64), dtype=torch.uint8, generator=generator),
+        action=torch.randn(B, T, A, generator=generator),
+        reward=torch.randn(B, T, generator=generator),
+        is_first=is_first,
+        is_last=torch.zeros(B, T),
+        is_terminal=torch.zeros(B, T),
+        qpos=torch.zeros(B, T + 1, 1),
+        energy=torch.zeros(B, T + 1, 2),
+        init=agent.dynamics.initial(B),
+        env_index=torch.zeros(B, dtype=torch.long),
+        start=torch.zeros(B, dtype=torch.long),
+    )
+
+
+@pytest.mark.parametrize("n", [2, 7, 64])
+def test_infonce_is_log_n_for_uninformative_logits(n: int) -> None:
+    # Constant keys make every logit of a row equal: the positive is indistinguishable.
+    query = torch.randn(n, 5, dtype=torch.float64)
+    key = torch.ones(n, 5, dtype=torch.float64)
+    assert infonce_loss(query, key).item() == pytest.approx(math.log(n), rel=1e-6)
+    zero_query = infonce_loss(torch.zeros(n, 5), torch.randn(n, 5))
+    assert zero_query.item() == pytest.approx(math.log(n), rel=1e-6)
+
+
+def test_infonce_decreases_as_pairs_align() -> None:
+    torch.manual_seed(0)
+    key = torch.randn(32, 16)
+    noise = torch.randn(32, 16)
+    mixes = (0.0, 0.3, 0.6, 1.0)
+    losses = [infonce_loss(a * key + (1 - a) * noise, key).item() for a in mixes]
+    assert all(a > b for a, b in zip(losses, losses[1:], strict=False)), losses
+    assert losses[-1] < 0.1 * math.log(32)
+
+
+def test_infonce_has_no_temperature_or_normalisation() -> None:
+    # Raw dot products: scaling the query sharpens the softmax, so an aligned batch gets a
+    # lower loss; a normalised or temperature-fixed loss would be scale invariant.
+    torch.manual_seed(0)
+    key = torch.randn(16, 8)
+    assert infonce_loss(3.0 * key, key) < infonce_loss(0.3 * key, key)
+
+
+@pytest.mark.filterwarnings("ignore")
+def test_one_update_on_a_tiny_agent() -> None:
+    agent = build_agent("dreamer_infonce")
+    batch = random_batch(agent)
+    before = agent.projector.weight.detach().clone()
+    out = agent.training_step(batch, 0)
+    assert out["latent"].deter.shape == (B, T, agent.dynamics.deter_dim)
+    for name, param in agent.named_parameters():
+        if param.requires_grad:
+            assert param.grad is not None, name
+    assert torch.isfinite(agent.projector.weight.grad).all()
+    assert not torch.equal(before, agent.projector.weight)  # the optimiser stepped
