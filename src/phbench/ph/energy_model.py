@@ -447,7 +447,9 @@ class EnergyModel(nn.Module):
                 self.normalise(batch["energy_next"]),
             )
             loss_h = ((energy_t - target_t).pow(2) + (energy_next - target_next).pow(2)).mean()
-            scale = self.dq_var.clamp_min(1e-12).sqrt()
+            # floor 1e-4 (m or rad per agent step): a joint that has not moved yet must not get
+            # an unbounded weight in L_q
+            scale = self.dq_var.sqrt().clamp_min(1e-4)
             loss_q = ((q_next - batch["q_next"]) / scale).pow(2).sum(-1).mean() / dq
             p_target = self.momentum(batch["history_next"]).detach()
             loss_p = (p_next - p_target).pow(2).sum(-1).mean() / dq
