@@ -1,6 +1,6 @@
 """PH-Dreamer: R2-Dreamer plus port-Hamiltonian structure on the latent and on the body's energy.
 
-Paper: "PH-Dreamer" (port-Hamiltonian world models; the spec's ../paper/ph-dreamer.tex), §3.1-3.3;
+Paper: PH-Dreamer (port-Hamiltonian world models for Dreamer), §3.1-3.3;
 methods.md §2.6 for every value and §3 (G1-G26) for the gaps the paper leaves and our answers.
 
 Stage 1 (env frames < `stage2_fraction` x budget), one backward of

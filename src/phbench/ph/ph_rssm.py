@@ -1,6 +1,7 @@
 """Implicit branch of PH-Dreamer: a port-Hamiltonian shadow transition on the RSSM state.
 
-Paper: PH-Dreamer (../paper in the spec), §3.1, Eqs. 2-3; methods.md §2.6.1 and gaps G1-G8.
+Paper: PH-Dreamer (port-Hamiltonian world models for Dreamer), §3.1, Eqs. 2-3; methods.md
+§2.6.1 and gaps G1-G8.
 
 - Eq. 2: `x_t = phi_phys(h^phys_t) = W_proj h^phys_t + b_proj`, `h^phys_t` = the first
   `phys_dim` dims of the deterministic state (the first two GRU blocks at size12M, G4).
