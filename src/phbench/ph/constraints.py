@@ -102,7 +102,7 @@ class DualAscent(nn.Module):
         carries the constraints' graph (so the backward sees the same graph in both phases).
 
         Returns:
-            `(penalty, stats)`: stats hold `C`, `Ctilde - eps` (`margin_*`), `lambda` of both.
+            `(penalty, stats)`: stats hold `C`, `Ctilde`, `Ctilde - eps` (`margin_*`) and `lambda`.
         """
         stats = {
             "c_energy": c_energy.detach(),
@@ -115,6 +115,10 @@ class DualAscent(nn.Module):
             return 0.0 * (c_energy + c_smooth), stats
         violation_e, violation_s = self.normalised(c_energy, c_smooth)
         stats |= {"margin_energy": violation_e.detach(), "margin_smooth": violation_s.detach()}
+        stats |= {  # Ctilde itself, = margin + eps
+            "ctilde_energy": c_energy.detach() / self.mean_energy.abs().clamp_min(1e-8),
+            "ctilde_smooth": c_smooth.detach() / self.mean_smooth.abs().clamp_min(1e-8),
+        }
         penalty = self.lambda_energy * violation_e + self.lambda_smooth * violation_s
         return penalty, stats
 
