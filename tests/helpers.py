@@ -1,0 +1,84 @@
+"""Test helpers: compose the real configs, build agents, make replay-shaped batches."""
+
+from __future__ import annotations
+
+import os
+
+os.environ.setdefault("MUJOCO_GL", "egl")
+
+from pathlib import Path
+
+import lightning as L
+import numpy as np
+import torch
+from hydra import compose, initialize_config_dir
+from omegaconf import DictConfig
+
+from phbench.batch import Batch
+from phbench.train import CONFIG_DIR, build_agent, config_choices
+
+REPO = Path(__file__).resolve().parents[1]
+METHODS = config_choices("method")
+
+
+def compose_config(*overrides: str) -> DictConfig:
+    """The train config as `phbench-train <overrides>` would see it (no run dir)."""
+    with initialize_config_dir(config_dir=str(CONFIG_DIR), version_base="1.3"):
+        return compose("train", overrides=list(overrides))
+
+
+class EnvInfo:
+    """The few VectorEnv attributes build_agent reads, taken from a real (unrendered) DMCEnv."""
+
+    def __init__(self, task: str = "walker_walk") -> None:
+        from phbench.envs.dmc import DMCEnv
+
+        env = DMCEnv(task, seed=0)
+        for key in ("task", "obs_shape", "act_dim", "nq", "nv", "nu", "control_dt", "agent_dt",
+                    "action_repeat"):
+            setattr(self, key, getattr(env, key))
+        self.physics = env.physics
+        self.num_envs = 1
+
+
+def make_agent(method: str, env: EnvInfo, *overrides: str, seed: int = 0) -> L.LightningModule:
+    cfg = compose_config(f"method={method}", "model=tiny", *overrides)
+    L.seed_everything(seed, verbose=False)
+    return build_agent(cfg, env)
+
+
+def random_batch(agent, env: EnvInfo, B: int = 4, T: int = 16, seed: int = 0) -> Batch:
+    """A replay-shaped batch with random content (episode start at t=5 of sequence 0)."""
+    g = torch.Generator().manual_seed(seed)
+    is_first = torch.zeros(B, T, dtype=torch.bool)
+    is_first[0, 5] = True
+    qpos = torch.randn(B, T + 1, env.nq, generator=g) * 0.3
+    return Batch(
+        image=torch.randint(0, 256, (B, T, *env.obs_shape), dtype=torch.uint8, generator=g),
+        action=torch.rand(B, T, env.act_dim, generator=g) * 2 - 1,
+        reward=torch.rand(B, T, generator=g),
+        is_first=is_first,
+        is_last=torch.zeros(B, T, dtype=torch.bool),
+        is_terminal=torch.zeros(B, T, dtype=torch.bool),
+        qpos=qpos,
+        energy=torch.rand(B, T + 1, 2, generator=g) * 10,
+        init=agent.dynamics.initial(B),
+        env_index=torch.zeros(B, dtype=torch.long),
+        start=torch.zeros(B, dtype=torch.long),
+    )
+
+
+def run_updates(agent, batch: Batch, steps: int = 1) -> dict[str, float]:
+    """Train `steps` updates on the same batch through a real Trainer; return logged metrics."""
+    trainer = L.Trainer(max_steps=steps, logger=False, enable_checkpointing=False,
+                        enable_progress_bar=False, enable_model_summary=False, accelerator="cpu",
+                        num_sanity_val_steps=0)
+    loader = torch.utils.data.DataLoader([batch] * steps, batch_size=None)
+    trainer.fit(agent, train_dataloaders=loader)
+    return {k: float(v) for k, v in trainer.callback_metrics.items()}
+
+
+def act_obs(env: EnvInfo, n: int = 3, seed: int = 0) -> dict[str, np.ndarray]:
+    rng = np.random.default_rng(seed)
+    return {"image": rng.integers(0, 256, (n, *env.obs_shape), dtype=np.uint8),
+            "is_first": np.ones(n, dtype=bool)}

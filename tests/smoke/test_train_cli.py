@@ -1,0 +1,150 @@
+"""End-to-end runs of `phbench-train` on real DMC pixels (EGL) at the smoke budget."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from phbench.metrics.energy import mean_squared_jerk, tec_terms
+from tests.helpers import METHODS, REPO
+
+pytestmark = pytest.mark.slow
+
+EVAL_COLUMNS = ["method", "task", "seed", "env_frames", "episode", "return", "length",
+                "tec_work", "tec_heat", "msj", "wall_s"]
+
+
+def train_command(run_dir: Path, *overrides: str) -> list[str]:
+    return [sys.executable, "-m", "phbench.train", "budget=smoke", f"hydra.run.dir={run_dir}", *overrides]
+
+
+def run_train(run_dir: Path, *overrides: str, check: bool = True) -> subprocess.CompletedProcess:
+    env = {**os.environ, "MUJOCO_GL": os.environ.get("MUJOCO_GL", "egl")}
+    proc = subprocess.run(train_command(run_dir, *overrides), cwd=REPO, env=env,
+                          capture_output=True, text=True, timeout=600)
+    if check:
+        assert proc.returncode == 0, proc.stderr[-3000:]
+    return proc
+
+
+def assert_complete_records(run_dir: Path, method: str, budget_frames: int = 800) -> pd.DataFrame:
+    for name in ("manifest.json", "eval.csv", "train.csv", "summary.json", "probes.npz",
+                 ".hydra/config.yaml", "checkpoints/last.ckpt"):
+        assert (run_dir / name).exists(), name
+    summary = json.loads((run_dir / "summary.json").read_text())
+    assert summary["status"] == "complete" and summary["method"] == method
+    assert summary["env_frames"] == budget_frames and summary["updates"] > 0
+    evals = pd.read_csv(run_dir / "eval.csv")
+    assert list(evals.columns) == EVAL_COLUMNS
+    assert evals["env_frames"].tolist() == [0, 400, 800]  # start, every 400, final
+    assert not evals.duplicated(["env_frames", "episode"]).any()
+    train = pd.read_csv(run_dir / "train.csv")
+    assert {"env_frames", "train/loss/policy", "train/ac/imag_reward"} <= set(train.columns)
+    return evals
+
+
+@pytest.fixture(scope="module")
+def smoke_runs(tmp_path_factory) -> dict[str, Path]:
+    root = tmp_path_factory.mktemp("smoke")
+    runs = {}
+    for method in METHODS:
+        run_dir = root / method
+        run_train(run_dir, f"method={method}", "env.task=walker_walk")
+        runs[method] = run_dir
+    return runs
+
+
+@pytest.mark.parametrize("method", METHODS)
+def test_method_trains_and_writes_complete_records(method: str, smoke_runs) -> None:
+    assert_complete_records(smoke_runs[method], method)
+
+
+def test_eval_physics_metrics_equal_recomputation_from_traces(smoke_runs) -> None:
+    """tec_* and msj of the final eval episode, recomputed from its recorded probe traces."""
+    run_dir = smoke_runs["r2dreamer"]
+    probes = np.load(run_dir / "probes.npz")
+    row = pd.read_csv(run_dir / "eval.csv").query("env_frames == 800 and episode == 0").iloc[0]
+    steps = probes["trace_qvel"][1:]  # (T, R, nv) after each agent step; row 0 is the reset
+    qvel = steps.reshape(-1, steps.shape[-1])
+    qacc = probes["trace_qacc"][1:].reshape(-1, steps.shape[-1])
+    force = probes["trace_actuator_force"][1:].reshape(-1, probes["trace_actuator_force"].shape[-1])
+    assert len(qvel) == 200 and np.isfinite(qvel).all()  # time_limit 200 env frames
+    actuated = np.arange(3, 9)  # walker: actuators drive dofs 3..8 (methods.md §4.8)
+    work, heat = tec_terms(force, qvel[:, actuated], dt=0.025)
+    assert row["tec_work"] == pytest.approx(work, rel=1e-9)
+    assert row["tec_heat"] == pytest.approx(heat, rel=1e-9)
+    assert row["msj"] == pytest.approx(mean_squared_jerk(qacc, dt=0.025), rel=1e-9)
+
+
+def test_rerun_of_complete_run_does_nothing(smoke_runs) -> None:
+    run_dir = smoke_runs["r2dreamer"]
+    before = (run_dir / "eval.csv").read_text()
+    proc = run_train(run_dir, "method=r2dreamer", "env.task=walker_walk")
+    assert "is complete" in proc.stdout
+    assert (run_dir / "eval.csv").read_text() == before
+
+
+def test_resume_continues_frame_count(tmp_path: Path) -> None:
+    """Kill a run after its first checkpoint, rerun the same command, check the records."""
+    run_dir = tmp_path / "run"
+    overrides = ["method=r2dreamer", "env.task=walker_walk"]
+    proc = subprocess.Popen(train_command(run_dir, *overrides), cwd=REPO,
+                            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    checkpoint = run_dir / "checkpoints" / "last.ckpt"
+    deadline = time.time() + 400
+    while not checkpoint.exists() and proc.poll() is None and time.time() < deadline:
+        time.sleep(0.2)
+    proc.send_signal(signal.SIGKILL)  # preemption: no chance to clean up
+    proc.wait()
+    assert checkpoint.exists() and not (run_dir / "summary.json").exists()
+    import torch
+
+    saved = torch.load(checkpoint, map_location="cpu", weights_only=False)
+    frames_at_checkpoint = saved["callbacks"]["OnlineLoop"]["env_frames"]
+    updates_at_checkpoint = saved["callbacks"]["OnlineLoop"]["updates"]
+    assert 400 <= frames_at_checkpoint < 800
+    run_train(run_dir, *overrides)
+    evals = assert_complete_records(run_dir, "r2dreamer")
+    summary = json.loads((run_dir / "summary.json").read_text())
+    assert summary["updates"] > updates_at_checkpoint
+    train = pd.read_csv(run_dir / "train.csv")
+    logged = train.dropna(subset=["train/loss/policy"])
+    assert logged["env_frames"].is_monotonic_increasing  # no replayed or duplicated updates
+    assert len(evals) == 3
+
+
+def test_corrupt_checkpoint_is_reported_and_kept(tmp_path: Path) -> None:
+    run_dir = tmp_path / "run"
+    (run_dir / "checkpoints").mkdir(parents=True)
+    corrupt = run_dir / "checkpoints" / "last.ckpt"
+    corrupt.write_bytes(b"not a checkpoint")
+    proc = run_train(run_dir, "method=r2dreamer", "env.task=walker_walk", check=False)
+    assert proc.returncode != 0
+    assert str(corrupt) in proc.stderr and "corrupt checkpoint" in proc.stderr
+    assert corrupt.read_bytes() == b"not a checkpoint"
+
+
+@pytest.mark.parametrize(
+    ("override", "expected"),
+    [("method=dreamerv4", "unknown method 'dreamerv4'; valid choices: "),
+     ("budget=huge", "unknown budget 'huge'; valid choices: cpu, paper, smoke"),
+     ("env.task=walker_fly", "walker_fly")],
+)
+def test_bad_input_fails_with_one_clear_line(override: str, expected: str, tmp_path: Path) -> None:
+    proc = subprocess.run([sys.executable, "-m", "phbench.train", override,
+                           f"hydra.run.dir={tmp_path}"], cwd=REPO, capture_output=True, text=True, timeout=120)
+    assert proc.returncode != 0
+    lines = proc.stderr.strip().splitlines()
+    assert len(lines) == 1 and expected in lines[0], proc.stderr
+    if override.startswith("method"):
+        assert "r2dreamer" in lines[0] and "dreamerv3" in lines[0]
+    assert not any(tmp_path.iterdir())  # nothing written
