@@ -31,5 +31,36 @@ lint: install
 	$(BIN)/ruff check src baselines reproduce tests
 	$(BIN)/ruff format --check src baselines reproduce tests
 
+# Paper artefacts: train the experiment's sweep at BUDGET (complete runs are skipped, preempted
+# ones resume), then write results/tables/*.csv|tex, results/scores/*.csv.gz, results/figures/.
+# LAUNCHER=basic|submitit_local|submitit_slurm|slurm; ARGS: more script options or Hydra
+# overrides, e.g. ARGS="--seeds 0,1" or ARGS="hydra.launcher.partition=gpu".
+LAUNCHER ?= basic
+ARGS ?=
+REPRODUCE = $(BIN)/python reproduce/$(1).py --budget $(BUDGET) $(2) $(ARGS)
+
+table1: install
+	$(call REPRODUCE,table1,--launcher $(LAUNCHER))
+
+table2: install
+	$(call REPRODUCE,table2,--launcher $(LAUNCHER))
+
+table3: install
+	$(call REPRODUCE,table3,--launcher $(LAUNCHER))
+
+ablations: install
+	$(call REPRODUCE,ablations,--launcher $(LAUNCHER))
+
+figures: install
+	$(call REPRODUCE,figures,--launcher $(LAUNCHER))
+
+# Every table and figure again from the records already under results/runs (no training).
+tables-from-records: install
+	$(call REPRODUCE,table1,--no-run)
+	$(call REPRODUCE,table2,--no-run)
+	$(call REPRODUCE,table3,--no-run)
+	$(call REPRODUCE,ablations,--no-run)
+	$(call REPRODUCE,figures,--no-run)
+
 clean:
 	rm -rf $(VENV) .pytest_cache .benchmarks

@@ -1,4 +1,7 @@
-"""Figures: learning curves, the 3-D PCA phase space (Figure 2), energy alignment (Figure 3)."""
+"""Figures: learning curves, the 3-D PCA phase space (Figure 2), energy alignment (Figure 3).
+
+python reproduce/figures.py --budget smoke --no-run   # figures of the Table 1 runs
+"""
 
 from __future__ import annotations
 
@@ -9,16 +12,16 @@ import _sweep
 from phbench.results import aggregate, figures
 
 
-def main(argv: list[str] | None = None) -> list:
-    args = _sweep.parser(__doc__.splitlines()[0], "table1").parse_args(argv)
-    _sweep.run_sweep(args)
-    runs = _sweep.load(args)
-    tasks = args.tasks or aggregate.PAPER_TASKS
+def build(runs: list, args, plan: _sweep.Plan) -> list:
     out = args.out or Path("results/figures")
-    paths = figures.figures_from_runs(runs, out, tasks, budget=args.budget)
+    paths = figures.figures_from_runs(runs, out, plan.tasks, budget=plan.budget)
     for path in paths:
         print(f"wrote {path}")
     return paths
+
+
+def main(argv: list[str] | None = None) -> list:
+    return _sweep.main(__doc__.splitlines()[0], "table1", build, argv, aggregate.TABLE1_METHODS)
 
 
 if __name__ == "__main__":

@@ -1,4 +1,8 @@
-"""Table 3: cross-task normalised TEC and MSJ, and their change relative to R2-Dreamer."""
+"""Table 3: cross-task normalised TEC and MSJ, and their change relative to R2-Dreamer.
+
+python reproduce/table3.py --budget smoke            # train the sweep, then write the table
+python reproduce/table3.py --budget paper --no-run   # table from existing records only
+"""
 
 from __future__ import annotations
 
@@ -7,19 +11,15 @@ import _sweep
 from phbench.results import aggregate
 
 
+def build(runs: list, args, plan: _sweep.Plan) -> list:
+    table = aggregate.table3_energy(
+        runs, plan.budget, reference=_sweep.reference(args), **_sweep.options(plan)
+    )
+    return _sweep.write_tables(args, plan, [table])
+
+
 def main(argv: list[str] | None = None) -> list:
-    args = _sweep.parser(__doc__.splitlines()[0], "table3").parse_args(argv)
-    _sweep.run_sweep(args)
-    runs = _sweep.load(args)
-    built = [
-        aggregate.table3_energy(
-            runs,
-            args.budget,
-            reference=_sweep.reference(args),
-            **_sweep.options(args, aggregate.TABLE3_METHODS),
-        )
-    ]
-    return _sweep.write_tables(args, built)
+    return _sweep.main(__doc__.splitlines()[0], "table3", build, argv, aggregate.TABLE3_METHODS)
 
 
 if __name__ == "__main__":

@@ -55,3 +55,9 @@ def test_missing_reference_makes_every_aggregate_missing() -> None:
 def test_paper_change_reproduces_headline() -> None:
     assert round(control.paper_change(112.58, 122.10), 2) == -7.80
     assert round(control.paper_change(39.92, 44.05), 2) == -9.38
+
+
+def test_no_measurements_give_an_empty_table_with_columns() -> None:
+    empty = pd.DataFrame(columns=["method", "task", "tec"])
+    scored = control.normalised_scores(empty, ["walker_walk"], "tec")
+    assert scored.empty and {"method", "aggregate", "change_pct"} <= set(scored.columns)

@@ -189,14 +189,10 @@ def test_reproduce_table1_no_run_matches_golden(
             GOLDEN / f"{name}.tex"
         ).read_text()
     assert [p.name for p in (tmp_path / "scores").iterdir()] == ["fixture_smoke.csv.gz"]
-    command = sys.modules["_sweep"].train_command(
-        "table1", "paper", ["hydra/launcher=submitit_slurm"]
+    sweep = sys.modules["_sweep"]
+    plan = sweep.make_plan(
+        sweep.parser("", "table1").parse_args(["--budget", "paper", "--runs-root", str(tmp_path)])
     )
-    assert command[1:] == [
-        "-m",
-        "phbench.train",
-        "-m",
-        "experiment=table1",
-        "budget=paper",
-        "hydra/launcher=submitit_slurm",
-    ]
+    command = sweep.train_command(plan, "submitit_slurm")
+    assert command[command.index("-m") :][:3] == ["-m", "experiment=table1", "budget=paper"]
+    assert command[-1] == "hydra/launcher=submitit_slurm"

@@ -78,7 +78,8 @@ def normalised_scores(
                 and bool(np.isfinite(ref.to_numpy(dtype=np.float64)).all()),
             }
         )
-    return pd.DataFrame(rows)
+    columns = ["method", "aggregate", "change_pct", "missing", "reference_present"]
+    return pd.DataFrame(rows, columns=columns)  # columns kept when no method has a value
 
 
 def paper_change(aggregate: float, reference_aggregate: float) -> float:

@@ -525,17 +525,21 @@ def table1_imagined(
     )
 
 
-def _run_lpv(run: RunRecord, key: str) -> tuple[float, int]:
-    """LPV of one run's probe states and the number of components used (NaN, 0 if absent)."""
-    if run.probes is None:
+def _run_lpv(run: RunRecord, key: str, shared: bool) -> tuple[float, int]:
+    """LPV of one run's probe states and the number of components used (NaN, 0 if absent).
+
+    `shared`: read phase_probes.npz (the shared probe trajectories) instead of probes.npz.
+    """
+    path = run.phase_probes if shared else run.probes
+    if path is None:
         return np.nan, 0
     try:
-        with np.load(run.probes) as probes:
+        with np.load(path) as probes:
             if key not in probes:
                 return np.nan, 0
             states = phase_volume.phase_states(probes, key)
     except (OSError, ValueError, EOFError) as error:
-        raise RecordError(run.probes, f"unreadable probes ({error})") from error
+        raise RecordError(path, f"unreadable probes ({error})") from error
     components = min(phase_volume.COMPONENTS, states.shape[1], states.shape[0] - 1)
     return phase_volume.log_phase_volume(states, components), components
 
@@ -553,6 +557,10 @@ def table2_phase_volume(
     """
     grouped = _group(runs, budget)
     baseline, method = control.REFERENCE_METHOD, "ph_dreamer"
+    compared = [r for t in tasks for m in (baseline, method) for r in grouped.get(m, t)]
+    # One source for the whole table: the shared trajectories of methods.md §4.3 once any run
+    # has them (runs without are then missing), else each run's own final-evaluation episode.
+    shared = any(r.phase_probes is not None for r in compared)
     per_task: dict[str, dict[str, float]] = {baseline: {}, method: {}, "ph_x": {}}
     seeds: dict[str, dict[str, int]] = {baseline: {}, method: {}, "ph_x": {}}
     used_components: set[int] = set()
@@ -564,7 +572,7 @@ def table2_phase_volume(
         ):
             values = []
             for run in grouped.get(source, task):
-                value, k = _run_lpv(run, key)
+                value, k = _run_lpv(run, key, shared)
                 if np.isfinite(value):
                     values.append(value)
                     used_components.add(k)
@@ -608,6 +616,11 @@ def table2_phase_volume(
         "along the shared probe trajectories (burn-in 10 steps); mean over seeds, group (B) "
         "the mean of the three walker tasks. Delta S = 100 (LPV_R2 - LPV_PH) / |LPV_R2|."
     ]
+    if compared and not shared:
+        notes.append(
+            "Shared probe trajectories not built (reproduce/phase_trajectories.py): states "
+            "along each run's own first final-evaluation episode instead."
+        )
     if used_components and used_components != {phase_volume.COMPONENTS}:
         notes.append(
             f"Components used: {sorted(used_components)} (fewer than "

@@ -237,9 +237,11 @@ def figures_from_runs(
             if run is None:
                 continue
             probes = _load_probes(run.probes)
-            if key in probes:
+            # Figure 2 feeds both models one shared input trajectory when it has been built.
+            states = _load_probes(run.phase_probes) if run.phase_probes is not None else probes
+            if key in states:
                 panels[f"{display_name(method, chosen)} {suffix}"] = phase_volume.phase_states(
-                    probes, key
+                    states, key
                 )
             if method == "ph_dreamer" and key == "ph_x" and "energy_true" in probes:
                 alignment[task] = probes

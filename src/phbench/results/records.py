@@ -7,6 +7,8 @@ A run folder is ``results/runs/<experiment>/<method>/<task>/seed<k>/`` with::
     eval.csv             one row per evaluation episode (`EvalLog`, columns `EVAL_COLUMNS`)
     train.csv            the logger's metrics (read only)
     probes.npz           arrays of the final evaluation (path only; see the metrics modules)
+    phase_probes.npz     states along the experiment's shared probe trajectories, added after
+                         training by phbench.probes (path only; Table 2 prefers it)
     summary.json         written last (`write_summary`); its presence marks the run complete
 
 Every write goes through `atomic_write_text`: a crash or preemption leaves either the old file or
@@ -74,6 +76,7 @@ TRAIN_FILE = "train.csv"
 SUMMARY_FILE = "summary.json"
 MANIFEST_FILE = "manifest.json"
 PROBES_FILE = "probes.npz"
+PHASE_PROBES_FILE = "phase_probes.npz"
 HYDRA_CONFIG = Path(".hydra") / "config.yaml"
 
 
@@ -338,6 +341,7 @@ class RunRecord:
         summary: summary.json, or None while the run is incomplete.
         probes: Path of probes.npz, or None if absent.
         manifest: manifest.json, or None if absent.
+        phase_probes: Path of phase_probes.npz (shared probe trajectories), or None if absent.
     """
 
     path: Path
@@ -347,6 +351,7 @@ class RunRecord:
     summary: dict[str, Any] | None
     probes: Path | None
     manifest: dict[str, Any] | None = None
+    phase_probes: Path | None = None
 
     @property
     def complete(self) -> bool:
@@ -418,6 +423,7 @@ def read_run(run_dir: Path | str) -> RunRecord:
         summary=_read_json(summary_path) if summary_path.exists() else None,
         probes=probes_path if probes_path.exists() else None,
         manifest=_read_json(manifest_path) if manifest_path.exists() else None,
+        phase_probes=phase_path if (phase_path := run_dir / PHASE_PROBES_FILE).exists() else None,
     )
 
 
