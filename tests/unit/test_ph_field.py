@@ -196,8 +196,6 @@ def test_shadow_loss_gradient_into_deter_only_with_switch(grad_into_rssm: bool) 
     else:
         assert deter.grad is None
     for name, parameter in module.named_parameters():
-        if name == "field.energy_net.4.bias":  # a constant offset of H never moves grad H
-            continue
         assert parameter.grad is not None and parameter.grad.abs().sum() > 0, name
 
 

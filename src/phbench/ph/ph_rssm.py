@@ -74,7 +74,7 @@ class PHField(nn.Module):
             nn.SiLU(),
             nn.Linear(hidden, hidden),
             nn.SiLU(),
-            nn.Linear(hidden, 1),
+            nn.Linear(hidden, 1, bias=False),  # an offset of H never changes grad H or L_PH
         )
         backbone_init_(self.energy_net)
 
