@@ -123,6 +123,7 @@ class Plan:
 
     @property
     def swept_methods(self) -> tuple[str, ...]:
+        """The methods that are launched (those with a config)."""
         return tuple(m for m in self.methods if m not in self.missing_methods)
 
     def run_dirs(self) -> list[Path]:
@@ -133,6 +134,7 @@ class Plan:
         ]
 
     def incomplete(self) -> list[Path]:
+        """Run folders of the grid without summary.json (to train or to resume)."""
         return [path for path in self.run_dirs() if not records.is_complete(path)]
 
 
@@ -178,9 +180,11 @@ def make_plan(
         grid["method"] = list(args.methods)
     if args.tasks:
         grid["env.task"] = list(args.tasks)
-    seeds = args.seeds if args.seeds is not None else DEFAULT_SEEDS.get(args.budget)
-    if seeds is not None:
-        grid["seed"] = sweep_values("seed", seeds)
+    seed_override = any(o.partition("=")[0] == "seed" for o in args.overrides)
+    if args.seeds is not None:
+        grid["seed"] = sweep_values("seed", args.seeds)
+    elif not seed_override and args.budget in DEFAULT_SEEDS:
+        grid["seed"] = sweep_values("seed", DEFAULT_SEEDS[args.budget])
     for key in GRID_KEYS:
         if not grid.get(key):
             raise SystemExit(f"experiment {args.experiment}: no values for {key}")
