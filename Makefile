@@ -35,9 +35,9 @@ lint: install
 # ones resume), then write results/tables/*.csv|tex, results/scores/*.csv.gz, results/figures/.
 # LAUNCHER=basic|submitit_local|submitit_slurm|slurm; ARGS: more script options or Hydra
 # overrides, e.g. ARGS="--seeds 0,1" or ARGS="hydra.launcher.partition=gpu".
-# THREADS: torch intra-op threads per training job. One is ~8x faster than torch's default on
-# two shared cores for the smoke model (33.6 -> 2.4 min per run, measured); raise it on a big
-# idle CPU host.
+# THREADS: torch intra-op threads per training job. One smoke run on two busy cores took 2.4 min
+# wall / 1.0 CPU-min with 1 thread against 33.6 min / 8.5 CPU-min with torch's default (2);
+# raise it on a large idle CPU host.
 LAUNCHER ?= basic
 ARGS ?=
 THREADS ?= 1
