@@ -7,6 +7,12 @@ import os
 os.environ.setdefault("MUJOCO_GL", "egl")
 
 import pytest
+import torch
+
+# One intra-op thread: tests measure properties, not speed, and OpenMP's spinning barriers make
+# small ops many times slower when the cores are shared. Benchmarks restore the default.
+DEFAULT_THREADS = torch.get_num_threads()
+torch.set_num_threads(1)
 
 from tests.helpers import EnvInfo
 

@@ -82,3 +82,27 @@ def act_obs(env: EnvInfo, n: int = 3, seed: int = 0) -> dict[str, np.ndarray]:
     rng = np.random.default_rng(seed)
     return {"image": rng.integers(0, 256, (n, *env.obs_shape), dtype=np.uint8),
             "is_first": np.ones(n, dtype=bool)}
+
+
+class BareOptimizer:
+    """What a Trainer's LightningOptimizer does in manual optimisation, without a Trainer:
+    `step()` calls the module's `on_before_optimizer_step` (adjust_gradients, AGC), then steps."""
+
+    def __init__(self, agent) -> None:
+        self.agent, self.optimizer = agent, agent.configure_optimizers()
+
+    def zero_grad(self, set_to_none: bool = True) -> None:
+        self.optimizer.zero_grad(set_to_none=set_to_none)
+
+    def step(self) -> None:
+        self.agent.on_before_optimizer_step(self.optimizer)
+        self.optimizer.step()
+
+
+def without_trainer(agent):
+    """Let `agent.training_step` run outside a Trainer (unit tests that call it directly)."""
+    optimizer = BareOptimizer(agent)
+    agent.optimizers = lambda use_pl_optimizer=True: optimizer
+    agent.manual_backward = lambda loss: loss.backward()
+    agent.log_dict = lambda *args, **kwargs: None
+    return agent

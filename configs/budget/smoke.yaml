@@ -14,4 +14,4 @@ env:
 train:
   batch_size: 4
   batch_length: 16
-  train_ratio: 32                 # one update per 2 agent steps
+  train_ratio: 16                 # one update per 4 agent steps

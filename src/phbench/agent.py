@@ -7,7 +7,6 @@ Read this file top-down: the hooks a method may override come first, the shared 
 from __future__ import annotations
 
 import abc
-import contextlib
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -76,7 +75,6 @@ class WorldModelAgent(L.LightningModule, abc.ABC):
         optim: DictConfig,
         loss_scales: dict[str, float],
         kl_free: float = 1.0,
-        precision: str = "32",
         env_spec: dict[str, Any] | None = None,
         budget_frames: int = 0,
     ) -> None:
@@ -88,7 +86,6 @@ class WorldModelAgent(L.LightningModule, abc.ABC):
         self.optim_cfg = optim
         self.loss_scales = dict(OmegaConf.to_container(loss_scales) if isinstance(loss_scales, DictConfig) else loss_scales)
         self.kl_free = kl_free
-        self.precision = str(precision)
         self.env_spec = dict(env_spec or {})
         self.budget_frames = int(budget_frames)
         # Env frames seen so far; the loop sets it, schedules read it, checkpoints keep it.
@@ -101,7 +98,7 @@ class WorldModelAgent(L.LightningModule, abc.ABC):
         self.continue_head = MLP(self.feat_dim, model.units, 1, 1, outscale=1.0)
         self.twohot = TwoHot()
         self.behavior = ActorCritic(self.feat_dim, act_dim, units=model.units, **model.get("behavior", {}))
-        self._scaler = torch.amp.GradScaler("cuda", enabled=False)
+        self._grad_norm = torch.zeros(())
 
     # -- hooks a method may override ---------------------------------------------------------
     def build_dynamics(self, model: DictConfig) -> RSSM:
@@ -148,15 +145,6 @@ class WorldModelAgent(L.LightningModule, abc.ABC):
         return False
 
     # -- shared machinery; methods do not override below this line -----------------------
-    def autocast(self) -> contextlib.AbstractContextManager:
-        """Mixed precision of the loss computation: fp16 on CUDA ("16-mixed"), bf16 if asked."""
-        device = self.device.type
-        if self.precision == "16-mixed" and device == "cuda":
-            return torch.autocast("cuda", torch.float16)
-        if self.precision == "bf16-mixed":
-            return torch.autocast(device, torch.bfloat16)
-        return contextlib.nullcontext()
-
     def world_model_pass(self, batch: Batch) -> WorldModelPass:
         """Encode the batch and filter it through the RSSM from the stored context latents."""
         embed = self.encoder(self.online_images(batch))  # (B, T, E)
@@ -182,23 +170,24 @@ class WorldModelAgent(L.LightningModule, abc.ABC):
         self.behavior.update_slow_critic()
         frozen = self.world_model_frozen()
         losses: dict[str, Tensor] = {}
-        with self.autocast():
-            with torch.set_grad_enabled(not frozen):
-                wm = self.world_model_pass(batch)
-            if not frozen:
-                losses |= self.world_model_losses(batch, wm)
-                losses |= self.representation_losses(batch, wm)
-                losses |= self.auxiliary_losses(batch, wm)
-            start = self.imagination_start(batch, wm)  # (B, T, ...)
-            imag = self.behavior.imagine(self.dynamics, start.flatten(), self.reward_head, self.continue_head)
-            ac_losses, metrics = self.behavior.losses(imag)
-            losses |= ac_losses
-            bootstrap = imag.returns[:, 0].reshape(batch.shape)  # R_0 from each batch state
-            feat = wm.feat.detach() if frozen else wm.feat  # frozen: repval trains the critic only
-            losses["repval"] = self.behavior.replay_value_loss(
-                feat, batch.reward, batch.is_last, batch.is_terminal, bootstrap
-            )
-            losses |= self.actor_losses(batch, wm, imag)
+        # Mixed precision (precision=bf16-mixed | 16-mixed) is applied around this method by
+        # Lightning's precision plugin, which also scales and unscales fp16 gradients.
+        with torch.set_grad_enabled(not frozen):
+            wm = self.world_model_pass(batch)
+        if not frozen:
+            losses |= self.world_model_losses(batch, wm)
+            losses |= self.representation_losses(batch, wm)
+            losses |= self.auxiliary_losses(batch, wm)
+        start = self.imagination_start(batch, wm)  # (B, T, ...)
+        imag = self.behavior.imagine(self.dynamics, start.flatten(), self.reward_head, self.continue_head)
+        ac_losses, metrics = self.behavior.losses(imag)
+        losses |= ac_losses
+        bootstrap = imag.returns[:, 0].reshape(batch.shape)  # R_0 from each batch state
+        feat = wm.feat.detach() if frozen else wm.feat  # frozen: repval trains the critic only
+        losses["repval"] = self.behavior.replay_value_loss(
+            feat, batch.reward, batch.is_last, batch.is_terminal, bootstrap
+        )
+        losses |= self.actor_losses(batch, wm, imag)
         metrics |= self.optimize(losses)
         self.on_update_end(metrics)
         self.log_metrics(losses, metrics)
@@ -214,20 +203,21 @@ class WorldModelAgent(L.LightningModule, abc.ABC):
         return sum(self.loss_scales[k] * v.float() for k, v in losses.items())
 
     def optimize(self, losses: dict[str, Tensor]) -> dict[str, Tensor]:
-        """Scaled sum -> backward -> AGC -> LaProp step (fp16 loss scaling on CUDA)."""
+        """Scaled sum -> one backward -> (unscale) -> adjust_gradients, AGC -> LaProp step."""
         total = self.scaled_total(losses)
         if not torch.isfinite(total):
             bad = sorted(k for k, v in losses.items() if not torch.isfinite(v))
             raise NonFiniteLossError(f"{self.name}: non-finite loss {bad} at env frame {int(self.env_frames)}")
-        optimizer = self.optimizers(use_pl_optimizer=False)
+        optimizer = self.optimizers()
         optimizer.zero_grad(set_to_none=True)
-        self.manual_backward(self._scaler.scale(total))
-        self._scaler.unscale_(optimizer)
+        self.manual_backward(total)
+        optimizer.step()  # Lightning unscales, calls on_before_optimizer_step, steps, counts
+        return {"opt/grad_norm": self._grad_norm, "opt/loss_total": total.detach()}
+
+    def on_before_optimizer_step(self, optimizer: torch.optim.Optimizer) -> None:
+        """Gradients are final and unscaled here: method adjustments, then per-tensor AGC."""
         self.adjust_gradients()
-        grad_norm = adaptive_clip_(self.parameters(), self.optim_cfg.agc, self.optim_cfg.agc_pmin)
-        self._scaler.step(optimizer)
-        self._scaler.update()
-        return {"opt/grad_norm": grad_norm, "opt/loss_total": total.detach()}
+        self._grad_norm = adaptive_clip_(self.parameters(), self.optim_cfg.agc, self.optim_cfg.agc_pmin)
 
     def log_metrics(self, losses: dict[str, Tensor], metrics: dict[str, Tensor]) -> None:
         logged = {f"train/loss/{k}": v.detach() for k, v in losses.items()}
@@ -238,9 +228,6 @@ class WorldModelAgent(L.LightningModule, abc.ABC):
     def configure_optimizers(self) -> torch.optim.Optimizer:
         params = [p for p in self.parameters() if p.requires_grad]
         cfg = self.optim_cfg
-        self._scaler = torch.amp.GradScaler(
-            "cuda", enabled=self.precision == "16-mixed" and self.device.type == "cuda"
-        )
         return LaProp(params, lr=cfg.lr, betas=tuple(cfg.betas), eps=cfg.eps, warmup=cfg.warmup)
 
     # -- acting --------------------------------------------------------------------------------
@@ -261,22 +248,11 @@ class WorldModelAgent(L.LightningModule, abc.ABC):
         is_first = torch.as_tensor(obs["is_first"], device=self.device)
         if state is None:
             state = self.initial_act_state(image.shape[0])
-        with self.autocast():
-            embed = self.encoder(image[:, None])[:, 0]
-            latent = self.dynamics.obs_step(state.latent, state.action, embed, is_first)
-            latent = State(latent.deter.float(), latent.stoch.float())
-            policy = self.behavior.policy(self.dynamics.feat(latent))
-            action = policy.sample() if explore else policy.mean
-        action = action.float()
+        embed = self.encoder(image[:, None])[:, 0]
+        latent = self.dynamics.obs_step(state.latent, state.action, embed, is_first)
+        policy = self.behavior.policy(self.dynamics.feat(latent))
+        action = (policy.sample() if explore else policy.mean).float()
         return action.cpu().numpy(), ActState(latent, action)
-
-    # -- checkpoints ---------------------------------------------------------------------------
-    def on_save_checkpoint(self, checkpoint: dict[str, Any]) -> None:
-        checkpoint["grad_scaler"] = self._scaler.state_dict()
-
-    def on_load_checkpoint(self, checkpoint: dict[str, Any]) -> None:
-        if checkpoint.get("grad_scaler"):
-            self._scaler.load_state_dict(checkpoint["grad_scaler"])
 
     @property
     def progress(self) -> float:

@@ -54,7 +54,9 @@ class LaProp(torch.optim.Optimizer):
 
     @torch.no_grad()
     def step(self, closure=None):  # noqa: D102
-        assert closure is None, "LaProp does not use closures"
+        if closure is not None:  # Lightning passes a (no-op in manual optimisation) closure
+            with torch.enable_grad():
+                closure()
         for group in self.param_groups:
             beta1, beta2 = group["betas"]
             lr = self.scheduled_lr(group)

@@ -77,6 +77,14 @@ def build_envs(cfg: DictConfig) -> tuple[VectorEnv, VectorEnv]:
     return train, evaluation
 
 
+def trainer_precision(cfg: DictConfig, device: str) -> str:
+    """fp16 AMP exists only on CUDA; a CPU run of such a config uses fp32 and says so."""
+    if cfg.precision == "16-mixed" and device != "cuda":
+        print("phbench-train: precision=16-mixed needs CUDA; using 32 on this CPU")
+        return "32"
+    return str(cfg.precision)
+
+
 def env_spec(env: VectorEnv) -> dict:
     """What a method may need to know about the task besides pixels (e.g. PH-Dreamer's dt)."""
     return dict(task=env.task, nq=env.nq, nv=env.nv, nu=env.nu, act_dim=env.act_dim,
@@ -88,7 +96,7 @@ def build_agent(cfg: DictConfig, env: VectorEnv) -> L.LightningModule:
     scales = OmegaConf.to_container(cfg.loss_scales) | OmegaConf.to_container(cfg.method.loss_scales)
     return instantiate(
         cfg.method, obs_shape=env.obs_shape, act_dim=env.act_dim, model=cfg.model, optim=cfg.optim,
-        loss_scales=scales, kl_free=cfg.kl_free, precision=cfg.precision, env_spec=env_spec(env),
+        loss_scales=scales, kl_free=cfg.kl_free, env_spec=env_spec(env),
         budget_frames=cfg.budget.env_frames, _recursive_=False,
     )
 
@@ -113,6 +121,8 @@ def train(cfg: DictConfig) -> Path:
     if is_complete(run_dir):
         print(f"phbench-train: {run_dir} is complete (summary.json exists); nothing to do")
         return run_dir
+    if cfg.torch_threads:
+        torch.set_num_threads(cfg.torch_threads)
     L.seed_everything(cfg.seed, workers=True, verbose=False)
     torch.use_deterministic_algorithms(cfg.deterministic, warn_only=True)
     device = device_of(cfg)
@@ -144,6 +154,7 @@ def train(cfg: DictConfig) -> Path:
             logger=logger, callbacks=[loop], enable_checkpointing=False, enable_progress_bar=False,
             enable_model_summary=False, log_every_n_steps=cfg.logger.log_every_n_steps,
             num_sanity_val_steps=0, default_root_dir=str(run_dir),
+            precision=trainer_precision(cfg, device),
         )
         try:
             trainer.fit(agent, datamodule=ReplayDataModule(stream), ckpt_path=checkpoint)

@@ -20,13 +20,24 @@ SIZES = {"tiny": (4, 16), "small": (16, 64)}
 PRECISIONS = {"fp32": "32", "bf16": "bf16-mixed"}
 
 
-def bare_update(agent: L.LightningModule):
-    """The agent's training_step with Lightning's plumbing replaced by direct calls."""
-    optimizer = agent.configure_optimizers()
-    agent.optimizers = lambda use_pl_optimizer=False: optimizer
-    agent.manual_backward = lambda loss: loss.backward()
-    agent.log_dict = lambda *args, **kwargs: None
-    return agent.training_step
+class BenchmarkInsideFit(L.Callback):
+    """Times `training_step` inside a real `Trainer.fit`, so LightningOptimizer, manual_backward,
+    logging and the precision plugin's autocast are all included; the first batches warm up."""
+
+    def __init__(self, benchmark, rounds: int) -> None:
+        self.benchmark, self.rounds = benchmark, rounds
+
+    def on_train_batch_end(self, trainer, pl_module, outputs, batch, batch_idx) -> None:
+        if batch_idx == 1:  # after one warm-up update
+            step = trainer.strategy.training_step
+            self.benchmark.pedantic(step, args=(batch, batch_idx), rounds=self.rounds, iterations=1)
+
+
+def fit_and_benchmark(benchmark, agent, batch, precision: str, rounds: int, callbacks=()) -> None:
+    trainer = L.Trainer(max_steps=3, logger=False, enable_checkpointing=False,
+                        enable_progress_bar=False, enable_model_summary=False, accelerator="cpu",
+                        precision=precision, callbacks=[BenchmarkInsideFit(benchmark, rounds), *callbacks])
+    trainer.fit(agent, train_dataloaders=torch.utils.data.DataLoader([batch] * 3, batch_size=None))
 
 
 def stage_setup(agent, stage: int) -> None:
@@ -47,39 +58,36 @@ CASES = [
 def test_update_speed(benchmark, walker_info, method, size, precision, stage) -> None:
     if size == "small" and benchmark.disabled:
         pytest.skip("small size only when benchmarking (make bench); tiny covers the code path")
-    agent = make_agent(method, walker_info, f"model={size}", f"precision={PRECISIONS[precision]}")
+    agent = make_agent(method, walker_info, f"model={size}")
     stage_setup(agent, stage)
     B, T = SIZES[size]
     batch = random_batch(agent, walker_info, B, T)
-    step = bare_update(agent)
-    step(batch, 0)  # warm-up: allocator, lazy init
-    benchmark.pedantic(step, args=(batch, 0), rounds=5 if size == "small" else 10, iterations=1)
+    fit_and_benchmark(benchmark, agent, batch, PRECISIONS[precision], rounds=5 if size == "small" else 10)
     benchmark.extra_info.update(method=method, size=size, precision=precision, stage=stage)
 
 
 @pytest.mark.benchmark(group="lightning-overhead")
 def test_lightning_overhead(benchmark, walker_info) -> None:
-    """Per-update time of r2dreamer (tiny) inside Trainer.fit vs the bare step."""
+    """Wall time per batch of the whole Trainer loop vs the training_step alone (r2dreamer, tiny)."""
     agent = make_agent("r2dreamer", walker_info)
     batch = random_batch(agent, walker_info)
-    steps = 20
-    timings: list[float] = []
+    per_batch: list[float] = []
 
-    class Timer(L.Callback):
-        def on_train_batch_start(self, *args):
+    class BatchTimer(L.Callback):
+        def on_train_batch_start(self, *args) -> None:
             self.start = time.perf_counter()
 
-        def on_train_batch_end(self, *args):
-            timings.append(time.perf_counter() - self.start)
+        def on_train_batch_end(self, *args) -> None:
+            per_batch.append(time.perf_counter() - self.start)
 
+    steps = 12
     trainer = L.Trainer(max_steps=steps, logger=False, enable_checkpointing=False,
-                        enable_progress_bar=False, enable_model_summary=False,
-                        accelerator="cpu", callbacks=[Timer()])
+                        enable_progress_bar=False, enable_model_summary=False, accelerator="cpu",
+                        callbacks=[BatchTimer()])
     trainer.fit(agent, train_dataloaders=torch.utils.data.DataLoader([batch] * steps, batch_size=None))
-    inside = sorted(timings[2:])[len(timings[2:]) // 2]
-    bare = bare_update(make_agent("r2dreamer", walker_info))
-    bare(batch, 0)
-    benchmark.pedantic(bare, args=(batch, 0), rounds=10, iterations=1)
+    assert trainer.global_step == steps  # the manual LaProp steps are counted
+    fit_and_benchmark(benchmark, make_agent("r2dreamer", walker_info), batch, "32", rounds=10)
     if not benchmark.disabled:
-        benchmark.extra_info["median_update_in_trainer_s"] = inside
-        benchmark.extra_info["ratio_trainer_to_bare"] = inside / benchmark.stats.stats.median
+        loop = sorted(per_batch[2:])[len(per_batch[2:]) // 2]
+        benchmark.extra_info["median_batch_in_loop_s"] = loop
+        benchmark.extra_info["ratio_loop_to_training_step"] = loop / benchmark.stats.stats.median

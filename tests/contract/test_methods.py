@@ -37,7 +37,11 @@ def test_state_dict_round_trip_reproduces_outputs(method: str, walker_info) -> N
     target = make_agent(method, walker_info, seed=1)
     target.load_state_dict(source.state_dict())
     obs = act_obs(walker_info)
-    np.testing.assert_array_equal(source.act(obs, None, False)[0], target.act(obs, None, False)[0])
+    outputs = []
+    for agent in (source, target):
+        torch.manual_seed(5)  # the posterior sample is stochastic even when acting greedily
+        outputs.append(agent.act(obs, None, explore=False)[0])
+    np.testing.assert_array_equal(*outputs)
 
 
 @pytest.mark.parametrize("method", METHODS)

@@ -24,7 +24,8 @@ EVAL_COLUMNS = ["method", "task", "seed", "env_frames", "episode", "return", "le
 
 
 def train_command(run_dir: Path, *overrides: str) -> list[str]:
-    return [sys.executable, "-m", "phbench.train", "budget=smoke", f"hydra.run.dir={run_dir}", *overrides]
+    return [sys.executable, "-m", "phbench.train", "budget=smoke", "torch_threads=1",
+            f"hydra.run.dir={run_dir}", *overrides]
 
 
 def run_train(run_dir: Path, *overrides: str, check: bool = True) -> subprocess.CompletedProcess:

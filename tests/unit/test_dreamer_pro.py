@@ -13,6 +13,7 @@ from omegaconf import OmegaConf
 
 from baselines.dreamer_pro import random_shift, sinkhorn
 from phbench.batch import Batch
+from tests.helpers import without_trainer
 
 CONFIGS = Path(__file__).resolve().parents[2] / "configs"
 B, T, A = 4, 16, 6
@@ -33,12 +34,7 @@ def build_agent(method: str):
         loss_scales=scales,
         _recursive_=False,
     )
-    # Minimal stand-ins for what a Trainer provides to a manual-optimisation module.
-    optimizer = agent.configure_optimizers()
-    agent.optimizers = lambda use_pl_optimizer=True: optimizer
-    agent.manual_backward = lambda loss: loss.backward()
-    agent.log_dict = lambda *args, **kwargs: None
-    return agent
+    return without_trainer(agent)
 
 
 def random_batch(agent, image: torch.Tensor | None = None) -> Batch:
