@@ -25,6 +25,7 @@ import torch.nn.functional as F
 from torch import Tensor, nn
 
 from phbench.agent import Batch, WorldModelAgent, WorldModelPass
+from phbench.nets.layers import ema_update_
 from phbench.nets.rssm import State
 
 DEVIATIONS: tuple[str, ...] = ()
@@ -71,12 +72,6 @@ def sinkhorn(scores: Tensor, eps: float, iters: int) -> Tensor:
         log_q = log_q - torch.logsumexp(log_q, 0, keepdim=True) - math.log(K)  # prototypes
         log_q = log_q - torch.logsumexp(log_q, 1, keepdim=True) - math.log(n)  # samples
     return torch.exp(log_q + math.log(n))
-
-
-@torch.no_grad()
-def ema_update_(target: nn.Module, source: nn.Module, fraction: float) -> None:
-    """theta_target <- fraction * theta_source + (1 - fraction) * theta_target, in place."""
-    torch._foreach_lerp_(list(target.parameters()), list(source.parameters()), fraction)
 
 
 class DreamerPro(WorldModelAgent):

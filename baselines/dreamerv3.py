@@ -23,8 +23,15 @@ class ConvDecoder(nn.Module):
     """
 
     def __init__(
-        self, stoch_dim: int, deter_dim: int, units: int, obs_shape: tuple[int, int, int],
-        depth: int, mults: list[int], kernel: int, blocks: int,
+        self,
+        stoch_dim: int,
+        deter_dim: int,
+        units: int,
+        obs_shape: tuple[int, int, int],
+        depth: int,
+        mults: list[int],
+        kernel: int,
+        blocks: int,
     ) -> None:
         super().__init__()
         channels, height, _ = obs_shape
@@ -32,16 +39,26 @@ class ConvDecoder(nn.Module):
         self.top = depth * mults[-1]
         flat = self.top * self.min_res**2
         self.from_deter = BlockLinear(deter_dim, flat, blocks)
-        self.from_stoch = nn.Sequential(nn.Linear(stoch_dim, 2 * units), RMSNorm(2 * units), nn.SiLU(),
-                                        nn.Linear(2 * units, flat))
+        self.from_stoch = nn.Sequential(
+            nn.Linear(stoch_dim, 2 * units),
+            RMSNorm(2 * units),
+            nn.SiLU(),
+            nn.Linear(2 * units, flat),
+        )
         self.merge = nn.Sequential(RMSNorm(self.top), nn.SiLU())
         layers: list[nn.Module] = []
         widths = [depth * m for m in reversed(mults)]  # e.g. 64, 64, 48, 32
         for cin, cout in zip(widths[:-1], widths[1:], strict=True):
-            layers += [nn.Upsample(scale_factor=2, mode="nearest"),
-                       nn.Conv2d(cin, cout, kernel, padding=kernel // 2), ChannelRMSNorm(cout), nn.SiLU()]
-        layers += [nn.Upsample(scale_factor=2, mode="nearest"),
-                   nn.Conv2d(widths[-1], channels, kernel, padding=kernel // 2)]
+            layers += [
+                nn.Upsample(scale_factor=2, mode="nearest"),
+                nn.Conv2d(cin, cout, kernel, padding=kernel // 2),
+                ChannelRMSNorm(cout),
+                nn.SiLU(),
+            ]
+        layers += [
+            nn.Upsample(scale_factor=2, mode="nearest"),
+            nn.Conv2d(widths[-1], channels, kernel, padding=kernel // 2),
+        ]
         self.net = nn.Sequential(*layers)
         init_backbone_(self)
         self.blocks = blocks
@@ -63,9 +80,16 @@ class DreamerV3(WorldModelAgent):
         super().__init__(**base)
         model = self.model_cfg
         rssm = model.rssm
-        self.decoder = ConvDecoder(rssm.stoch * rssm.classes, rssm.deter, model.units, self.obs_shape,
-                                   model.encoder.depth, list(model.encoder.mults), model.encoder.kernel,
-                                   rssm.blocks)
+        self.decoder = ConvDecoder(
+            rssm.stoch * rssm.classes,
+            rssm.deter,
+            model.units,
+            self.obs_shape,
+            model.encoder.depth,
+            list(model.encoder.mults),
+            model.encoder.kernel,
+            rssm.blocks,
+        )
 
     def representation_losses(self, batch: Batch, wm: WorldModelPass) -> dict[str, Tensor]:
         B, T = batch.shape

@@ -27,7 +27,7 @@ import torch.nn.functional as F
 from torch import Tensor, nn
 
 from phbench.agent import Batch, WorldModelAgent, WorldModelPass
-from phbench.nets.layers import init_backbone_
+from phbench.nets.layers import ema_update_, init_backbone_
 from phbench.nets.rssm import State
 
 DEVIATIONS: tuple[str, ...] = ()
@@ -84,12 +84,6 @@ def simsr_loss(
     distance = cosine_distance(feat, target_feat.detach())  # (N, N)
     target = simsr_target(next_prior, next_target_prior, reward, discount)
     return F.huber_loss(distance, target, delta=1.0)
-
-
-@torch.no_grad()
-def ema_update_(target: nn.Module, source: nn.Module, fraction: float) -> None:
-    """theta_target <- fraction * theta_source + (1 - fraction) * theta_target, in place."""
-    torch._foreach_lerp_(list(target.parameters()), list(source.parameters()), fraction)
 
 
 class HRSSM(WorldModelAgent):

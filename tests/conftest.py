@@ -14,7 +14,7 @@ import torch
 DEFAULT_THREADS = torch.get_num_threads()
 torch.set_num_threads(1)
 
-from tests.helpers import EnvInfo
+from tests.helpers import EnvInfo  # noqa: E402 - after the thread setting
 
 
 @pytest.fixture(scope="session")

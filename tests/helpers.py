@@ -34,8 +34,17 @@ class EnvInfo:
         from phbench.envs.dmc import DMCEnv
 
         env = DMCEnv(task, seed=0)
-        for key in ("task", "obs_shape", "act_dim", "nq", "nv", "nu", "control_dt", "agent_dt",
-                    "action_repeat"):
+        for key in (
+            "task",
+            "obs_shape",
+            "act_dim",
+            "nq",
+            "nv",
+            "nu",
+            "control_dt",
+            "agent_dt",
+            "action_repeat",
+        ):
             setattr(self, key, getattr(env, key))
         self.physics = env.physics
         self.num_envs = 1
@@ -70,9 +79,15 @@ def random_batch(agent, env: EnvInfo, B: int = 4, T: int = 16, seed: int = 0) ->
 
 def run_updates(agent, batch: Batch, steps: int = 1) -> dict[str, float]:
     """Train `steps` updates on the same batch through a real Trainer; return logged metrics."""
-    trainer = L.Trainer(max_steps=steps, logger=False, enable_checkpointing=False,
-                        enable_progress_bar=False, enable_model_summary=False, accelerator="cpu",
-                        num_sanity_val_steps=0)
+    trainer = L.Trainer(
+        max_steps=steps,
+        logger=False,
+        enable_checkpointing=False,
+        enable_progress_bar=False,
+        enable_model_summary=False,
+        accelerator="cpu",
+        num_sanity_val_steps=0,
+    )
     loader = torch.utils.data.DataLoader([batch] * steps, batch_size=None)
     trainer.fit(agent, train_dataloaders=loader)
     return {k: float(v) for k, v in trainer.callback_metrics.items()}
@@ -80,8 +95,10 @@ def run_updates(agent, batch: Batch, steps: int = 1) -> dict[str, float]:
 
 def act_obs(env: EnvInfo, n: int = 3, seed: int = 0) -> dict[str, np.ndarray]:
     rng = np.random.default_rng(seed)
-    return {"image": rng.integers(0, 256, (n, *env.obs_shape), dtype=np.uint8),
-            "is_first": np.ones(n, dtype=bool)}
+    return {
+        "image": rng.integers(0, 256, (n, *env.obs_shape), dtype=np.uint8),
+        "is_first": np.ones(n, dtype=bool),
+    }
 
 
 class BareOptimizer:

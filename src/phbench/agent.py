@@ -14,7 +14,7 @@ import lightning as L
 import numpy as np
 import torch
 from omegaconf import DictConfig, OmegaConf
-from torch import Tensor, nn
+from torch import Tensor
 
 from phbench.batch import Batch
 from phbench.behavior import ActorCritic, Imagination
@@ -84,7 +84,11 @@ class WorldModelAgent(L.LightningModule, abc.ABC):
         self.obs_shape, self.act_dim = tuple(obs_shape), act_dim
         self.model_cfg = model
         self.optim_cfg = optim
-        self.loss_scales = dict(OmegaConf.to_container(loss_scales) if isinstance(loss_scales, DictConfig) else loss_scales)
+        self.loss_scales = dict(
+            OmegaConf.to_container(loss_scales)
+            if isinstance(loss_scales, DictConfig)
+            else loss_scales
+        )
         self.kl_free = kl_free
         self.env_spec = dict(env_spec or {})
         self.budget_frames = int(budget_frames)
@@ -97,7 +101,9 @@ class WorldModelAgent(L.LightningModule, abc.ABC):
         self.reward_head = MLP(self.feat_dim, model.units, 1, 255, outscale=0.0)
         self.continue_head = MLP(self.feat_dim, model.units, 1, 1, outscale=1.0)
         self.twohot = TwoHot()
-        self.behavior = ActorCritic(self.feat_dim, act_dim, units=model.units, **model.get("behavior", {}))
+        self.behavior = ActorCritic(
+            self.feat_dim, act_dim, units=model.units, **model.get("behavior", {})
+        )
         self._grad_norm = torch.zeros(())
 
     # -- hooks a method may override ---------------------------------------------------------
@@ -113,7 +119,9 @@ class WorldModelAgent(L.LightningModule, abc.ABC):
         """Extra world-side losses (e.g. PH-Dreamer's shadow transition). Default: none."""
         return {}
 
-    def actor_losses(self, batch: Batch, wm: WorldModelPass, imag: Imagination) -> dict[str, Tensor]:
+    def actor_losses(
+        self, batch: Batch, wm: WorldModelPass, imag: Imagination
+    ) -> dict[str, Tensor]:
         """Extra actor-side losses (e.g. PH-Dreamer's energy constraints). Default: none."""
         return {}
 
@@ -132,7 +140,9 @@ class WorldModelAgent(L.LightningModule, abc.ABC):
         """Start states of imagination, also written back to the replay. (B, T, ...)."""
         return wm.post
 
-    def evaluation_probes(self, trace: dict[str, np.ndarray], deter: np.ndarray) -> dict[str, np.ndarray]:
+    def evaluation_probes(
+        self, trace: dict[str, np.ndarray], deter: np.ndarray
+    ) -> dict[str, np.ndarray]:
         """Method-specific arrays for probes.npz from the final evaluation's first episode.
 
         `trace` holds per agent step (T, ...) arrays: qpos, qvel, energy, action, is_first, ...;
@@ -179,7 +189,9 @@ class WorldModelAgent(L.LightningModule, abc.ABC):
             losses |= self.representation_losses(batch, wm)
             losses |= self.auxiliary_losses(batch, wm)
         start = self.imagination_start(batch, wm)  # (B, T, ...)
-        imag = self.behavior.imagine(self.dynamics, start.flatten(), self.reward_head, self.continue_head)
+        imag = self.behavior.imagine(
+            self.dynamics, start.flatten(), self.reward_head, self.continue_head
+        )
         ac_losses, metrics = self.behavior.losses(imag)
         losses |= ac_losses
         bootstrap = imag.returns[:, 0].reshape(batch.shape)  # R_0 from each batch state
@@ -207,7 +219,9 @@ class WorldModelAgent(L.LightningModule, abc.ABC):
         total = self.scaled_total(losses)
         if not torch.isfinite(total):
             bad = sorted(k for k, v in losses.items() if not torch.isfinite(v))
-            raise NonFiniteLossError(f"{self.name}: non-finite loss {bad} at env frame {int(self.env_frames)}")
+            raise NonFiniteLossError(
+                f"{self.name}: non-finite loss {bad} at env frame {int(self.env_frames)}"
+            )
         optimizer = self.optimizers()
         optimizer.zero_grad(set_to_none=True)
         self.manual_backward(total)
@@ -217,7 +231,9 @@ class WorldModelAgent(L.LightningModule, abc.ABC):
     def on_before_optimizer_step(self, optimizer: torch.optim.Optimizer) -> None:
         """Gradients are final and unscaled here: method adjustments, then per-tensor AGC."""
         self.adjust_gradients()
-        self._grad_norm = adaptive_clip_(self.parameters(), self.optim_cfg.agc, self.optim_cfg.agc_pmin)
+        self._grad_norm = adaptive_clip_(
+            self.parameters(), self.optim_cfg.agc, self.optim_cfg.agc_pmin
+        )
 
     def log_metrics(self, losses: dict[str, Tensor], metrics: dict[str, Tensor]) -> None:
         logged = {f"train/loss/{k}": v.detach() for k, v in losses.items()}
@@ -232,8 +248,10 @@ class WorldModelAgent(L.LightningModule, abc.ABC):
 
     # -- acting --------------------------------------------------------------------------------
     def initial_act_state(self, num_envs: int) -> ActState:
-        return ActState(self.dynamics.initial(num_envs, self.device),
-                        torch.zeros(num_envs, self.act_dim, device=self.device))
+        return ActState(
+            self.dynamics.initial(num_envs, self.device),
+            torch.zeros(num_envs, self.act_dim, device=self.device),
+        )
 
     @torch.no_grad()
     def act(
@@ -258,5 +276,3 @@ class WorldModelAgent(L.LightningModule, abc.ABC):
     def progress(self) -> float:
         """Fraction of the env-frame budget done, in [0, 1] (schedules are fractions of it)."""
         return min(1.0, float(self.env_frames) / max(self.budget_frames, 1))
-
-

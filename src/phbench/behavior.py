@@ -14,13 +14,11 @@ import torch
 from torch import Tensor, nn
 
 from phbench.nets.dists import BoundedNormal, TwoHot
-from phbench.nets.layers import MLP
+from phbench.nets.layers import MLP, ema_update_
 from phbench.nets.rssm import RSSM, State
 
 
-def lambda_returns(
-    reward: Tensor, cont: Tensor, value: Tensor, gamma: float, lam: float
-) -> Tensor:
+def lambda_returns(reward: Tensor, cont: Tensor, value: Tensor, gamma: float, lam: float) -> Tensor:
     """TD(lambda) returns of an imagined trajectory, bootstrapped with the last value.
 
     R_tau = r_{tau+1} + gamma c_{tau+1} [(1 - lam) v_{tau+1} + lam R_{tau+1}], R_L := v_L.
@@ -109,9 +107,7 @@ class ActorCritic(nn.Module):
     @torch.no_grad()
     def update_slow_critic(self) -> None:
         """theta_slow <- f theta + (1 - f) theta_slow, once per update (at its start)."""
-        torch._foreach_lerp_(
-            list(self.slow_critic.parameters()), list(self.critic.parameters()), self.slow_fraction
-        )
+        ema_update_(self.slow_critic, self.critic, self.slow_fraction)
 
     @torch.no_grad()
     def imagine(
@@ -129,7 +125,9 @@ class ActorCritic(nn.Module):
             if tau < self.horizon:
                 state = dynamics.img_step(state, action)
         feat = torch.stack(feats, 1)  # (N, L+1, F)
-        stacked = State(torch.stack([s.deter for s in states], 1), torch.stack([s.stoch for s in states], 1))
+        stacked = State(
+            torch.stack([s.deter for s in states], 1), torch.stack([s.stoch for s in states], 1)
+        )
         reward = self.twohot.mean(reward_head(feat))
         cont = torch.sigmoid(continue_head(feat).squeeze(-1).float())
         value = self.twohot.mean(self.critic(feat))
@@ -137,8 +135,9 @@ class ActorCritic(nn.Module):
         returns = lambda_returns(reward, cont, value, self.gamma, self.lam)  # (N, L)
         # w_tau = prod_{j<=tau} gamma c_j (the reference includes j = 0; methods.md §1.7.5).
         weight = torch.cumprod(self.gamma * cont, 1)[:, :-1]
-        return Imagination(feat, stacked, torch.stack(actions, 1), reward, cont, value,
-                           slow_value, returns, weight)
+        return Imagination(
+            feat, stacked, torch.stack(actions, 1), reward, cont, value, slow_value, returns, weight
+        )
 
     def losses(self, imag: Imagination) -> tuple[dict[str, Tensor], dict[str, Tensor]]:
         """REINFORCE policy loss and two-hot critic loss on the rollout; (losses, metrics)."""
@@ -152,7 +151,10 @@ class ActorCritic(nn.Module):
         logits = self.critic(feat)
         value_loss = -(
             imag.weight
-            * (self.twohot.log_prob(logits, imag.returns) + self.twohot.log_prob(logits, imag.slow_value[:, :-1]))
+            * (
+                self.twohot.log_prob(logits, imag.returns)
+                + self.twohot.log_prob(logits, imag.slow_value[:, :-1])
+            )
         ).mean()
         metrics = {
             "ac/return_scale": scale,

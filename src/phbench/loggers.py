@@ -60,7 +60,8 @@ class TrainCSVLogger(Logger):
         if new or not self.path.exists():
             rows = self._read_rows() + self.pending
             self.columns = ["step", "env_frames"] + sorted(
-                {k for row in rows for k in row} - {"step", "env_frames"})
+                {k for row in rows for k in row} - {"step", "env_frames"}
+            )
             self._write(rows)
         else:
             with open(self.path, "a", newline="") as handle:
@@ -75,8 +76,11 @@ class TrainCSVLogger(Logger):
         """Drop rows logged after `env_frames` (they are replayed by a resumed run)."""
         if not self.path.exists():
             return
-        rows = [r for r in self._read_rows() if r.get("env_frames") in ("", None)
-                or float(r["env_frames"]) <= env_frames]
+        rows = [
+            r
+            for r in self._read_rows()
+            if r.get("env_frames") in ("", None) or float(r["env_frames"]) <= env_frames
+        ]
         self._write(rows)
 
     def _read_rows(self) -> list[dict[str, Any]]:

@@ -86,8 +86,13 @@ class OnlineLoop(L.Callback):
     def on_train_start(self, trainer: L.Trainer, pl_module: L.LightningModule) -> None:
         self._clock = time.perf_counter()
         if self.show_progress:
-            self._bar = tqdm(total=self.settings.budget_frames, initial=self.env_frames,
-                             unit="frame", dynamic_ncols=True, desc=self.run_info["method"])
+            self._bar = tqdm(
+                total=self.settings.budget_frames,
+                initial=self.env_frames,
+                unit="frame",
+                dynamic_ncols=True,
+                desc=self.run_info["method"],
+            )
         self.ensure_ready()
 
     def ensure_ready(self) -> None:
@@ -107,7 +112,9 @@ class OnlineLoop(L.Callback):
         self.updates += 1
         latent = outputs["latent"]  # (B, T, ...) start states of this update
         positions = batch.start[:, None].cpu().numpy() + 1 + np.arange(batch.reward.shape[1])
-        self.replay.write_latents(batch.env_index.cpu().numpy(), positions, self.latent_arrays(latent))
+        self.replay.write_latents(
+            batch.env_index.cpu().numpy(), positions, self.latent_arrays(latent)
+        )
         self.maybe_evaluate()
         if self.env_frames >= self.settings.budget_frames:
             self.finish()
@@ -137,17 +144,19 @@ class OnlineLoop(L.Callback):
         action, self.act_state = self.agent.act(self.obs, self.act_state, explore=True)
         obs = self.obs
         stored_action = np.where(obs["is_last"][:, None], 0.0, action).astype(np.float32)
-        self.replay.add({
-            "image": obs["image"],
-            "action": stored_action,
-            "reward": obs["reward"].astype(np.float32),
-            "is_first": obs["is_first"],
-            "is_last": obs["is_last"],
-            "is_terminal": obs["is_terminal"],
-            "qpos": obs["qpos"].astype(np.float32),
-            "energy": obs["energy"].astype(np.float32),
-            **self.latent_arrays(self.act_state.latent),
-        })
+        self.replay.add(
+            {
+                "image": obs["image"],
+                "action": stored_action,
+                "reward": obs["reward"].astype(np.float32),
+                "is_first": obs["is_first"],
+                "is_last": obs["is_last"],
+                "is_terminal": obs["is_terminal"],
+                "qpos": obs["qpos"].astype(np.float32),
+                "energy": obs["energy"].astype(np.float32),
+                **self.latent_arrays(self.act_state.latent),
+            }
+        )
         self.obs = env.step(action)
         new_frames = int(self.obs["env_steps"].sum())
         self.env_frames += new_frames
@@ -170,7 +179,10 @@ class OnlineLoop(L.Callback):
 
     # -- evaluation ----------------------------------------------------------------------------
     def maybe_evaluate(self) -> None:
-        if self.env_frames >= self.next_eval_frames and self.env_frames < self.settings.budget_frames:
+        if (
+            self.env_frames >= self.next_eval_frames
+            and self.env_frames < self.settings.budget_frames
+        ):
             self.evaluate(final=False)
             every = self.settings.eval_every_frames
             self.next_eval_frames = (self.env_frames // every + 1) * every
@@ -206,12 +218,17 @@ class OnlineLoop(L.Callback):
             if final and episode == 0:
                 self.record_trace(trace, obs, np.zeros_like(action), state)
             for i in range(min(env.num_envs, self.settings.eval_episodes - episode)):
-                rows.append({
-                    **{k: self.run_info[k] for k in ("method", "task", "seed")},
-                    "env_frames": self.env_frames, "episode": episode, "return": returns[i],
-                    "length": int(lengths[i]), **physics[i].result(),
-                    "wall_s": time.perf_counter() - started,
-                })
+                rows.append(
+                    {
+                        **{k: self.run_info[k] for k in ("method", "task", "seed")},
+                        "env_frames": self.env_frames,
+                        "episode": episode,
+                        "return": returns[i],
+                        "length": int(lengths[i]),
+                        **physics[i].result(),
+                        "wall_s": time.perf_counter() - started,
+                    }
+                )
                 episode += 1
         self.eval_log.append(rows)
         self.last_eval_return = float(np.mean([r["return"] for r in rows]))
@@ -223,8 +240,17 @@ class OnlineLoop(L.Callback):
     @staticmethod
     def record_trace(trace: dict[str, list[np.ndarray]], obs, action, state) -> None:
         """Per agent step of eval env 0: what the probes and the physics test need."""
-        for key in ("image", "qpos", "qvel", "energy", "is_first", "reward",
-                    "trace_qvel", "trace_qacc", "trace_actuator_force"):
+        for key in (
+            "image",
+            "qpos",
+            "qvel",
+            "energy",
+            "is_first",
+            "reward",
+            "trace_qvel",
+            "trace_qacc",
+            "trace_actuator_force",
+        ):
             trace.setdefault(key, []).append(np.asarray(obs[key][0]))
         trace.setdefault("action", []).append(np.asarray(action[0], dtype=np.float32))
         trace.setdefault("deter", []).append(state.latent.deter[0].float().cpu().numpy())
@@ -249,12 +275,18 @@ class OnlineLoop(L.Callback):
         self._clock = time.perf_counter()
         returns = np.array([r["return"] for r in rows])
         self.save_checkpoint()
-        write_summary(self.run_dir, {
-            **{k: self.run_info[k] for k in ("method", "task", "seed", "budget", "experiment")},
-            "env_frames": self.env_frames, "final_return": float(returns.mean()),
-            "final_return_std": float(returns.std()), "updates": self.updates,
-            "wall_s": round(self.wall_s, 1), "status": "complete",
-        })
+        write_summary(
+            self.run_dir,
+            {
+                **{k: self.run_info[k] for k in ("method", "task", "seed", "budget", "experiment")},
+                "env_frames": self.env_frames,
+                "final_return": float(returns.mean()),
+                "final_return_std": float(returns.std()),
+                "updates": self.updates,
+                "wall_s": round(self.wall_s, 1),
+                "status": "complete",
+            },
+        )
         self.finished = True
 
     def save_checkpoint(self) -> None:
@@ -268,7 +300,9 @@ class OnlineLoop(L.Callback):
 
     def state_dict(self) -> dict[str, Any]:
         return {
-            "env_frames": self.env_frames, "agent_steps": self.agent_steps, "updates": self.updates,
+            "env_frames": self.env_frames,
+            "agent_steps": self.agent_steps,
+            "updates": self.updates,
             "next_eval_frames": self.next_eval_frames,
             "next_checkpoint_frames": self.next_checkpoint_frames,
             "wall_s": self.wall_s + time.perf_counter() - self._clock,
@@ -291,5 +325,9 @@ class OnlineLoop(L.Callback):
         if self._bar is None:
             return
         elapsed = self.wall_s + time.perf_counter() - self._clock
-        self._bar.set_postfix(updates=self.updates, fps=f"{self.env_frames / max(elapsed, 1e-9):.0f}",
-                              eval=f"{self.last_eval_return:.1f}", refresh=False)
+        self._bar.set_postfix(
+            updates=self.updates,
+            fps=f"{self.env_frames / max(elapsed, 1e-9):.0f}",
+            eval=f"{self.last_eval_return:.1f}",
+            refresh=False,
+        )

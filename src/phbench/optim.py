@@ -45,7 +45,9 @@ class LaProp(torch.optim.Optimizer):
     ) -> None:
         # step count and the running average of learning rates live in the param group, so
         # they are saved and restored with the optimizer's state_dict.
-        super().__init__(params, dict(lr=lr, betas=betas, eps=eps, warmup=warmup, step=0, lr_ema=0.0))
+        super().__init__(
+            params, dict(lr=lr, betas=betas, eps=eps, warmup=warmup, step=0, lr_ema=0.0)
+        )
 
     @staticmethod
     def scheduled_lr(group: dict) -> float:

@@ -52,7 +52,10 @@ def check_command_line(args: list[str]) -> None:
             choices = config_choices(key)
             for item in value.split(","):  # multirun lists
                 if item not in choices and not item.startswith(("glob(", "range(")):
-                    sys.exit(f"phbench-train: unknown {key} '{item}'; valid choices: {', '.join(choices)}")
+                    sys.exit(
+                        f"phbench-train: unknown {key} '{item}'; "
+                        f"valid choices: {', '.join(choices)}"
+                    )
         if key == "env.task" and value:
             for item in value.split(","):
                 try:
@@ -68,12 +71,24 @@ def device_of(cfg: DictConfig) -> str:
 
 
 def build_envs(cfg: DictConfig) -> tuple[VectorEnv, VectorEnv]:
-    env_kwargs = dict(image_size=cfg.env.image_size, action_repeat=cfg.env.action_repeat,
-                      time_limit=cfg.env.time_limit, camera=cfg.env.camera)
-    train = VectorEnv(cfg.env.task, [env_seed(cfg.seed, i, "train") for i in range(cfg.train.env_num)],
-                      parallel=cfg.train.env_num > 1, **env_kwargs)
-    evaluation = VectorEnv(cfg.env.task, [env_seed(cfg.seed, i, "eval") for i in range(cfg.train.eval_env_num)],
-                           parallel=cfg.train.eval_env_num > 1, **env_kwargs)
+    env_kwargs = dict(
+        image_size=cfg.env.image_size,
+        action_repeat=cfg.env.action_repeat,
+        time_limit=cfg.env.time_limit,
+        camera=cfg.env.camera,
+    )
+    train = VectorEnv(
+        cfg.env.task,
+        [env_seed(cfg.seed, i, "train") for i in range(cfg.train.env_num)],
+        parallel=cfg.train.env_num > 1,
+        **env_kwargs,
+    )
+    evaluation = VectorEnv(
+        cfg.env.task,
+        [env_seed(cfg.seed, i, "eval") for i in range(cfg.train.eval_env_num)],
+        parallel=cfg.train.eval_env_num > 1,
+        **env_kwargs,
+    )
     return train, evaluation
 
 
@@ -87,17 +102,34 @@ def trainer_precision(cfg: DictConfig, device: str) -> str:
 
 def env_spec(env: VectorEnv) -> dict:
     """What a method may need to know about the task besides pixels (e.g. PH-Dreamer's dt)."""
-    return dict(task=env.task, nq=env.nq, nv=env.nv, nu=env.nu, act_dim=env.act_dim,
-                control_dt=env.control_dt, agent_dt=env.agent_dt, action_repeat=env.action_repeat)
+    return dict(
+        task=env.task,
+        nq=env.nq,
+        nv=env.nv,
+        nu=env.nu,
+        act_dim=env.act_dim,
+        control_dt=env.control_dt,
+        agent_dt=env.agent_dt,
+        action_repeat=env.action_repeat,
+    )
 
 
 def build_agent(cfg: DictConfig, env: VectorEnv) -> L.LightningModule:
     """Instantiate the method's LightningModule (its config node's `_target_`)."""
-    scales = OmegaConf.to_container(cfg.loss_scales) | OmegaConf.to_container(cfg.method.loss_scales)
+    scales = OmegaConf.to_container(cfg.loss_scales) | OmegaConf.to_container(
+        cfg.method.loss_scales
+    )
     return instantiate(
-        cfg.method, obs_shape=env.obs_shape, act_dim=env.act_dim, model=cfg.model, optim=cfg.optim,
-        loss_scales=scales, kl_free=cfg.kl_free, env_spec=env_spec(env),
-        budget_frames=cfg.budget.env_frames, _recursive_=False,
+        cfg.method,
+        obs_shape=env.obs_shape,
+        act_dim=env.act_dim,
+        model=cfg.model,
+        optim=cfg.optim,
+        loss_scales=scales,
+        kl_free=cfg.kl_free,
+        env_spec=env_spec(env),
+        budget_frames=cfg.budget.env_frames,
+        _recursive_=False,
     )
 
 
@@ -110,8 +142,10 @@ def checkpoint_to_resume(run_dir: Path, resume: bool) -> Path | None:
         state = torch.load(path, map_location="cpu", weights_only=False)
         assert isinstance(state, dict) and "state_dict" in state, "no state_dict in checkpoint"
     except Exception as error:  # noqa: BLE001 - any unreadable file is reported the same way
-        sys.exit(f"phbench-train: corrupt checkpoint {path} ({type(error).__name__}: {error}); "
-                 "it was left untouched - move it away to start this run over, or pass resume=false")
+        sys.exit(
+            f"phbench-train: corrupt checkpoint {path} ({type(error).__name__}: {error}); "
+            "it was left untouched - move it away to start this run over, or pass resume=false"
+        )
     return path
 
 
@@ -127,39 +161,68 @@ def train(cfg: DictConfig) -> Path:
     torch.use_deterministic_algorithms(cfg.deterministic, warn_only=True)
     device = device_of(cfg)
     checkpoint = checkpoint_to_resume(run_dir, cfg.resume)
-    write_manifest(run_dir, OmegaConf.to_container(cfg, resolve=True), cfg.budget.name,
-                   torch.cuda.get_device_name() if device == "cuda" else "cpu")
+    write_manifest(
+        run_dir,
+        OmegaConf.to_container(cfg, resolve=True),
+        cfg.budget.name,
+        torch.cuda.get_device_name() if device == "cuda" else "cpu",
+    )
     train_env, eval_env = build_envs(cfg)
     try:
         agent = build_agent(cfg, train_env)
         replay = Replay(train_env.num_envs, cfg.train.replay_capacity, seed=cfg.seed)
         settings = LoopSettings(
-            budget_frames=cfg.budget.env_frames, eval_every_frames=cfg.budget.eval_every_frames,
+            budget_frames=cfg.budget.env_frames,
+            eval_every_frames=cfg.budget.eval_every_frames,
             eval_episodes=cfg.budget.eval_episodes,
             checkpoint_every_frames=cfg.budget.checkpoint_every_frames,
-            batch_size=cfg.train.batch_size, batch_length=cfg.train.batch_length,
-            train_ratio=cfg.train.train_ratio, action_repeat=cfg.env.action_repeat)
-        run_info = dict(method=cfg.method.name, task=cfg.env.task, seed=cfg.seed,
-                        budget=cfg.budget.name, experiment=cfg.experiment_name)
-        loop = OnlineLoop(train_env, eval_env, replay, settings, run_dir, run_info,
-                          progress=sys.stderr.isatty())
-        stream = ReplayStream(replay, cfg.train.batch_size, cfg.train.batch_length,
-                              cfg.model.rssm.classes, before_sample=loop.ensure_ready)
+            batch_size=cfg.train.batch_size,
+            batch_length=cfg.train.batch_length,
+            train_ratio=cfg.train.train_ratio,
+            action_repeat=cfg.env.action_repeat,
+        )
+        run_info = dict(
+            method=cfg.method.name,
+            task=cfg.env.task,
+            seed=cfg.seed,
+            budget=cfg.budget.name,
+            experiment=cfg.experiment_name,
+        )
+        loop = OnlineLoop(
+            train_env, eval_env, replay, settings, run_dir, run_info, progress=sys.stderr.isatty()
+        )
+        stream = ReplayStream(
+            replay,
+            cfg.train.batch_size,
+            cfg.train.batch_length,
+            cfg.model.rssm.classes,
+            before_sample=loop.ensure_ready,
+        )
         logger = TrainCSVLogger(run_dir)
         if checkpoint is not None:
             frames = torch.load(checkpoint, map_location="cpu", weights_only=False)
             logger.truncate_after(frames["callbacks"][loop.state_key]["env_frames"])
         trainer = L.Trainer(
-            accelerator="gpu" if device == "cuda" else "cpu", devices=1, max_epochs=-1, max_steps=-1,
-            logger=logger, callbacks=[loop], enable_checkpointing=False, enable_progress_bar=False,
-            enable_model_summary=False, log_every_n_steps=cfg.logger.log_every_n_steps,
-            num_sanity_val_steps=0, default_root_dir=str(run_dir),
+            accelerator="gpu" if device == "cuda" else "cpu",
+            devices=1,
+            max_epochs=-1,
+            max_steps=-1,
+            logger=logger,
+            callbacks=[loop],
+            enable_checkpointing=False,
+            enable_progress_bar=False,
+            enable_model_summary=False,
+            log_every_n_steps=cfg.logger.log_every_n_steps,
+            num_sanity_val_steps=0,
+            default_root_dir=str(run_dir),
             precision=trainer_precision(cfg, device),
         )
         try:
             trainer.fit(agent, datamodule=ReplayDataModule(stream), ckpt_path=checkpoint)
         except NonFiniteLossError as error:
-            sys.exit(f"phbench-train: {error}; the last finite state is in {run_dir / 'checkpoints'}")
+            sys.exit(
+                f"phbench-train: {error}; the last finite state is in {run_dir / 'checkpoints'}"
+            )
     finally:
         train_env.close()
         eval_env.close()

@@ -34,9 +34,16 @@ class BenchmarkInsideFit(L.Callback):
 
 
 def fit_and_benchmark(benchmark, agent, batch, precision: str, rounds: int, callbacks=()) -> None:
-    trainer = L.Trainer(max_steps=3, logger=False, enable_checkpointing=False,
-                        enable_progress_bar=False, enable_model_summary=False, accelerator="cpu",
-                        precision=precision, callbacks=[BenchmarkInsideFit(benchmark, rounds), *callbacks])
+    trainer = L.Trainer(
+        max_steps=3,
+        logger=False,
+        enable_checkpointing=False,
+        enable_progress_bar=False,
+        enable_model_summary=False,
+        accelerator="cpu",
+        precision=precision,
+        callbacks=[BenchmarkInsideFit(benchmark, rounds), *callbacks],
+    )
     trainer.fit(agent, train_dataloaders=torch.utils.data.DataLoader([batch] * 3, batch_size=None))
 
 
@@ -47,9 +54,17 @@ def stage_setup(agent, stage: int) -> None:
 
 
 CASES = [
-    pytest.param(method, size, precision, stage, id=f"{method}-{size}-{precision}-stage{stage}",
-                 marks=[pytest.mark.benchmark(group=f"update-{size}-{precision}")])
-    for size in SIZES for precision in PRECISIONS for method in METHODS
+    pytest.param(
+        method,
+        size,
+        precision,
+        stage,
+        id=f"{method}-{size}-{precision}-stage{stage}",
+        marks=[pytest.mark.benchmark(group=f"update-{size}-{precision}")],
+    )
+    for size in SIZES
+    for precision in PRECISIONS
+    for method in METHODS
     for stage in ((1, 2) if method.startswith("ph_dreamer") else (1,))
 ]
 
@@ -62,13 +77,15 @@ def test_update_speed(benchmark, walker_info, method, size, precision, stage) ->
     stage_setup(agent, stage)
     B, T = SIZES[size]
     batch = random_batch(agent, walker_info, B, T)
-    fit_and_benchmark(benchmark, agent, batch, PRECISIONS[precision], rounds=5 if size == "small" else 10)
+    fit_and_benchmark(
+        benchmark, agent, batch, PRECISIONS[precision], rounds=5 if size == "small" else 10
+    )
     benchmark.extra_info.update(method=method, size=size, precision=precision, stage=stage)
 
 
 @pytest.mark.benchmark(group="lightning-overhead")
 def test_lightning_overhead(benchmark, walker_info) -> None:
-    """Wall time per batch of the whole Trainer loop vs the training_step alone (r2dreamer, tiny)."""
+    """Wall time per batch of the Trainer loop vs training_step alone (r2dreamer, tiny)."""
     agent = make_agent("r2dreamer", walker_info)
     batch = random_batch(agent, walker_info)
     per_batch: list[float] = []
@@ -81,10 +98,18 @@ def test_lightning_overhead(benchmark, walker_info) -> None:
             per_batch.append(time.perf_counter() - self.start)
 
     steps = 12
-    trainer = L.Trainer(max_steps=steps, logger=False, enable_checkpointing=False,
-                        enable_progress_bar=False, enable_model_summary=False, accelerator="cpu",
-                        callbacks=[BatchTimer()])
-    trainer.fit(agent, train_dataloaders=torch.utils.data.DataLoader([batch] * steps, batch_size=None))
+    trainer = L.Trainer(
+        max_steps=steps,
+        logger=False,
+        enable_checkpointing=False,
+        enable_progress_bar=False,
+        enable_model_summary=False,
+        accelerator="cpu",
+        callbacks=[BatchTimer()],
+    )
+    trainer.fit(
+        agent, train_dataloaders=torch.utils.data.DataLoader([batch] * steps, batch_size=None)
+    )
     assert trainer.global_step == steps  # the manual LaProp steps are counted
     fit_and_benchmark(benchmark, make_agent("r2dreamer", walker_info), batch, "32", rounds=10)
     if not benchmark.disabled:

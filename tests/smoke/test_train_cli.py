@@ -19,27 +19,58 @@ from tests.helpers import METHODS, REPO
 
 pytestmark = pytest.mark.slow
 
-EVAL_COLUMNS = ["method", "task", "seed", "env_frames", "episode", "return", "length",
-                "tec_work", "tec_heat", "msj", "wall_s"]
+EVAL_COLUMNS = [
+    "method",
+    "task",
+    "seed",
+    "env_frames",
+    "episode",
+    "return",
+    "length",
+    "tec_work",
+    "tec_heat",
+    "msj",
+    "wall_s",
+]
 
 
 def train_command(run_dir: Path, *overrides: str) -> list[str]:
-    return [sys.executable, "-m", "phbench.train", "budget=smoke", "torch_threads=1",
-            f"hydra.run.dir={run_dir}", *overrides]
+    return [
+        sys.executable,
+        "-m",
+        "phbench.train",
+        "budget=smoke",
+        "torch_threads=1",
+        f"hydra.run.dir={run_dir}",
+        *overrides,
+    ]
 
 
 def run_train(run_dir: Path, *overrides: str, check: bool = True) -> subprocess.CompletedProcess:
     env = {**os.environ, "MUJOCO_GL": os.environ.get("MUJOCO_GL", "egl")}
-    proc = subprocess.run(train_command(run_dir, *overrides), cwd=REPO, env=env,
-                          capture_output=True, text=True, timeout=600)
+    proc = subprocess.run(
+        train_command(run_dir, *overrides),
+        cwd=REPO,
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=600,
+    )
     if check:
         assert proc.returncode == 0, proc.stderr[-3000:]
     return proc
 
 
 def assert_complete_records(run_dir: Path, method: str, budget_frames: int = 800) -> pd.DataFrame:
-    for name in ("manifest.json", "eval.csv", "train.csv", "summary.json", "probes.npz",
-                 ".hydra/config.yaml", "checkpoints/last.ckpt"):
+    for name in (
+        "manifest.json",
+        "eval.csv",
+        "train.csv",
+        "summary.json",
+        "probes.npz",
+        ".hydra/config.yaml",
+        "checkpoints/last.ckpt",
+    ):
         assert (run_dir / name).exists(), name
     summary = json.loads((run_dir / "summary.json").read_text())
     assert summary["status"] == "complete" and summary["method"] == method
@@ -98,8 +129,13 @@ def test_resume_continues_frame_count(tmp_path: Path) -> None:
     """Kill a run after its first checkpoint, rerun the same command, check the records."""
     run_dir = tmp_path / "run"
     overrides = ["method=r2dreamer", "env.task=walker_walk"]
-    proc = subprocess.Popen(train_command(run_dir, *overrides), cwd=REPO,
-                            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    proc = subprocess.Popen(
+        train_command(run_dir, *overrides),
+        cwd=REPO,
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
     checkpoint = run_dir / "checkpoints" / "last.ckpt"
     deadline = time.time() + 400
     while not checkpoint.exists() and proc.poll() is None and time.time() < deadline:
@@ -136,13 +172,20 @@ def test_corrupt_checkpoint_is_reported_and_kept(tmp_path: Path) -> None:
 
 @pytest.mark.parametrize(
     ("override", "expected"),
-    [("method=dreamerv4", "unknown method 'dreamerv4'; valid choices: "),
-     ("budget=huge", "unknown budget 'huge'; valid choices: cpu, paper, smoke"),
-     ("env.task=walker_fly", "walker_fly")],
+    [
+        ("method=dreamerv4", "unknown method 'dreamerv4'; valid choices: "),
+        ("budget=huge", "unknown budget 'huge'; valid choices: cpu, paper, smoke"),
+        ("env.task=walker_fly", "walker_fly"),
+    ],
 )
 def test_bad_input_fails_with_one_clear_line(override: str, expected: str, tmp_path: Path) -> None:
-    proc = subprocess.run([sys.executable, "-m", "phbench.train", override,
-                           f"hydra.run.dir={tmp_path}"], cwd=REPO, capture_output=True, text=True, timeout=120)
+    proc = subprocess.run(
+        [sys.executable, "-m", "phbench.train", override, f"hydra.run.dir={tmp_path}"],
+        cwd=REPO,
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
     assert proc.returncode != 0
     lines = proc.stderr.strip().splitlines()
     assert len(lines) == 1 and expected in lines[0], proc.stderr

@@ -57,13 +57,17 @@ def test_lambda_returns_limits_and_hand_case() -> None:
     one_step = reward[:, 1:] + gamma * cont[:, 1:] * value[:, 1:]
     torch.testing.assert_close(lambda_returns(reward, cont, value, gamma, 0.0), one_step)
     # lam = 1: discounted rewards bootstrapped with the last value only.
-    discounted = torch.tensor([[1 + 0.9 * (2 + 0.45 * (3 + 0.9 * 30)), 2 + 0.45 * (3 + 0.9 * 30), 3 + 0.9 * 30]])
+    discounted = torch.tensor(
+        [[1 + 0.9 * (2 + 0.45 * (3 + 0.9 * 30)), 2 + 0.45 * (3 + 0.9 * 30), 3 + 0.9 * 30]]
+    )
     torch.testing.assert_close(lambda_returns(reward, cont, value, gamma, 1.0), discounted)
     # lam = 0.5 by hand, backwards from R_3 = v_3 = 30.
     r2 = 3 + 0.9 * (0.5 * 30 + 0.5 * 30)
     r1 = 2 + 0.45 * (0.5 * 20 + 0.5 * r2)
     r0 = 1 + 0.9 * (0.5 * 10 + 0.5 * r1)
-    torch.testing.assert_close(lambda_returns(reward, cont, value, gamma, 0.5), torch.tensor([[r0, r1, r2]]))
+    torch.testing.assert_close(
+        lambda_returns(reward, cont, value, gamma, 0.5), torch.tensor([[r0, r1, r2]])
+    )
 
 
 def test_free_bits_clamp_kl_from_below() -> None:
@@ -155,15 +159,27 @@ def test_return_normalizer_ema_and_floor() -> None:
 
 def test_rssm_reset_at_is_first_matches_fresh_start() -> None:
     torch.manual_seed(0)
-    rssm = RSSM(16, 2, stoch=4, classes=4, deter=16, hidden=8, blocks=2, img_layers=1,
-                obs_layers=1, unimix=0.01)
+    rssm = RSSM(
+        16,
+        2,
+        stoch=4,
+        classes=4,
+        deter=16,
+        hidden=8,
+        blocks=2,
+        img_layers=1,
+        obs_layers=1,
+        unimix=0.01,
+    )
     embed, action = torch.randn(1, 6, 16), torch.randn(1, 6, 2)
     is_first = torch.zeros(1, 6, dtype=torch.bool)
     is_first[0, 3] = True
     start = rssm.initial(1)
     start.deter += 5.0  # a non-zero context that the reset must erase
     post, logits = rssm.observe(embed, action, is_first, start)
-    fresh, fresh_logits = rssm.observe(embed[:, 3:4], action[:, 3:4], is_first[:, 3:4], rssm.initial(1))
+    fresh, fresh_logits = rssm.observe(
+        embed[:, 3:4], action[:, 3:4], is_first[:, 3:4], rssm.initial(1)
+    )
     # The step at the reset is deterministic given zeros (later steps depend on samples).
     torch.testing.assert_close(post.deter[:, 3], fresh.deter[:, 0])
     torch.testing.assert_close(logits[:, 3], fresh_logits[:, 0])
@@ -177,5 +193,7 @@ def test_slow_critic_ema_fraction() -> None:
         for p in ac.critic.parameters():
             p.add_(1.0)
     ac.update_slow_critic()
-    for (name, slow), critic in zip(ac.slow_critic.state_dict().items(), ac.critic.state_dict().values(), strict=True):
+    for (name, slow), critic in zip(
+        ac.slow_critic.state_dict().items(), ac.critic.state_dict().values(), strict=True
+    ):
         torch.testing.assert_close(slow, 0.98 * before[name] + 0.02 * critic)

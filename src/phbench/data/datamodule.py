@@ -45,7 +45,11 @@ class ReplayStream(IterableDataset):
     """Yields `Batch`es forever; `before_sample` lets the online loop fill the replay first."""
 
     def __init__(
-        self, replay: Replay, batch_size: int, batch_length: int, classes: int,
+        self,
+        replay: Replay,
+        batch_size: int,
+        batch_length: int,
+        classes: int,
         before_sample: Callable[[], None],
     ) -> None:
         super().__init__()

@@ -58,7 +58,9 @@ class Replay:
             size = new_size
         return size
 
-    def write_latents(self, env_index: np.ndarray, positions: np.ndarray, latents: dict[str, np.ndarray]) -> None:
+    def write_latents(
+        self, env_index: np.ndarray, positions: np.ndarray, latents: dict[str, np.ndarray]
+    ) -> None:
         """Overwrite stored latents at (stream, position) with fresher posteriors.
 
         Shapes: env_index (B,), positions (B, T) logical positions, latents[key] (B, T, ...).
@@ -120,7 +122,9 @@ class Replay:
             with np.load(path) as data:
                 total = data["total"]
                 if len(total) != self.num_envs:
-                    raise ValueError(f"snapshot has {len(total)} streams, this run uses {self.num_envs}")
+                    raise ValueError(
+                        f"snapshot has {len(total)} streams, this run uses {self.num_envs}"
+                    )
                 arrays: list[dict[str, np.ndarray]] = [{} for _ in range(self.num_envs)]
                 for key in data.files:
                     if "/" in key:

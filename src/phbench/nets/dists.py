@@ -1,4 +1,4 @@
-"""Output distributions of the heads (methods.md §1.5): symexp two-hot, Bernoulli, bounded normal."""
+"""Head distributions (methods.md §1.5): symexp two-hot, Bernoulli, bounded normal."""
 
 from __future__ import annotations
 

@@ -38,4 +38,3 @@ class ConvEncoder(nn.Module):
         x = image.reshape(-1, *image.shape[-3:])
         x = x.float() / 255.0 - 0.5  # the reference centres images inside the CNN
         return self.net(x).reshape(*lead, -1)
-

@@ -70,7 +70,9 @@ class BlockLinear(nn.Module):
         self.blocks = blocks
         self.in_features, self.out_features = in_features, out_features
         # (G, I/G, O/G) so the forward is one batched matmul over blocks.
-        self.weight = nn.Parameter(torch.empty(blocks, in_features // blocks, out_features // blocks))
+        self.weight = nn.Parameter(
+            torch.empty(blocks, in_features // blocks, out_features // blocks)
+        )
         self.bias = nn.Parameter(torch.zeros(out_features)) if bias else None
         self.reset_parameters()
 
@@ -83,7 +85,9 @@ class BlockLinear(nn.Module):
 
     def forward(self, x: Tensor) -> Tensor:
         lead = x.shape[:-1]
-        x = x.reshape(-1, self.blocks, self.in_features // self.blocks).transpose(0, 1)  # (G, N, I/G)
+        x = x.reshape(-1, self.blocks, self.in_features // self.blocks).transpose(
+            0, 1
+        )  # (G, N, I/G)
         out = torch.bmm(x, self.weight.to(x.dtype)).transpose(0, 1)  # (N, G, O/G)
         out = out.reshape(*lead, self.out_features)
         return out + self.bias.to(out.dtype) if self.bias is not None else out
@@ -127,3 +131,10 @@ def silu_norm_linear(in_dim: int, out_dim: int) -> nn.Sequential:
     return block
 
 
+@torch.no_grad()
+def ema_update_(target: nn.Module, source: nn.Module, fraction: float) -> None:
+    """theta_target <- fraction * theta_source + (1 - fraction) * theta_target, in place.
+
+    Used for every slow copy: the slow critic, DreamerPro's EMA encoder, HRSSM's target branch.
+    """
+    torch._foreach_lerp_(list(target.parameters()), list(source.parameters()), fraction)

@@ -26,8 +26,10 @@ class State:
 
     def flatten(self) -> State:
         """Merge all leading dims: (B, T, ...) -> (B*T, ...)."""
-        return State(self.deter.reshape(-1, self.deter.shape[-1]),
-                     self.stoch.reshape(-1, *self.stoch.shape[-2:]))
+        return State(
+            self.deter.reshape(-1, self.deter.shape[-1]),
+            self.stoch.reshape(-1, *self.stoch.shape[-2:]),
+        )
 
 
 def scale_action(action: Tensor) -> Tensor:
@@ -140,7 +142,10 @@ class RSSM(nn.Module):
         posterior State with deter (B, T, D), stoch (B, T, S, K); post logits (B, T, S, K).
         """
         B, T, _ = embed.shape
-        assert action.shape[:2] == (B, T) and is_first.shape == (B, T), (action.shape, is_first.shape)
+        assert action.shape[:2] == (B, T) and is_first.shape == (B, T), (
+            action.shape,
+            is_first.shape,
+        )
         embed_proj = self.post_embed(embed)  # (B, T, hidden), hoisted out of the time loop
         keep = (~is_first.bool()).to(embed_proj.dtype)[..., None]  # (B, T, 1)
         deter, stoch = state.deter, state.stoch
