@@ -317,8 +317,8 @@ class OnlineLoop(L.Callback):
         self.eval_log.truncate_after(self.env_frames)
 
     def log_row(self, metrics: dict[str, float]) -> None:
-        logger = self.trainer.logger if self.trainer is not None else None
-        if logger is not None:
+        """Env-side metrics (episode returns, eval return) into every logger, at this update."""
+        for logger in self.trainer.loggers if self.trainer is not None else ():
             logger.log_metrics({**metrics, "env_frames": self.env_frames}, step=self.updates)
 
     def update_progress(self) -> None:

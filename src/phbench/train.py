@@ -133,6 +133,23 @@ def build_agent(cfg: DictConfig, env: VectorEnv) -> L.LightningModule:
     )
 
 
+def loggers(cfg: DictConfig, run_dir: Path, train_csv: TrainCSVLogger) -> list:
+    """train.csv always (it feeds the records); TensorBoard event files in addition if asked."""
+    if cfg.logger.kind == "csv":
+        return [train_csv]
+    if cfg.logger.kind == "tensorboard":
+        try:
+            from lightning.pytorch.loggers import TensorBoardLogger
+
+            return [train_csv, TensorBoardLogger(str(run_dir), name="tensorboard", version="")]
+        except ModuleNotFoundError as error:
+            sys.exit(
+                f"phbench-train: logger=tensorboard needs {error.name}: "
+                "pip install -e '.[tensorboard]'"
+            )
+    sys.exit(f"phbench-train: unknown logger kind '{cfg.logger.kind}'; valid: csv, tensorboard")
+
+
 def checkpoint_to_resume(run_dir: Path, resume: bool) -> Path | None:
     """The run's last checkpoint if it should be resumed; exits naming it if it is corrupt."""
     path = run_dir / "checkpoints" / "last.ckpt"
