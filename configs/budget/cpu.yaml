@@ -6,7 +6,7 @@ defaults:
   - override /model: cpu
 budget:
   name: cpu
-  env_frames: 30_000              # env frames (action repeat included)
+  env_frames: 20_000              # env frames (action repeat included)
   eval_every_frames: 3_000
   eval_episodes: 3
   checkpoint_every_frames: 3_000
