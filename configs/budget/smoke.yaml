@@ -5,10 +5,10 @@ defaults:
   - override /model: tiny
 budget:
   name: smoke
-  env_frames: 800                 # env frames (action repeat included)
-  eval_every_frames: 400          # evaluations at 0, every this many frames, and at the end
+  env_frames: 600                 # env frames (action repeat included)
+  eval_every_frames: 300          # evaluations at 0, every this many frames, and at the end
   eval_episodes: 1
-  checkpoint_every_frames: 400
+  checkpoint_every_frames: 300
 env:
   time_limit: 200                 # short episodes (env frames) so evaluations take seconds
 train:

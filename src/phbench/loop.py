@@ -115,7 +115,6 @@ class OnlineLoop(L.Callback):
         self.replay.write_latents(
             batch.env_index.cpu().numpy(), positions, self.latent_arrays(latent)
         )
-        self.maybe_evaluate()
         if self.env_frames >= self.settings.budget_frames:
             self.finish()
             trainer.should_stop = True
@@ -168,6 +167,7 @@ class OnlineLoop(L.Callback):
                 self.episode_return[i] = 0.0
         if self._bar is not None:
             self._bar.update(new_frames)
+        self.maybe_evaluate()  # on the frame the schedule is due, not at the next update
 
     @staticmethod
     def latent_arrays(latent) -> dict[str, np.ndarray]:

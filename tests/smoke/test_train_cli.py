@@ -61,7 +61,7 @@ def run_train(run_dir: Path, *overrides: str, check: bool = True) -> subprocess.
     return proc
 
 
-def assert_complete_records(run_dir: Path, method: str, budget_frames: int = 800) -> pd.DataFrame:
+def assert_complete_records(run_dir: Path, method: str, budget_frames: int = 600) -> pd.DataFrame:
     for name in (
         "manifest.json",
         "eval.csv",
@@ -77,7 +77,7 @@ def assert_complete_records(run_dir: Path, method: str, budget_frames: int = 800
     assert summary["env_frames"] == budget_frames and summary["updates"] > 0
     evals = pd.read_csv(run_dir / "eval.csv")
     assert list(evals.columns) == EVAL_COLUMNS
-    assert evals["env_frames"].tolist() == [0, 400, 800]  # start, every 400, final
+    assert evals["env_frames"].tolist() == [0, 300, 600]  # start, every 300, final
     assert not evals.duplicated(["env_frames", "episode"]).any()
     train = pd.read_csv(run_dir / "train.csv")
     assert {"env_frames", "train/loss/policy", "train/ac/imag_reward"} <= set(train.columns)
@@ -104,7 +104,7 @@ def test_eval_physics_metrics_equal_recomputation_from_traces(smoke_runs) -> Non
     """tec_* and msj of the final eval episode, recomputed from its recorded probe traces."""
     run_dir = smoke_runs["r2dreamer"]
     probes = np.load(run_dir / "probes.npz")
-    row = pd.read_csv(run_dir / "eval.csv").query("env_frames == 800 and episode == 0").iloc[0]
+    row = pd.read_csv(run_dir / "eval.csv").query("env_frames == 600 and episode == 0").iloc[0]
     steps = probes["trace_qvel"][1:]  # (T, R, nv) after each agent step; row 0 is the reset
     qvel = steps.reshape(-1, steps.shape[-1])
     qacc = probes["trace_qacc"][1:].reshape(-1, steps.shape[-1])
@@ -148,7 +148,7 @@ def test_resume_continues_frame_count(tmp_path: Path) -> None:
     saved = torch.load(checkpoint, map_location="cpu", weights_only=False)
     frames_at_checkpoint = saved["callbacks"]["OnlineLoop"]["env_frames"]
     updates_at_checkpoint = saved["callbacks"]["OnlineLoop"]["updates"]
-    assert 400 <= frames_at_checkpoint < 800
+    assert 300 <= frames_at_checkpoint < 600
     run_train(run_dir, *overrides)
     evals = assert_complete_records(run_dir, "r2dreamer")
     summary = json.loads((run_dir / "summary.json").read_text())

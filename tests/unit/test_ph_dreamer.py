@@ -42,7 +42,6 @@ def build(method: str, env_spec: dict | None = None):
         optim=cfg.optim,
         loss_scales=scales,
         kl_free=cfg.kl_free,
-        precision="32",
         env_spec=dict(env_spec or WALKER),
         budget_frames=BUDGET,
         _recursive_=False,
