@@ -12,7 +12,8 @@ import lightning as L
 import numpy as np
 import torch
 from hydra import compose, initialize_config_dir
-from omegaconf import DictConfig
+from hydra.utils import instantiate
+from omegaconf import DictConfig, OmegaConf
 
 from phbench.batch import Batch
 from phbench.train import CONFIG_DIR, build_agent, config_choices
@@ -123,3 +124,48 @@ def without_trainer(agent):
     agent.manual_backward = lambda loss: loss.backward()
     agent.log_dict = lambda *args, **kwargs: None
     return agent
+
+
+def standalone_agent(method: str, act_dim: int = 6):
+    """A tiny agent of `method` built from its config without an env, ready for direct
+    `training_step` calls (the baselines' unit tests)."""
+    cfg = compose_config(f"method={method}", "model=tiny")
+    scales = OmegaConf.to_container(cfg.loss_scales) | OmegaConf.to_container(
+        cfg.method.loss_scales
+    )
+    torch.manual_seed(0)
+    agent = instantiate(
+        cfg.method,
+        obs_shape=(3, 64, 64),
+        act_dim=act_dim,
+        model=cfg.model,
+        optim=cfg.optim,
+        loss_scales=scales,
+        _recursive_=False,
+    )
+    return without_trainer(agent)
+
+
+def sequence_batch(
+    agent, B: int = 4, T: int = 16, A: int = 6, image: torch.Tensor | None = None
+) -> Batch:
+    """Random batch with episode starts at t=0 and inside sequence 1 (t=7); no physics arrays."""
+    generator = torch.Generator().manual_seed(1)
+    is_first = torch.zeros(B, T)
+    is_first[:, 0] = 1
+    is_first[1, 7] = 1  # an episode boundary inside a window
+    if image is None:
+        image = torch.randint(0, 256, (B, T, 3, 64, 64), dtype=torch.uint8, generator=generator)
+    return Batch(
+        image=image,
+        action=torch.randn(B, T, A, generator=generator),
+        reward=torch.randn(B, T, generator=generator),
+        is_first=is_first,
+        is_last=torch.zeros(B, T),
+        is_terminal=torch.zeros(B, T),
+        qpos=torch.zeros(B, T + 1, 1),
+        energy=torch.zeros(B, T + 1, 2),
+        init=agent.dynamics.initial(B),
+        env_index=torch.zeros(B, dtype=torch.long),
+        start=torch.zeros(B, dtype=torch.long),
+    )

@@ -1,6 +1,9 @@
-"""Benchmarks run with torch's default thread count (the root conftest pins tests to one)."""
+"""Benchmarks run with torch's default thread count (the root conftest pins tests to one),
+or PHBENCH_BENCH_THREADS threads when set (e.g. 1 on a machine shared with a training run)."""
 
 from __future__ import annotations
+
+import os
 
 import pytest
 import torch
@@ -10,6 +13,6 @@ from tests.conftest import DEFAULT_THREADS
 
 @pytest.fixture(autouse=True)
 def default_threads():
-    torch.set_num_threads(DEFAULT_THREADS)
+    torch.set_num_threads(int(os.environ.get("PHBENCH_BENCH_THREADS", DEFAULT_THREADS)))
     yield
     torch.set_num_threads(1)

@@ -7,56 +7,21 @@ from pathlib import Path
 import pytest
 import torch
 import torch.nn.functional as F
-from hydra import compose, initialize_config_dir
-from hydra.utils import instantiate
-from omegaconf import OmegaConf
 
 from baselines.hrssm import cube_mask, simsr_loss, simsr_target
 from phbench.batch import Batch
-from tests.helpers import without_trainer
+from tests.helpers import sequence_batch, standalone_agent
 
 CONFIGS = Path(__file__).resolve().parents[2] / "configs"
 B, T, A = 4, 16, 6
 
 
 def build_agent(method: str):
-    with initialize_config_dir(str(CONFIGS), version_base=None):
-        cfg = compose("train", overrides=[f"method={method}", "model=tiny"])
-    scales = OmegaConf.to_container(cfg.loss_scales)
-    scales |= OmegaConf.to_container(cfg.method.loss_scales)
-    torch.manual_seed(0)
-    agent = instantiate(
-        cfg.method,
-        obs_shape=(3, 64, 64),
-        act_dim=A,
-        model=cfg.model,
-        optim=cfg.optim,
-        loss_scales=scales,
-        _recursive_=False,
-    )
-    return without_trainer(agent)
+    return standalone_agent(method, act_dim=A)
 
 
 def random_batch(agent, image: torch.Tensor | None = None) -> Batch:
-    generator = torch.Generator().manual_seed(1)
-    is_first = torch.zeros(B, T)
-    is_first[:, 0] = 1
-    is_first[1, 7] = 1  # an episode boundary inside a window
-    if image is None:
-        image = torch.randint(0, 256, (B, T, 3, 64, 64), dtype=torch.uint8, generator=generator)
-    return Batch(
-        image=image,
-        action=torch.randn(B, T, A, generator=generator),
-        reward=torch.randn(B, T, generator=generator),
-        is_first=is_first,
-        is_last=torch.zeros(B, T),
-        is_terminal=torch.zeros(B, T),
-        qpos=torch.zeros(B, T + 1, 1),
-        energy=torch.zeros(B, T + 1, 2),
-        init=agent.dynamics.initial(B),
-        env_index=torch.zeros(B, dtype=torch.long),
-        start=torch.zeros(B, dtype=torch.long),
-    )
+    return sequence_batch(agent, B, T, A, image)
 
 
 @pytest.fixture(scope="module")
