@@ -56,3 +56,16 @@ def test_same_seed_same_first_losses(method: str, walker_info) -> None:
     assert first.keys() == second.keys()
     for key in first:
         assert first[key] == pytest.approx(second[key], rel=1e-6, abs=1e-9), key
+
+
+def test_non_finite_loss_stops_before_the_step(walker_info) -> None:
+    from phbench.agent import NonFiniteLossError
+
+    agent = make_agent("r2dreamer", walker_info)
+    batch = random_batch(agent, walker_info)
+    batch.reward[0, 3] = float("nan")
+    before = {k: v.clone() for k, v in agent.state_dict().items()}
+    with pytest.raises(NonFiniteLossError, match="reward"):
+        run_updates(agent, batch)
+    for key, value in agent.state_dict().items():  # nothing was applied: the state stays finite
+        torch.testing.assert_close(value, before[key], equal_nan=True)
