@@ -15,23 +15,11 @@ import pandas as pd
 import pytest
 
 from phbench.metrics.energy import mean_squared_jerk, tec_terms
+from phbench.results.records import EVAL_COLUMNS
 from tests.helpers import METHODS, REPO
 
 pytestmark = pytest.mark.slow
 
-EVAL_COLUMNS = [
-    "method",
-    "task",
-    "seed",
-    "env_frames",
-    "episode",
-    "return",
-    "length",
-    "tec_work",
-    "tec_heat",
-    "msj",
-    "wall_s",
-]
 
 
 def train_command(run_dir: Path, *overrides: str) -> list[str]:
@@ -76,7 +64,7 @@ def assert_complete_records(run_dir: Path, method: str, budget_frames: int = 600
     assert summary["status"] == "complete" and summary["method"] == method
     assert summary["env_frames"] == budget_frames and summary["updates"] > 0
     evals = pd.read_csv(run_dir / "eval.csv")
-    assert list(evals.columns) == EVAL_COLUMNS
+    assert tuple(evals.columns) == EVAL_COLUMNS
     assert evals["env_frames"].tolist() == [0, 300, 600]  # start, every 300, final
     assert not evals.duplicated(["env_frames", "episode"]).any()
     train = pd.read_csv(run_dir / "train.csv")
