@@ -35,8 +35,10 @@ def main() -> None:
     parser.add_argument("--episodes", type=int, default=10)
     args = parser.parse_args()
     returns = random_returns(args.task, args.episodes)
-    print(f"{args.task}: random policy return {returns.mean():.1f} +- {returns.std():.1f} "
-          f"over {len(returns)} episodes")
+    print(
+        f"{args.task}: random policy return {returns.mean():.1f} +- {returns.std():.1f} "
+        f"over {len(returns)} episodes"
+    )
 
 
 if __name__ == "__main__":

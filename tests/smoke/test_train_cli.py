@@ -21,7 +21,6 @@ from tests.helpers import METHODS, REPO
 pytestmark = pytest.mark.slow
 
 
-
 def train_command(run_dir: Path, *overrides: str) -> list[str]:
     return [
         sys.executable,
