@@ -133,7 +133,8 @@ class WorldModelAgent(L.LightningModule, abc.ABC):
         that must stay in the optimiser (DreamerPro's prototypes). Default: nothing."""
 
     def online_images(self, batch: Batch) -> Tensor:
-        """Images the online encoder sees in training (HRSSM masks them). (B, T, C, H, W)."""
+        """Images the online encoder sees in training (HRSSM masks them). (B, T, C, H, W),
+        uint8 or float in the 0..255 range (the encoder divides by 255)."""
         return batch.image
 
     def imagination_start(self, batch: Batch, wm: WorldModelPass) -> State:
