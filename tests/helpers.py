@@ -16,6 +16,7 @@ from hydra.utils import instantiate
 from omegaconf import DictConfig, OmegaConf
 
 from phbench.batch import Batch
+from phbench.envs.vector import _SPEC_KEYS
 from phbench.train import CONFIG_DIR, build_agent, config_choices
 
 REPO = Path(__file__).resolve().parents[1]
@@ -35,17 +36,7 @@ class EnvInfo:
         from phbench.envs.dmc import DMCEnv
 
         env = DMCEnv(task, seed=0)
-        for key in (
-            "task",
-            "obs_shape",
-            "act_dim",
-            "nq",
-            "nv",
-            "nu",
-            "control_dt",
-            "agent_dt",
-            "action_repeat",
-        ):
+        for key in _SPEC_KEYS:  # the attributes VectorEnv mirrors from its envs
             setattr(self, key, getattr(env, key))
         self.physics = env.physics
         self.num_envs = 1
@@ -78,8 +69,8 @@ def random_batch(agent, env: EnvInfo, B: int = 4, T: int = 16, seed: int = 0) ->
     )
 
 
-def run_updates(agent, batch: Batch, steps: int = 1) -> dict[str, float]:
-    """Train `steps` updates on the same batch through a real Trainer; return logged metrics."""
+def fit_on_batch(agent, batch: Batch, steps: int = 1, callbacks=(), precision: str = "32"):
+    """Train `steps` updates on the same batch through a real Trainer; return the Trainer."""
     trainer = L.Trainer(
         max_steps=steps,
         logger=False,
@@ -88,9 +79,17 @@ def run_updates(agent, batch: Batch, steps: int = 1) -> dict[str, float]:
         enable_model_summary=False,
         accelerator="cpu",
         num_sanity_val_steps=0,
+        precision=precision,
+        callbacks=list(callbacks),
     )
     loader = torch.utils.data.DataLoader([batch] * steps, batch_size=None)
     trainer.fit(agent, train_dataloaders=loader)
+    return trainer
+
+
+def run_updates(agent, batch: Batch, steps: int = 1) -> dict[str, float]:
+    """Train `steps` updates on the same batch; return the logged metrics."""
+    trainer = fit_on_batch(agent, batch, steps)
     return {k: float(v) for k, v in trainer.callback_metrics.items()}
 
 

@@ -12,9 +12,8 @@ import time
 
 import lightning as L
 import pytest
-import torch
 
-from tests.helpers import METHODS, make_agent, random_batch
+from tests.helpers import METHODS, fit_on_batch, make_agent, random_batch
 
 SIZES = {"tiny": (4, 16), "small": (16, 64)}
 PRECISIONS = {"fp32": "32", "bf16": "bf16-mixed"}
@@ -34,17 +33,8 @@ class BenchmarkInsideFit(L.Callback):
 
 
 def fit_and_benchmark(benchmark, agent, batch, precision: str, rounds: int, callbacks=()) -> None:
-    trainer = L.Trainer(
-        max_steps=3,
-        logger=False,
-        enable_checkpointing=False,
-        enable_progress_bar=False,
-        enable_model_summary=False,
-        accelerator="cpu",
-        precision=precision,
-        callbacks=[BenchmarkInsideFit(benchmark, rounds), *callbacks],
-    )
-    trainer.fit(agent, train_dataloaders=torch.utils.data.DataLoader([batch] * 3, batch_size=None))
+    callbacks = [BenchmarkInsideFit(benchmark, rounds), *callbacks]
+    fit_on_batch(agent, batch, steps=3, callbacks=callbacks, precision=precision)
 
 
 def stage_setup(agent, stage: int) -> None:
@@ -98,18 +88,7 @@ def test_lightning_overhead(benchmark, walker_info) -> None:
             per_batch.append(time.perf_counter() - self.start)
 
     steps = 12
-    trainer = L.Trainer(
-        max_steps=steps,
-        logger=False,
-        enable_checkpointing=False,
-        enable_progress_bar=False,
-        enable_model_summary=False,
-        accelerator="cpu",
-        callbacks=[BatchTimer()],
-    )
-    trainer.fit(
-        agent, train_dataloaders=torch.utils.data.DataLoader([batch] * steps, batch_size=None)
-    )
+    trainer = fit_on_batch(agent, batch, steps, callbacks=[BatchTimer()])
     assert trainer.global_step == steps  # the manual LaProp steps are counted
     fit_and_benchmark(benchmark, make_agent("r2dreamer", walker_info), batch, "32", rounds=10)
     if not benchmark.disabled:
