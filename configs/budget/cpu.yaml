@@ -1,19 +1,24 @@
 # @package _global_
-# One run that visibly learns an easy task (cartpole_balance) on a 2-core CPU in about an hour
-# (issue 2's learning check). Returns are far below the paper's 500k-frame protocol and every
-# record says `cpu`; this is not a reproduction.
+# One run per method that visibly learns an easy task (cartpole_balance) on one CPU core in
+# under an hour, so two runs share this 2-core machine (issues 2-4's learning checks). Returns
+# are far below the paper's 500k-frame protocol and every record says `cpu`: not a reproduction.
+#
+# What limits learning here is the number of updates, not env frames: 20k frames at train
+# ratio 64 with 16x32 batches gave ~1.2k updates, and R2-Dreamer's eval return fell below a
+# random policy's. This budget trades batch length for updates: 16x16 batches at train ratio 128
+# give 2.5k updates in 10k frames at ~0.8 s each (bf16, one thread).
 defaults:
   - override /model: cpu
 budget:
   name: cpu
-  env_frames: 20_000              # env frames (action repeat included)
-  eval_every_frames: 3_000
+  env_frames: 10_000              # env frames (action repeat included)
+  eval_every_frames: 2_500
   eval_episodes: 3
-  checkpoint_every_frames: 3_000
+  checkpoint_every_frames: 2_500
 train:
   batch_size: 16
-  batch_length: 32
-  train_ratio: 64                 # replayed steps per agent step: one update per 8 agent steps
+  batch_length: 16
+  train_ratio: 128                # replayed steps per agent step: one update per 2 agent steps
 precision: bf16-mixed             # CPU bf16 autocast (AMX)
 optim:
   # R2-Dreamer's lr 4e-5 with 1000 warm-up updates is sized for ~125k updates; with ~1.2k

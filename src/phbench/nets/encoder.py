@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import torch
 from torch import Tensor, nn
 
 from phbench.nets.layers import ChannelRMSNorm, init_backbone_
@@ -37,4 +38,7 @@ class ConvEncoder(nn.Module):
         lead = image.shape[:-3]
         x = image.reshape(-1, *image.shape[-3:])
         x = x.float() / 255.0 - 0.5  # the reference centres images inside the CNN
+        # oneDNN's convolutions and max-pooling are ~1.5x faster on CPU in NHWC; the flat
+        # embedding below is still in (C, H, W) order.
+        x = x.contiguous(memory_format=torch.channels_last)
         return self.net(x).reshape(*lead, -1)
