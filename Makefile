@@ -6,7 +6,7 @@ BIN := $(VENV)/bin
 BUDGET ?= smoke
 export MUJOCO_GL ?= egl
 
-.PHONY: install test smoke bench lint table1 table2 table3 ablations figures tables-from-records clean
+.PHONY: install test smoke bench lint table1 table2 table3 ablations figures tables-from-records learning-check clean
 
 # torch is installed first and pinned, so no multi-GB CUDA build is pulled in as a dependency.
 $(BIN)/.installed: pyproject.toml
@@ -65,6 +65,17 @@ tables-from-records: install
 	$(call REPRODUCE,table3,--no-run)
 	$(call REPRODUCE,ablations,--no-run)
 	$(call REPRODUCE,figures,--no-run)
+
+# Does each method learn at all on a small budget? Trains every comparison method on
+# cartpole_balance at budget=cpu (about an hour each on one core; complete runs are skipped,
+# interrupted ones resume) and prints final returns beside a random policy's.
+LEARNING_METHODS ?= r2dreamer dreamerv3 dreamer_infonce dreamer_pro hrssm ph_dreamer
+learning-check: install
+	for method in $(LEARNING_METHODS); do \
+	  OMP_NUM_THREADS=$(THREADS) $(BIN)/phbench-train method=$$method env.task=cartpole_balance \
+	    budget=cpu torch_threads=$(THREADS) experiment_name=cpu_check || exit 1; \
+	done
+	$(BIN)/python reproduce/learning_check.py --runs results/runs/cpu_check
 
 clean:
 	rm -rf $(VENV) .pytest_cache .benchmarks

@@ -1,0 +1,122 @@
+"""Learning check: each method's eval-return curve on one task beside a random policy's return.
+
+    python reproduce/learning_check.py                      # runs under results/runs/cpu_check
+    python reproduce/learning_check.py --runs results/runs/cpu_check --random-episodes 10
+
+Reads every complete-or-running run folder below --runs for --task, and writes
+results/scores/learning_check_<budget>.csv (one row per method and evaluation: mean and std of
+the episode returns, TEC and MSJ) and prints a markdown summary: final return, the random
+policy's return on the same env wrapper, TEC/MSJ of the final evaluation, and for methods with
+an energy probe (PH-Dreamer) the Pearson r of predicted vs MuJoCo energy on the final
+evaluation episode. A cpu-budget number is a cpu-budget number: it says whether a method learns
+on a small budget, not what it scores under the paper's protocol.
+"""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import random_policy
+
+from phbench.metrics.alignment import alignment_metrics
+from phbench.results import aggregate, records
+
+REPO = Path(__file__).resolve().parents[1]
+
+
+def eval_curve(run: records.RunRecord) -> pd.DataFrame:
+    """Per evaluation (env_frames): mean/std of the returns and mean TEC/MSJ over its episodes."""
+    grouped = run.eval.groupby("env_frames")
+    curve = grouped.agg(
+        return_mean=("return", "mean"),
+        return_std=("return", "std"),
+        episodes=("return", "size"),
+        tec_work=("tec_work", "mean"),
+        tec_heat=("tec_heat", "mean"),
+        msj=("msj", "mean"),
+    ).reset_index()
+    method, task, seed = aggregate.run_identity(run)
+    return curve.assign(method=method, task=task, seed=seed)
+
+
+def energy_alignment(run: records.RunRecord) -> dict[str, float]:
+    """r/NRMSE of the final evaluation's energy probe, or {} if the method records none."""
+    if run.probes is None:
+        return {}
+    with np.load(run.probes) as probes:
+        if "energy_true" not in probes:
+            return {}
+        return alignment_metrics(probes)
+
+
+def summary_table(runs: list[records.RunRecord], random_returns: np.ndarray) -> str:
+    lines = [
+        "| method | status | env frames | updates | final return (mean +- std) | TEC work | "
+        "TEC heat | MSJ | energy r (current / post-action) |",
+        "|---|---|---|---|---|---|---|---|---|",
+    ]
+    for run in runs:
+        curve = eval_curve(run)
+        last = curve.iloc[-1]
+        status = "complete" if run.complete else "incomplete (last eval shown)"
+        updates = (run.summary or {}).get("updates", "")
+        align = energy_alignment(run)
+        r = f"{align['r_current']:.3f} / {align['r_next']:.3f}" if align else "-"
+        lines.append(
+            f"| {curve.method.iloc[0]} | {status} | {int(last.env_frames)} | {updates} | "
+            f"{last.return_mean:.1f} +- {last.return_std:.1f} ({int(last.episodes)} eps) | "
+            f"{last.tec_work:.4g} | {last.tec_heat:.4g} | {last.msj:.4g} | {r} |"
+        )
+    lines.append(
+        f"| random policy | | | | {random_returns.mean():.1f} +- {random_returns.std(ddof=1):.1f} "
+        f"({len(random_returns)} eps) | | | | |"
+    )
+    return "\n".join(lines)
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--runs", type=Path, default=REPO / "results/runs/cpu_check")
+    parser.add_argument("--task", default="cartpole_balance")
+    parser.add_argument("--random-episodes", type=int, default=10)
+    parser.add_argument("--scores", type=Path, default=REPO / "results/scores")
+    args = parser.parse_args()
+
+    runs = [records.read_run(path) for path in records.find_runs(args.runs)]
+    runs = [run for run in runs if aggregate.run_identity(run)[1] == args.task]
+    if not runs:
+        raise SystemExit(f"no runs of task {args.task!r} below {args.runs}")
+    budgets = {aggregate.run_budget(run) for run in runs}
+    if len(budgets) != 1:
+        raise SystemExit(f"runs below {args.runs} mix budgets {sorted(budgets)}; pass one folder")
+    budget = budgets.pop()
+
+    random_returns = random_policy.random_returns(args.task, args.random_episodes)
+    curves = pd.concat([eval_curve(run) for run in runs], ignore_index=True)
+    random_row = pd.DataFrame(
+        [
+            {
+                "method": "random_policy",
+                "task": args.task,
+                "seed": 0,
+                "env_frames": 0,
+                "return_mean": random_returns.mean(),
+                "return_std": random_returns.std(ddof=1),
+                "episodes": len(random_returns),
+            }
+        ]
+    )
+    out = args.scores / f"learning_check_{budget}.csv"
+    columns = ["method", "task", "seed", "env_frames", "return_mean", "return_std", "episodes"]
+    columns += ["tec_work", "tec_heat", "msj"]
+    table = pd.concat([curves, random_row], ignore_index=True)[columns]
+    records.atomic_write_text(out, table.to_csv(index=False))
+    print(f"{budget}-budget learning check on {args.task} ({out}):\n")
+    print(summary_table(runs, random_returns))
+
+
+if __name__ == "__main__":
+    main()
