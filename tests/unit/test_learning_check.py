@@ -1,0 +1,64 @@
+"""reproduce/learning_check.py on the fixture runs: curves, final rows and the energy probe."""
+
+import importlib.util
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from phbench.metrics.alignment import alignment_metrics
+from phbench.results import records
+
+REPO = Path(__file__).resolve().parents[2]
+
+
+def _load(name: str, path: Path):
+    spec = importlib.util.spec_from_file_location(name, path)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+fixture = _load("fixture_runs", REPO / "tests/fixtures/runs.py")
+sys.path.insert(0, str(REPO / "reproduce"))  # learning_check imports its sibling random_policy
+learning_check = _load("learning_check", REPO / "reproduce/learning_check.py")
+sys.path.remove(str(REPO / "reproduce"))
+
+
+@pytest.fixture(scope="module")
+def runs(tmp_path_factory: pytest.TempPathFactory) -> dict:
+    root = fixture.make_runs(tmp_path_factory.mktemp("runs"))
+    found = records.find_runs(root / fixture.EXPERIMENT)
+    return {(p.parts[-3], p.parts[-2], p.name): records.read_run(p) for p in found}
+
+
+def test_eval_curve_averages_the_episodes_of_each_evaluation(runs: dict) -> None:
+    curve = learning_check.eval_curve(runs["r2dreamer", "cheetah_run", "seed1"])
+    assert list(curve.env_frames) == list(fixture.EVAL_FRAMES)
+    final = fixture.final_return("r2dreamer", "cheetah_run", 1)
+    levels = [final * f / fixture.BUDGET_FRAMES for f in fixture.EVAL_FRAMES]
+    np.testing.assert_allclose(curve.return_mean, levels)
+    # The two episodes are level -+ 5: sample std sqrt(50).
+    np.testing.assert_allclose(curve.return_std, np.sqrt(50.0))
+    assert (curve.episodes == fixture.EPISODES).all()
+
+
+def test_energy_alignment_only_for_runs_with_an_energy_probe(runs: dict) -> None:
+    ph = runs["ph_dreamer", "cheetah_run", "seed0"]
+    with np.load(ph.probes) as probes:
+        expected = alignment_metrics(probes)
+    assert learning_check.energy_alignment(ph) == expected
+    assert 0.9 < expected["r_current"] <= 1.0
+    assert learning_check.energy_alignment(runs["r2dreamer", "cheetah_run", "seed0"]) == {}
+
+
+def test_summary_table_lists_final_returns_beside_the_random_policy(runs: dict) -> None:
+    chosen = [runs["r2dreamer", "walker_walk", "seed0"], runs["ph_dreamer", "walker_walk", "seed1"]]
+    table = learning_check.summary_table(chosen, np.array([10.0, 20.0, 30.0]))
+    lines = table.splitlines()
+    final = fixture.final_return("r2dreamer", "walker_walk", 0)
+    assert lines[2].startswith("| r2dreamer | complete | 1000 |")
+    assert f"{final:.1f} +- {np.sqrt(50.0):.1f} (2 eps)" in lines[2]
+    assert "incomplete" in lines[3]  # the fixture's ph_dreamer walker_walk seed1 has no summary
+    assert lines[-1].startswith("| random policy |") and "20.0 +- 10.0 (3 eps)" in lines[-1]
