@@ -67,7 +67,7 @@ tables-from-records: install
 	$(call REPRODUCE,figures,--no-run)
 
 # Does each method learn at all on a small budget? Trains every comparison method on
-# cartpole_balance at budget=cpu (about an hour each on one core; complete runs are skipped,
+# cartpole_balance at budget=cpu (about an hour each on one core, DreamerPro ~2.5 h; complete runs are skipped,
 # interrupted ones resume) and prints final returns beside a random policy's.
 LEARNING_METHODS ?= r2dreamer dreamerv3 dreamer_infonce dreamer_pro hrssm ph_dreamer
 learning-check: install
