@@ -12,12 +12,11 @@ import lightning as L
 import numpy as np
 import torch
 from hydra import compose, initialize_config_dir
-from hydra.utils import instantiate
-from omegaconf import DictConfig, OmegaConf
+from omegaconf import DictConfig
 
 from phbench.batch import Batch
 from phbench.envs.vector import _SPEC_KEYS
-from phbench.train import CONFIG_DIR, build_agent, config_choices
+from phbench.train import CONFIG_DIR, build_agent, config_choices, instantiate_agent
 
 REPO = Path(__file__).resolve().parents[1]
 METHODS = config_choices("method")
@@ -125,24 +124,13 @@ def without_trainer(agent):
     return agent
 
 
-def standalone_agent(method: str, act_dim: int = 6):
+def standalone_agent(method: str, act_dim: int = 6, **kwargs):
     """A tiny agent of `method` built from its config without an env, ready for direct
-    `training_step` calls (the baselines' unit tests)."""
+    `training_step` calls (the baselines' unit tests); kwargs go to `instantiate_agent`."""
     cfg = compose_config(f"method={method}", "model=tiny")
-    scales = OmegaConf.to_container(cfg.loss_scales) | OmegaConf.to_container(
-        cfg.method.loss_scales
-    )
+    kwargs.setdefault("budget_frames", 0)
     torch.manual_seed(0)
-    agent = instantiate(
-        cfg.method,
-        obs_shape=(3, 64, 64),
-        act_dim=act_dim,
-        model=cfg.model,
-        optim=cfg.optim,
-        loss_scales=scales,
-        _recursive_=False,
-    )
-    return without_trainer(agent)
+    return without_trainer(instantiate_agent(cfg, (3, 64, 64), act_dim, **kwargs))
 
 
 def sequence_batch(

@@ -114,23 +114,34 @@ def env_spec(env: VectorEnv) -> dict:
     )
 
 
-def build_agent(cfg: DictConfig, env: VectorEnv) -> L.LightningModule:
-    """Instantiate the method's LightningModule (its config node's `_target_`)."""
+def instantiate_agent(
+    cfg: DictConfig,
+    obs_shape: tuple[int, int, int],
+    act_dim: int,
+    env_spec: dict | None = None,
+    budget_frames: int | None = None,
+) -> L.LightningModule:
+    """The method's LightningModule (its config node's `_target_`) for the given spaces."""
     scales = OmegaConf.to_container(cfg.loss_scales) | OmegaConf.to_container(
         cfg.method.loss_scales
     )
     return instantiate(
         cfg.method,
-        obs_shape=env.obs_shape,
-        act_dim=env.act_dim,
+        obs_shape=obs_shape,
+        act_dim=act_dim,
         model=cfg.model,
         optim=cfg.optim,
         loss_scales=scales,
         kl_free=cfg.kl_free,
-        env_spec=env_spec(env),
-        budget_frames=cfg.budget.env_frames,
+        env_spec=env_spec,
+        budget_frames=cfg.budget.env_frames if budget_frames is None else budget_frames,
         _recursive_=False,
     )
+
+
+def build_agent(cfg: DictConfig, env: VectorEnv) -> L.LightningModule:
+    """The method's agent for `env`'s observation/action spaces and physics spec."""
+    return instantiate_agent(cfg, env.obs_shape, env.act_dim, env_spec(env))
 
 
 def loggers(cfg: DictConfig, run_dir: Path, train_csv: TrainCSVLogger) -> list:

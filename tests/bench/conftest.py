@@ -13,6 +13,6 @@ from tests.conftest import DEFAULT_THREADS
 
 @pytest.fixture(autouse=True)
 def default_threads():
-    torch.set_num_threads(int(os.environ.get("PHBENCH_BENCH_THREADS", DEFAULT_THREADS)))
+    torch.set_num_threads(int(os.environ.get("PHBENCH_BENCH_THREADS") or DEFAULT_THREADS))
     yield
     torch.set_num_threads(1)

@@ -2,18 +2,14 @@
 
 from __future__ import annotations
 
-from pathlib import Path
-
 import numpy as np
 import pytest
 import torch
-from hydra import compose, initialize_config_dir
-from hydra.utils import instantiate
-from omegaconf import OmegaConf
 
 from phbench.batch import Batch
+from phbench.train import instantiate_agent
+from tests.helpers import compose_config
 
-CONFIGS = Path(__file__).resolve().parents[2] / "configs"
 B, T, A, NQ = 2, 10, 6, 9
 WALKER = {
     "task": "walker_walk",
@@ -28,24 +24,9 @@ STAGE1, STAGE2 = 100, 1700  # env frames: 5% and 85% of the budget
 
 
 def build(method: str, env_spec: dict | None = None):
-    with initialize_config_dir(str(CONFIGS), version_base=None):
-        cfg = compose("train", overrides=[f"method={method}", "model=tiny"])
-    scales = OmegaConf.to_container(cfg.loss_scales) | OmegaConf.to_container(
-        cfg.method.loss_scales
-    )
+    cfg = compose_config(f"method={method}", "model=tiny")
     torch.manual_seed(0)
-    return instantiate(
-        cfg.method,
-        obs_shape=(3, 64, 64),
-        act_dim=A,
-        model=cfg.model,
-        optim=cfg.optim,
-        loss_scales=scales,
-        kl_free=cfg.kl_free,
-        env_spec=dict(env_spec or WALKER),
-        budget_frames=BUDGET,
-        _recursive_=False,
-    )
+    return instantiate_agent(cfg, (3, 64, 64), A, dict(env_spec or WALKER), BUDGET)
 
 
 def fake_batch(agent) -> Batch:
