@@ -9,6 +9,9 @@ budget:
   eval_every_frames: 10_000
   eval_episodes: 10
   checkpoint_every_frames: 10_000
+  # No extra initial collection: one 65-step window in each of 16 streams is already ~2.1k
+  # env frames of the initial actor before the first update, as in the reference (§1.2).
+  train_start_frames: 0
 train:
   batch_size: 16
   batch_length: 64

@@ -9,6 +9,7 @@ budget:
   eval_every_frames: 300          # evaluations at 0, every this many frames, and at the end
   eval_episodes: 1
   checkpoint_every_frames: 300
+  train_start_frames: 0           # updates begin once the replay holds one window
 env:
   time_limit: 200                 # short episodes (env frames) so evaluations take seconds
 train:

@@ -40,6 +40,7 @@ class LoopSettings:
     batch_length: int
     train_ratio: float
     action_repeat: int
+    train_start_frames: int = 0  # env frames the initial actor collects before the first update
 
 
 class OnlineLoop(L.Callback):
@@ -67,6 +68,7 @@ class OnlineLoop(L.Callback):
         self.env_frames = 0
         self.agent_steps = 0
         self.updates = 0
+        self.train_start_steps: int | None = None  # agent steps when updates began
         self.next_eval_frames = 0
         self.next_checkpoint_frames = settings.checkpoint_every_frames
         self.wall_s = 0.0
@@ -96,15 +98,26 @@ class OnlineLoop(L.Callback):
         self.ensure_ready()
 
     def ensure_ready(self) -> None:
-        """Collect until every stream holds one window; evaluate at frame 0 if due."""
+        """Collect until every stream holds one window and `train_start_frames` are in;
+        evaluate at frame 0 if due."""
         self.maybe_evaluate()
-        while not self.replay.can_sample(self.settings.batch_length + 1):
+        s = self.settings
+        while self.env_frames < s.train_start_frames or not self.replay.can_sample(
+            s.batch_length + 1
+        ):
             self.collect_step()
+        if self.train_start_steps is None:
+            self.train_start_steps = self.agent_steps
 
     def on_train_batch_start(self, trainer, pl_module, batch, batch_idx) -> None:
         s = self.settings
         replayed = (self.updates + 1) * s.batch_size * s.batch_length
-        while self.agent_steps * s.train_ratio < replayed and self.env_frames < s.budget_frames:
+        # The ratio counts agent steps since updates began, so the initial collection is not
+        # followed by a burst of catch-up updates (the reference trains one update every
+        # B*T / train_ratio agent steps from its first update, methods.md §1.2).
+        while (
+            self.agent_steps - self.train_start_steps
+        ) * s.train_ratio < replayed and self.env_frames < s.budget_frames:
             self.collect_step()
         self.agent.env_frames.fill_(self.env_frames)
 
@@ -303,6 +316,7 @@ class OnlineLoop(L.Callback):
             "env_frames": self.env_frames,
             "agent_steps": self.agent_steps,
             "updates": self.updates,
+            "train_start_steps": self.train_start_steps,
             "next_eval_frames": self.next_eval_frames,
             "next_checkpoint_frames": self.next_checkpoint_frames,
             "wall_s": self.wall_s + time.perf_counter() - self._clock,
@@ -311,6 +325,7 @@ class OnlineLoop(L.Callback):
 
     def load_state_dict(self, state: dict[str, Any]) -> None:
         """Resume: counters from the checkpoint, replay from its snapshot, no duplicate evals."""
+        state = {"train_start_steps": 0, **state}  # checkpoints before the key: ratio from 0
         for key, value in state.items():
             setattr(self, key, value)
         self.replay.load(self.run_dir / "checkpoints" / REPLAY_FILE)

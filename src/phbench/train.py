@@ -208,6 +208,7 @@ def train(cfg: DictConfig) -> Path:
             batch_length=cfg.train.batch_length,
             train_ratio=cfg.train.train_ratio,
             action_repeat=cfg.env.action_repeat,
+            train_start_frames=cfg.budget.train_start_frames,
         )
         run_info = dict(
             method=cfg.method.name,

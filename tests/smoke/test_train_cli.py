@@ -112,6 +112,21 @@ def test_rerun_of_complete_run_does_nothing(smoke_runs) -> None:
     assert (run_dir / "eval.csv").read_text() == before
 
 
+def test_updates_begin_after_start_frames_at_the_train_ratio(tmp_path: Path) -> None:
+    """train_start_frames=200: no update before 200 frames, then one per B*T/ratio agent steps
+    (smoke: 4*16/16 = 4) with no catch-up burst, so about (300 - 100) / 4 = 50 updates in all
+    (+-1: reset steps are agent steps without env frames). A burst would give about 70."""
+    run_dir = tmp_path / "run"
+    run_train(run_dir, "method=r2dreamer", "env.task=walker_walk", "budget.train_start_frames=200")
+    summary = json.loads((run_dir / "summary.json").read_text())
+    assert summary["updates"] == pytest.approx(50, abs=1)
+    updates = pd.read_csv(run_dir / "train.csv").dropna(subset=["train/loss/policy"])
+    assert updates["env_frames"].min() >= 200
+    # Between the first and last update the frames advance 2 (action repeat) x 4 per update.
+    span = updates["env_frames"].max() - updates["env_frames"].min()
+    assert span == pytest.approx(8 * (len(updates) - 1), abs=8)
+
+
 def test_resume_continues_frame_count(tmp_path: Path) -> None:
     """Kill a run after its first checkpoint, rerun the same command, check the records."""
     run_dir = tmp_path / "run"
