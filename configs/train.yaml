@@ -49,3 +49,6 @@ hydra:
   run: {dir: "results/runs/${experiment_name}/${run_name}"}
   sweep: {dir: "results/runs/${experiment_name}", subdir: "${run_name}"}
   job: {chdir: false}
+  # phbench-train writes .hydra/config.yaml itself, after checking that the run dir holds no
+  # run of another config (Hydra would overwrite it before the check).
+  output_subdir: null

@@ -43,7 +43,7 @@ class TrainCSVLogger(Logger):
 
     @rank_zero_only
     def log_hyperparams(self, params: Any, *args: Any, **kwargs: Any) -> None:
-        """The resolved config is saved by Hydra in .hydra/; nothing to do."""
+        """The resolved config is saved in .hydra/config.yaml by phbench-train; nothing to do."""
 
     @rank_zero_only
     def log_metrics(self, metrics: dict[str, float], step: int | None = None) -> None:

@@ -29,7 +29,14 @@ from phbench.envs import VectorEnv
 from phbench.envs.dmc import resolve_task
 from phbench.loggers import TrainCSVLogger
 from phbench.loop import LoopSettings, OnlineLoop
-from phbench.results.records import is_complete, write_manifest
+from phbench.results.records import (
+    RecordError,
+    config_changes,
+    is_complete,
+    recorded_config,
+    write_manifest,
+    write_run_config,
+)
 
 CONFIG_DIR = Path(__file__).resolve().parents[2] / "configs"
 
@@ -177,9 +184,29 @@ def checkpoint_to_resume(run_dir: Path, resume: bool) -> Path | None:
     return path
 
 
+def check_same_run(run_dir: Path, config: dict) -> None:
+    """Refuse to resume (or call complete) a run dir whose records came from another config."""
+    try:
+        previous = recorded_config(run_dir)
+    except RecordError as error:
+        sys.exit(f"phbench-train: {error}; move the run dir away to start it over")
+    changes = config_changes(previous, config) if previous is not None else []
+    if changes:
+        shown = "; ".join(changes[:8])
+        more = f"; ... ({len(changes)} keys in all)" if len(changes) > 8 else ""
+        sys.exit(
+            f"phbench-train: {run_dir} holds a run with a different config ({shown}{more}); "
+            "use another experiment_name (or hydra.run.dir=) for the new config, or move "
+            "the run dir away to start it over"
+        )
+
+
 def train(cfg: DictConfig) -> Path:
     """Train and evaluate one run; return its run dir."""
     run_dir = Path(HydraConfig.get().runtime.output_dir)
+    config = OmegaConf.to_container(cfg, resolve=True)
+    check_same_run(run_dir, config)
+    write_run_config(run_dir, config)
     if is_complete(run_dir):
         print(f"phbench-train: {run_dir} is complete (summary.json exists); nothing to do")
         return run_dir
@@ -191,7 +218,7 @@ def train(cfg: DictConfig) -> Path:
     checkpoint = checkpoint_to_resume(run_dir, cfg.resume)
     write_manifest(
         run_dir,
-        OmegaConf.to_container(cfg, resolve=True),
+        config,
         cfg.budget.name,
         torch.cuda.get_device_name() if device == "cuda" else "cpu",
     )

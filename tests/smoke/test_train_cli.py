@@ -112,6 +112,18 @@ def test_rerun_of_complete_run_does_nothing(smoke_runs) -> None:
     assert (run_dir / "eval.csv").read_text() == before
 
 
+def test_rerun_with_another_config_is_refused_and_keeps_records(smoke_runs) -> None:
+    run_dir = smoke_runs["r2dreamer"]
+    before = (run_dir / "eval.csv").read_text()
+    overrides = ("method=r2dreamer", "env.task=walker_walk")
+    proc = run_train(run_dir, *overrides, "train.train_ratio=8", check=False)
+    assert proc.returncode != 0
+    assert "holds a run with a different config (train.train_ratio: 16 -> 8)" in proc.stderr
+    assert (run_dir / "eval.csv").read_text() == before
+    # How a run executes (threads) is not part of what it computes: still the same run.
+    assert "is complete" in run_train(run_dir, *overrides, "torch_threads=2").stdout
+
+
 def test_updates_begin_after_start_frames_at_the_train_ratio(tmp_path: Path) -> None:
     """train_start_frames=200: no update before 200 frames, then one per B*T/ratio agent steps
     (smoke: 4*16/16 = 4) with no catch-up burst, so about (300 - 100) / 4 = 50 updates in all

@@ -103,6 +103,19 @@ def test_manifest_fields(tmp_path: Path) -> None:
     assert manifest["config_sha256"] != records.config_hash(reordered | {"seed": 1})
     assert set(manifest["git"]) == {"commit", "dirty"}
     assert manifest["start_time_utc"].endswith("+00:00")
+    assert manifest["config"] == config and records.recorded_config(tmp_path) == config
+
+
+def test_config_changes_name_dotted_keys_and_ignore_runtime_keys() -> None:
+    old = {"seed": 0, "train": {"train_ratio": 128, "batch_size": 16}, "torch_threads": 1}
+    new = {"seed": 0, "train": {"train_ratio": 256}, "torch_threads": 2, "budget": {"x": 1}}
+    assert records.config_changes(old, new) == [
+        "budget.x: <unset> -> 1",
+        "train.batch_size: 16 -> <unset>",
+        "train.train_ratio: 128 -> 256",
+    ]
+    assert records.config_changes(old, old | {"resume": False, "logger": {"kind": "tb"}}) == []
+    assert records.recorded_config(Path("/nonexistent/run")) is None
 
 
 def test_read_run_and_find_runs(tmp_path: Path) -> None:

@@ -2,7 +2,7 @@
 
 A run folder is ``results/runs/<experiment>/<method>/<task>/seed<k>/`` with::
 
-    .hydra/config.yaml   Hydra's saved config (read here, written by Hydra)
+    .hydra/config.yaml   the resolved config (`write_run_config`, once the run dir is checked)
     manifest.json        provenance, written at start (`write_manifest`)
     eval.csv             one row per evaluation episode (`EvalLog`, columns `EVAL_COLUMNS`)
     train.csv            the logger's metrics (read only)
@@ -185,6 +185,53 @@ def package_versions(names: Iterable[str] = VERSIONED_PACKAGES) -> dict[str, str
     return versions
 
 
+# Keys that only say how a run executes, not what it computes; they may change on resume.
+RUNTIME_KEYS = ("torch_threads", "resume", "deterministic", "device", "logger")
+
+
+def _flatten(config: Mapping[str, Any], prefix: str = "") -> dict[str, Any]:
+    flat: dict[str, Any] = {}
+    for key, value in config.items():
+        name = f"{prefix}{key}"
+        if isinstance(value, Mapping):
+            flat |= _flatten(value, f"{name}.")
+        else:
+            flat[name] = value
+    return flat
+
+
+def config_changes(previous: Mapping[str, Any], current: Mapping[str, Any]) -> list[str]:
+    """Dotted keys whose values differ between two resolved configs, as "key: old -> new"
+    (a missing key shows as <unset>), ignoring `RUNTIME_KEYS`."""
+    old, new = _flatten(previous), _flatten(current)
+    changes = []
+    for key in sorted(set(old) | set(new)):
+        if key.split(".")[0] in RUNTIME_KEYS or old.get(key, KeyError) == new.get(key, KeyError):
+            continue
+        changes.append(f"{key}: {old.get(key, '<unset>')} -> {new.get(key, '<unset>')}")
+    return changes
+
+
+def write_run_config(run_dir: Path | str, config: Mapping[str, Any]) -> None:
+    """.hydra/config.yaml: the resolved config, atomically. Written by phbench-train rather
+    than Hydra (`hydra.output_subdir: null`) so that a refused command cannot overwrite the
+    config of the run it was refused for."""
+    from omegaconf import OmegaConf
+
+    path = Path(run_dir) / HYDRA_CONFIG
+    path.parent.mkdir(parents=True, exist_ok=True)
+    atomic_write_text(path, OmegaConf.to_yaml(OmegaConf.create(dict(config))))
+
+
+def recorded_config(run_dir: Path | str) -> dict[str, Any] | None:
+    """The resolved config in the run's manifest.json; None if there is none (a new run, or a
+    manifest written before configs were recorded)."""
+    path = Path(run_dir) / MANIFEST_FILE
+    if not path.exists():
+        return None
+    return _read_json(path).get("config")
+
+
 def write_manifest(
     run_dir: Path | str, config_dict: Mapping[str, Any], budget_name: str, device: str
 ) -> dict[str, Any]:
@@ -201,6 +248,7 @@ def write_manifest(
         "versions": package_versions(),
         "device": device,
         "config_sha256": config_hash(config_dict),
+        "config": dict(config_dict),  # what a resumed or rerun command is checked against
         "budget": budget_name,
         "start_time_utc": datetime.now(UTC).isoformat(timespec="seconds"),
     }
