@@ -67,15 +67,18 @@ tables-from-records: install
 	$(call REPRODUCE,figures,--no-run)
 
 # Does each method learn at all on a small budget? Trains every comparison method on
-# cartpole_balance at budget=cpu (about an hour each on one core, DreamerPro ~2.5 h; complete runs are skipped,
-# interrupted ones resume) and prints final returns beside a random policy's.
+# cartpole_balance at budget=cpu (complete runs are skipped, interrupted ones resume), measures
+# whether each world model knows what actions do (reproduce/action_effects.py) and prints final
+# returns beside a random policy's.
 LEARNING_METHODS ?= r2dreamer dreamerv3 dreamer_infonce dreamer_pro hrssm ph_dreamer
+LEARNING_EXPERIMENT ?= cpu_check
 learning-check: install
 	for method in $(LEARNING_METHODS); do \
 	  OMP_NUM_THREADS=$(THREADS) $(BIN)/phbench-train method=$$method env.task=cartpole_balance \
-	    budget=cpu torch_threads=$(THREADS) experiment_name=cpu_check || exit 1; \
+	    budget=cpu torch_threads=$(THREADS) experiment_name=$(LEARNING_EXPERIMENT) || exit 1; \
 	done
-	$(BIN)/python reproduce/learning_check.py --runs results/runs/cpu_check
+	$(BIN)/python reproduce/action_effects.py --all results/runs/$(LEARNING_EXPERIMENT)
+	$(BIN)/python reproduce/learning_check.py --runs results/runs/$(LEARNING_EXPERIMENT)
 
 clean:
 	rm -rf $(VENV) .pytest_cache .benchmarks

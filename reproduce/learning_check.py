@@ -6,10 +6,12 @@
 Reads every complete-or-running run folder below --runs for --task, and writes
 results/scores/learning_check_<budget>.csv (one row per method and evaluation: mean and std of
 the episode returns, TEC and MSJ) and prints a markdown summary: final return, the random
-policy's return on the same env wrapper, TEC/MSJ of the final evaluation, and for methods with
+policy's return on the same env wrapper, TEC/MSJ of the final evaluation, for methods with
 an energy probe (PH-Dreamer) the Pearson r of predicted vs MuJoCo energy on the final
-evaluation episode. A cpu-budget number is a cpu-budget number: it says whether a method learns
-on a small budget, not what it scores under the paper's protocol.
+evaluation episode, and, where `reproduce/action_effects.py` has measured the run, whether its
+world model knows what actions do (model / MuJoCo spread of 15-step returns over constant
+actions, and their rank correlation). A cpu-budget number is a cpu-budget number: it says
+whether a method learns on a small budget, not what it scores under the paper's protocol.
 """
 
 from __future__ import annotations
@@ -21,6 +23,7 @@ import numpy as np
 import pandas as pd
 import random_policy
 
+from phbench.metrics.action_effects import summarize as summarize_action_effects
 from phbench.metrics.alignment import alignment_metrics
 from phbench.results import aggregate, records
 
@@ -52,11 +55,18 @@ def energy_alignment(run: records.RunRecord) -> dict[str, float]:
         return alignment_metrics(probes)
 
 
+def action_effect_summary(run: records.RunRecord) -> dict[str, float]:
+    """The run's action_effects.csv summarised, or {} if it was not measured."""
+    path = run.path / "action_effects.csv"
+    return summarize_action_effects(pd.read_csv(path)) if path.exists() else {}
+
+
 def summary_table(runs: list[records.RunRecord], random_returns: np.ndarray) -> str:
     lines = [
         "| method | status | env frames | updates | final return (mean +- std) | TEC work | "
-        "TEC heat | MSJ | energy r (current / post-action) |",
-        "|---|---|---|---|---|---|---|---|---|",
+        "TEC heat | MSJ | energy r (current / post-action) | action effect: model / MuJoCo "
+        "spread, rank rho |",
+        "|---|---|---|---|---|---|---|---|---|---|",
     ]
     for run in runs:
         curve = eval_curve(run)
@@ -65,14 +75,20 @@ def summary_table(runs: list[records.RunRecord], random_returns: np.ndarray) -> 
         updates = (run.summary or {}).get("updates", "")
         align = energy_alignment(run)
         r = f"{align['r_current']:.3f} / {align['r_next']:.3f}" if align else "-"
+        effect = action_effect_summary(run)
+        effect_cell = (
+            f"{effect['model_spread']:.2f} / {effect['real_spread']:.2f}, {effect['rank_rho']:.2f}"
+            if effect
+            else "-"
+        )
         lines.append(
             f"| {curve.method.iloc[0]} | {status} | {int(last.env_frames)} | {updates} | "
             f"{last.return_mean:.1f} +- {last.return_std:.1f} ({int(last.episodes)} eps) | "
-            f"{last.tec_work:.4g} | {last.tec_heat:.4g} | {last.msj:.4g} | {r} |"
+            f"{last.tec_work:.4g} | {last.tec_heat:.4g} | {last.msj:.4g} | {r} | {effect_cell} |"
         )
     lines.append(
         f"| random policy | | | | {random_returns.mean():.1f} +- {random_returns.std(ddof=1):.1f} "
-        f"({len(random_returns)} eps) | | | | |"
+        f"({len(random_returns)} eps) | | | | | |"
     )
     return "\n".join(lines)
 

@@ -62,3 +62,25 @@ def test_summary_table_lists_final_returns_beside_the_random_policy(runs: dict) 
     assert f"{final:.1f} +- {np.sqrt(50.0):.1f} (2 eps)" in lines[2]
     assert "incomplete" in lines[3]  # the fixture's ph_dreamer walker_walk seed1 has no summary
     assert lines[-1].startswith("| random policy |") and "20.0 +- 10.0 (3 eps)" in lines[-1]
+
+
+def test_summary_table_shows_action_effects_where_measured(runs: dict, tmp_path: Path) -> None:
+    import shutil
+
+    import pandas as pd
+
+    run = runs["r2dreamer", "walker_walk", "seed0"]
+    copy = tmp_path / "seed0"
+    shutil.copytree(run.path, copy)
+    pd.DataFrame(
+        {
+            "start": [0, 0, 0],
+            "action": [-1.0, 0.0, 1.0],
+            "real_return": [1.0, 2.0, 5.0],
+            "model_return": [2.0, 2.5, 3.0],
+        }
+    ).to_csv(copy / "action_effects.csv", index=False)
+    measured = learning_check.summary_table([records.read_run(copy)], np.array([1.0, 2.0]))
+    assert measured.splitlines()[2].endswith("| 1.00 / 4.00, 1.00 |")
+    plain = learning_check.summary_table([run], np.array([1.0, 2.0]))
+    assert plain.splitlines()[2].endswith("| - |")

@@ -211,6 +211,18 @@ class DMCEnv:
             jerk_count=jerk_count,
         )
 
+    def snapshot(self) -> tuple[Any, ...]:
+        """Everything a later `restore` needs to continue this episode from here exactly."""
+        prev_qacc = None if self._prev_qacc is None else self._prev_qacc.copy()
+        return self._physics.get_state().copy(), self._episode_steps, prev_qacc, self._done
+
+    def restore(self, snapshot: tuple[Any, ...]) -> None:
+        """Return to a `snapshot` of this env (counterfactual rollouts from a real state)."""
+        state, self._episode_steps, prev_qacc, self._done = snapshot
+        self._prev_qacc = None if prev_qacc is None else prev_qacc.copy()
+        with self._physics.reset_context():  # recomputes derived quantities (mj_forward)
+            self._physics.set_state(state)
+
     def close(self) -> None:
         """Free the rendering context."""
         self._physics.free()

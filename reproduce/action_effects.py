@@ -1,0 +1,71 @@
+"""Does a trained world model know what actions do? Counterfactual rollouts against MuJoCo.
+
+    python reproduce/action_effects.py results/runs/cpu_check/r2dreamer/cartpole_balance/seed0
+    python reproduce/action_effects.py --all results/runs/cpu_check
+
+For each run folder (with a checkpoint), runs `phbench.metrics.action_effects` on one episode
+of the run's task from the probe env seed, writes `<run>/action_effects.csv` (one row per start
+state and constant action: real and model H-step reward sums) and prints the mean spread over
+actions in MuJoCo and in the model, their ratio, and the mean rank correlation.
+"""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+import torch
+
+from phbench.envs.dmc import DMCEnv
+from phbench.metrics.action_effects import action_effects, summarize
+from phbench.probes import PROBE_ENV_SEED, load_run
+from phbench.results import records
+
+OUTPUT = "action_effects.csv"
+
+
+def measure(run_dir: Path, horizon: int, starts: list[int]) -> dict[str, float]:
+    loaded = load_run(run_dir)
+    loaded.env.close()  # the counterfactual rollouts need one env whose state can be restored
+    cfg = loaded.cfg.env
+    env = DMCEnv(
+        cfg.task,
+        PROBE_ENV_SEED,
+        image_size=cfg.image_size,
+        action_repeat=cfg.action_repeat,
+        time_limit=cfg.time_limit,
+        camera=cfg.camera,
+    )
+    try:
+        torch.manual_seed(0)  # the prior's samples
+        rows = action_effects(loaded.agent, env, starts=starts, horizon=horizon)
+    finally:
+        env.close()
+    records.atomic_write_text(run_dir / OUTPUT, rows.to_csv(index=False))
+    return summarize(rows)
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("runs", type=Path, nargs="+", help="run folders (or roots with --all)")
+    parser.add_argument("--all", action="store_true", help="every run with a checkpoint below")
+    parser.add_argument("--horizon", type=int, default=15, help="agent steps per rollout")
+    parser.add_argument("--starts", type=int, nargs="+", default=[10, 30, 50, 70])
+    args = parser.parse_args()
+    folders = args.runs
+    if args.all:
+        folders = [p for root in args.runs for p in records.find_runs(root)]
+    folders = [p for p in folders if (p / "checkpoints" / "last.ckpt").exists()]
+    if not folders:
+        raise SystemExit(f"no run folder with checkpoints/last.ckpt in {args.runs}")
+    print("| run | real spread | model spread | model / real | rank rho |\n|---|---|---|---|---|")
+    for folder in folders:
+        s = measure(folder, args.horizon, args.starts)
+        print(
+            f"| {folder} | {s['real_spread']:.2f} | {s['model_spread']:.2f} | "
+            f"{s['spread_ratio']:.2f} | {s['rank_rho']:.2f} |"
+        )
+
+
+if __name__ == "__main__":
+    main()
