@@ -114,7 +114,8 @@ def test_config_changes_name_dotted_keys_and_ignore_runtime_keys() -> None:
         "train.batch_size: 16 -> <unset>",
         "train.train_ratio: 128 -> 256",
     ]
-    assert records.config_changes(old, old | {"resume": False, "logger": {"kind": "tb"}}) == []
+    runtime = {"resume": False, "logger": {"kind": "tb"}, "experiment_name": "moved"}
+    assert records.config_changes(old, old | runtime) == []
     assert records.recorded_config(Path("/nonexistent/run")) is None
 
 
