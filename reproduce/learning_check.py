@@ -1,17 +1,18 @@
-"""Learning check: each method's eval-return curve on one task beside a random policy's return.
+"""Learning check: each method's eval-return curve on one task beside policies that learn nothing.
 
     python reproduce/learning_check.py                      # runs under results/runs/cpu_check
-    python reproduce/learning_check.py --runs results/runs/cpu_check --random-episodes 10
+    python reproduce/learning_check.py --runs results/runs/cpu_check --baseline-episodes 10
 
 Reads every complete-or-running run folder below --runs for --task, and writes
 results/scores/learning_check_<budget>.csv (one row per method and evaluation: mean and std of
-the episode returns, TEC and MSJ) and prints a markdown summary: final return, the random
-policy's return on the same env wrapper, TEC/MSJ of the final evaluation, for methods with
-an energy probe (PH-Dreamer) the Pearson r of predicted vs MuJoCo energy on the final
-evaluation episode, and, where `reproduce/action_effects.py` has measured the run, whether its
-world model knows what actions do (model / MuJoCo spread of 15-step returns over constant
-actions, and their rank correlation). A cpu-budget number is a cpu-budget number: it says
-whether a method learns on a small budget, not what it scores under the paper's protocol.
+the episode returns, TEC and MSJ; one row per baseline policy) and prints a markdown summary:
+final return, the returns of a random and of a zero-action policy on the same env wrapper
+(`baseline_policies.py`), TEC/MSJ of the final evaluation, for methods with an energy probe
+(PH-Dreamer) the Pearson r of predicted vs MuJoCo energy on the final evaluation episode, and,
+where `reproduce/action_effects.py` has measured the run, whether its world model knows what
+actions do (model / MuJoCo spread of 15-step returns over constant actions, rank correlation).
+A cpu-budget number is a cpu-budget number: it says whether a method learns on a small
+budget, not what it scores under the paper's protocol.
 """
 
 from __future__ import annotations
@@ -19,9 +20,9 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
+import baseline_policies
 import numpy as np
 import pandas as pd
-import random_policy
 
 from phbench.metrics.action_effects import summarize as summarize_action_effects
 from phbench.metrics.alignment import alignment_metrics
@@ -61,7 +62,8 @@ def action_effect_summary(run: records.RunRecord) -> dict[str, float]:
     return summarize_action_effects(pd.read_csv(path)) if path.exists() else {}
 
 
-def summary_table(runs: list[records.RunRecord], random_returns: np.ndarray) -> str:
+def summary_table(runs: list[records.RunRecord], baselines: dict[str, np.ndarray]) -> str:
+    """Markdown: one row per run, then one per baseline policy (name -> episode returns)."""
     lines = [
         "| method | status | env frames | updates | final return (mean +- std) | TEC work | "
         "TEC heat | MSJ | energy r (current / post-action) | action effect: model / MuJoCo "
@@ -86,10 +88,11 @@ def summary_table(runs: list[records.RunRecord], random_returns: np.ndarray) -> 
             f"{last.return_mean:.1f} +- {last.return_std:.1f} ({int(last.episodes)} eps) | "
             f"{last.tec_work:.4g} | {last.tec_heat:.4g} | {last.msj:.4g} | {r} | {effect_cell} |"
         )
-    lines.append(
-        f"| random policy | | | | {random_returns.mean():.1f} +- {random_returns.std(ddof=1):.1f} "
-        f"({len(random_returns)} eps) | | | | | |"
-    )
+    for name, returns in baselines.items():
+        lines.append(
+            f"| {name} policy | | | | {returns.mean():.1f} +- {returns.std(ddof=1):.1f} "
+            f"({len(returns)} eps) | | | | | |"
+        )
     return "\n".join(lines)
 
 
@@ -97,7 +100,7 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--runs", type=Path, default=REPO / "results/runs/cpu_check")
     parser.add_argument("--task", default="cartpole_balance")
-    parser.add_argument("--random-episodes", type=int, default=10)
+    parser.add_argument("--baseline-episodes", type=int, default=10)
     parser.add_argument("--scores", type=Path, default=REPO / "results/scores")
     args = parser.parse_args()
 
@@ -110,28 +113,32 @@ def main() -> None:
         raise SystemExit(f"runs below {args.runs} mix budgets {sorted(budgets)}; pass one folder")
     budget = budgets.pop()
 
-    random_returns = random_policy.random_returns(args.task, args.random_episodes)
+    baselines = {
+        policy: baseline_policies.baseline_returns(args.task, args.baseline_episodes, policy)
+        for policy in baseline_policies.POLICIES
+    }
     curves = pd.concat([eval_curve(run) for run in runs], ignore_index=True)
-    random_row = pd.DataFrame(
+    baseline_rows = pd.DataFrame(
         [
             {
-                "method": "random_policy",
+                "method": f"{policy}_policy",
                 "task": args.task,
                 "seed": 0,
                 "env_frames": 0,
-                "return_mean": random_returns.mean(),
-                "return_std": random_returns.std(ddof=1),
-                "episodes": len(random_returns),
+                "return_mean": returns.mean(),
+                "return_std": returns.std(ddof=1),
+                "episodes": len(returns),
             }
+            for policy, returns in baselines.items()
         ]
     )
     out = args.scores / f"learning_check_{budget}.csv"
     columns = ["method", "task", "seed", "env_frames", "return_mean", "return_std", "episodes"]
     columns += ["tec_work", "tec_heat", "msj"]
-    table = pd.concat([curves, random_row], ignore_index=True)[columns]
+    table = pd.concat([curves, baseline_rows], ignore_index=True)[columns]
     records.atomic_write_text(out, table.to_csv(index=False))
     print(f"{budget}-budget learning check on {args.task} ({out}):\n")
-    print(summary_table(runs, random_returns))
+    print(summary_table(runs, baselines))
 
 
 if __name__ == "__main__":

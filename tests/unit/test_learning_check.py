@@ -21,7 +21,7 @@ def _load(name: str, path: Path):
 
 
 fixture = _load("fixture_runs", REPO / "tests/fixtures/runs.py")
-sys.path.insert(0, str(REPO / "reproduce"))  # learning_check imports its sibling random_policy
+sys.path.insert(0, str(REPO / "reproduce"))  # learning_check imports its sibling baseline_policies
 learning_check = _load("learning_check", REPO / "reproduce/learning_check.py")
 sys.path.remove(str(REPO / "reproduce"))
 
@@ -53,15 +53,17 @@ def test_energy_alignment_only_for_runs_with_an_energy_probe(runs: dict) -> None
     assert learning_check.energy_alignment(runs["r2dreamer", "cheetah_run", "seed0"]) == {}
 
 
-def test_summary_table_lists_final_returns_beside_the_random_policy(runs: dict) -> None:
+def test_summary_table_lists_final_returns_beside_the_baseline_policies(runs: dict) -> None:
     chosen = [runs["r2dreamer", "walker_walk", "seed0"], runs["ph_dreamer", "walker_walk", "seed1"]]
-    table = learning_check.summary_table(chosen, np.array([10.0, 20.0, 30.0]))
+    baselines = {"random": np.array([10.0, 20.0, 30.0]), "zero": np.array([5.0, 7.0])}
+    table = learning_check.summary_table(chosen, baselines)
     lines = table.splitlines()
     final = fixture.final_return("r2dreamer", "walker_walk", 0)
     assert lines[2].startswith("| r2dreamer | complete | 1000 |")
     assert f"{final:.1f} +- {np.sqrt(50.0):.1f} (2 eps)" in lines[2]
     assert "incomplete" in lines[3]  # the fixture's ph_dreamer walker_walk seed1 has no summary
-    assert lines[-1].startswith("| random policy |") and "20.0 +- 10.0 (3 eps)" in lines[-1]
+    assert lines[-2].startswith("| random policy |") and "20.0 +- 10.0 (3 eps)" in lines[-2]
+    assert lines[-1].startswith("| zero policy |") and "6.0 +- 1.4 (2 eps)" in lines[-1]
 
 
 def test_summary_table_shows_action_effects_where_measured(runs: dict, tmp_path: Path) -> None:
@@ -80,7 +82,8 @@ def test_summary_table_shows_action_effects_where_measured(runs: dict, tmp_path:
             "model_return": [2.0, 2.5, 3.0],
         }
     ).to_csv(copy / "action_effects.csv", index=False)
-    measured = learning_check.summary_table([records.read_run(copy)], np.array([1.0, 2.0]))
+    baselines = {"random": np.array([1.0, 2.0])}
+    measured = learning_check.summary_table([records.read_run(copy)], baselines)
     assert measured.splitlines()[2].endswith("| 1.00 / 4.00, 1.00 |")
-    plain = learning_check.summary_table([run], np.array([1.0, 2.0]))
+    plain = learning_check.summary_table([run], baselines)
     assert plain.splitlines()[2].endswith("| - |")
