@@ -15,7 +15,7 @@ budget:
   eval_every_frames: 2_500
   eval_episodes: 3
   checkpoint_every_frames: 2_500
-  train_start_frames: 2_000       # the initial actor's data before the first update (see above)
+  train_start_frames: 0           # updates begin once the replay holds one window
 train:
   batch_size: 16
   batch_length: 16
