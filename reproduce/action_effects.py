@@ -4,9 +4,10 @@
     python reproduce/action_effects.py --all results/runs/cpu_check
 
 For each run folder (with a checkpoint), runs `phbench.metrics.action_effects` on one episode
-of the run's task from the probe env seed, writes `<run>/action_effects.csv` (one row per start
-state and constant action: real and model H-step reward sums) and prints the mean spread over
-actions in MuJoCo and in the model, their ratio, and the mean rank correlation.
+of the run's task in its probe env (`phbench.probes.probe_env`), writes
+`<run>/action_effects.csv` (one row per start state and constant action: real and model H-step
+reward sums) and prints the mean spread over actions in MuJoCo and in the model, their ratio,
+and the mean rank correlation.
 """
 
 from __future__ import annotations
@@ -16,31 +17,20 @@ from pathlib import Path
 
 import torch
 
-from phbench.envs.dmc import DMCEnv
 from phbench.metrics.action_effects import action_effects, summarize
-from phbench.probes import PROBE_ENV_SEED, load_run
+from phbench.probes import load_run
 from phbench.results import records
 
 OUTPUT = "action_effects.csv"
 
 
 def measure(run_dir: Path, horizon: int, starts: list[int]) -> dict[str, float]:
-    loaded = load_run(run_dir)
-    loaded.env.close()  # the counterfactual rollouts need one env whose state can be restored
-    cfg = loaded.cfg.env
-    env = DMCEnv(
-        cfg.task,
-        PROBE_ENV_SEED,
-        image_size=cfg.image_size,
-        action_repeat=cfg.action_repeat,
-        time_limit=cfg.time_limit,
-        camera=cfg.camera,
-    )
+    loaded = load_run(run_dir)  # its probe env is in-process, so its physics can be restored
     try:
         torch.manual_seed(0)  # the prior's samples
-        rows = action_effects(loaded.agent, env, starts=starts, horizon=horizon)
+        rows = action_effects(loaded.agent, loaded.env.local_env(), starts=starts, horizon=horizon)
     finally:
-        env.close()
+        loaded.env.close()
     records.atomic_write_text(run_dir / OUTPUT, rows.to_csv(index=False))
     return summarize(rows)
 

@@ -40,7 +40,7 @@ class LoopSettings:
     batch_length: int
     train_ratio: float
     action_repeat: int
-    train_start_frames: int = 0  # env frames the initial actor collects before the first update
+    train_start_frames: int  # env frames the initial actor collects before the first update
 
 
 class OnlineLoop(L.Callback):

@@ -206,10 +206,10 @@ def train(cfg: DictConfig) -> Path:
     run_dir = Path(HydraConfig.get().runtime.output_dir)
     config = OmegaConf.to_container(cfg, resolve=True)
     check_same_run(run_dir, config)
-    write_run_config(run_dir, config)
     if is_complete(run_dir):
         print(f"phbench-train: {run_dir} is complete (summary.json exists); nothing to do")
         return run_dir
+    write_run_config(run_dir, config)  # not for a complete run: it keeps the config it ran with
     if cfg.torch_threads:
         torch.set_num_threads(cfg.torch_threads)
     L.seed_everything(cfg.seed, workers=True, verbose=False)

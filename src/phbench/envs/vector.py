@@ -143,6 +143,12 @@ class VectorEnv:
         self._spec = specs[0]
 
     # -- properties mirroring DMCEnv ----------------------------------------------------------
+    def local_env(self, index: int = 0) -> DMCEnv:
+        """The in-process env `index` (parallel=False only), e.g. to snapshot its physics."""
+        if self.parallel:
+            raise ValueError("local_env needs a VectorEnv built with parallel=False")
+        return self._envs[index]
+
     @property
     def num_envs(self) -> int:
         return len(self.seeds)

@@ -20,6 +20,7 @@ import pandas as pd
 import torch
 
 from phbench.envs.dmc import DMCEnv
+from phbench.nets.rssm import State
 
 ACTION_GRID = (-1.0, -0.5, 0.0, 0.5, 1.0)
 
@@ -32,7 +33,7 @@ def _batched(obs: dict) -> dict[str, np.ndarray]:
 def model_return(agent, latent, action: np.ndarray, horizon: int, samples: int = 16) -> float:
     """Sum of the reward head's predictions over `horizon` prior steps with a constant action,
     averaged over `samples` rollouts (the prior's latents are sampled). `latent`: State (1, ...)."""
-    state = type(latent)(
+    state = State(
         latent.deter.expand(samples, -1), latent.stoch.expand(samples, -1, -1)
     )  # (K, ...)
     const = torch.as_tensor(action, dtype=torch.float32, device=agent.device)

@@ -205,12 +205,12 @@ def config_changes(previous: Mapping[str, Any], current: Mapping[str, Any]) -> l
     """Dotted keys whose values differ between two resolved configs, as "key: old -> new"
     (a missing key shows as <unset>), ignoring `RUNTIME_KEYS`."""
     old, new = _flatten(previous), _flatten(current)
-    changes = []
-    for key in sorted(set(old) | set(new)):
-        if key.split(".")[0] in RUNTIME_KEYS or old.get(key, KeyError) == new.get(key, KeyError):
-            continue
-        changes.append(f"{key}: {old.get(key, '<unset>')} -> {new.get(key, '<unset>')}")
-    return changes
+    return [
+        f"{key}: {old.get(key, '<unset>')} -> {new.get(key, '<unset>')}"
+        for key in sorted(set(old) | set(new))
+        if key.split(".")[0] not in RUNTIME_KEYS
+        and (key in old, old.get(key)) != (key in new, new.get(key))
+    ]
 
 
 def write_run_config(run_dir: Path | str, config: Mapping[str, Any]) -> None:
