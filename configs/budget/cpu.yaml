@@ -21,6 +21,7 @@ train:
   batch_length: 16
   train_ratio: 128                # replayed steps per agent step: one update per 2 agent steps
 precision: bf16-mixed             # CPU bf16 autocast (AMX)
+compile_norms: true               # fused channel norm: ~30% off a bf16 update here (needs gcc)
 optim:
   # R2-Dreamer's lr 4e-5 with 1000 warm-up updates is sized for ~125k updates; with ~1.2k
   # updates the reward head had not fit after 7k frames (imagined reward 0.03 against a true

@@ -29,6 +29,7 @@ from phbench.envs import VectorEnv
 from phbench.envs.dmc import resolve_task
 from phbench.loggers import TrainCSVLogger
 from phbench.loop import LoopSettings, OnlineLoop
+from phbench.nets.layers import compile_channel_norms
 from phbench.results.records import (
     RecordError,
     config_changes,
@@ -225,6 +226,8 @@ def train(cfg: DictConfig) -> Path:
     train_env, eval_env = build_envs(cfg)
     try:
         agent = build_agent(cfg, train_env)
+        if cfg.compile_norms:
+            compile_channel_norms(agent)
         replay = Replay(train_env.num_envs, cfg.train.replay_capacity, seed=cfg.seed)
         settings = LoopSettings(
             budget_frames=cfg.budget.env_frames,

@@ -13,6 +13,7 @@ import time
 import lightning as L
 import pytest
 
+from phbench.nets.layers import compile_channel_norms
 from tests.helpers import METHODS, fit_on_batch, make_agent, random_batch
 
 SIZES = {"tiny": (4, 16), "small": (16, 64)}
@@ -71,6 +72,22 @@ def test_update_speed(benchmark, walker_info, method, size, precision, stage) ->
         benchmark, agent, batch, PRECISIONS[precision], rounds=5 if size == "small" else 10
     )
     benchmark.extra_info.update(method=method, size=size, precision=precision, stage=stage)
+
+
+@pytest.mark.parametrize("precision", list(PRECISIONS))
+@pytest.mark.parametrize("method", ["r2dreamer", "dreamerv3"])
+def test_update_speed_compiled_norms(benchmark, walker_info, method, precision) -> None:
+    """`compile_norms=true` (the cpu budget's setting) at the small size, in the groups above:
+    compare with the eager rows of the same run (e.g. r2dreamer bf16 compiled / fp32 eager)."""
+    if benchmark.disabled:
+        pytest.skip("only when benchmarking (make bench): compiling takes ~20 s per dtype")
+    agent = make_agent(method, walker_info, "model=small")
+    compile_channel_norms(agent)
+    B, T = SIZES["small"]
+    batch = random_batch(agent, walker_info, B, T)
+    benchmark.group = f"update-small-{precision}"
+    fit_and_benchmark(benchmark, agent, batch, PRECISIONS[precision], rounds=5)
+    benchmark.extra_info.update(method=method, size="small", precision=precision, norms="compiled")
 
 
 @pytest.mark.benchmark(group="lightning-overhead")

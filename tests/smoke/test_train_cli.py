@@ -120,16 +120,19 @@ def test_rerun_with_another_config_is_refused_and_keeps_records(smoke_runs) -> N
     assert proc.returncode != 0
     assert "holds a run with a different config (train.train_ratio: 16 -> 8)" in proc.stderr
     assert (run_dir / "eval.csv").read_text() == before
-    # How a run executes (threads) is not part of what it computes: still the same run.
-    assert "is complete" in run_train(run_dir, *overrides, "torch_threads=2").stdout
+    # How a run executes (threads, fused norms) is not part of what it computes: the same run.
+    same = run_train(run_dir, *overrides, "torch_threads=2", "compile_norms=true")
+    assert "is complete" in same.stdout
 
 
 def test_updates_begin_after_start_frames_at_the_train_ratio(tmp_path: Path) -> None:
     """train_start_frames=200: no update before 200 frames, then one per B*T/ratio agent steps
     (smoke: 4*16/16 = 4) with no catch-up burst, so about (300 - 100) / 4 = 50 updates in all
-    (+-1: reset steps are agent steps without env frames). A burst would give about 70."""
+    (+-1: reset steps are agent steps without env frames). A burst would give about 70.
+    Also the one end-to-end run with the cpu budget's fused norms (compile_norms=true)."""
     run_dir = tmp_path / "run"
-    run_train(run_dir, "method=r2dreamer", "env.task=walker_walk", "budget.train_start_frames=200")
+    overrides = ("method=r2dreamer", "env.task=walker_walk", "compile_norms=true")
+    run_train(run_dir, *overrides, "budget.train_start_frames=200")
     summary = json.loads((run_dir / "summary.json").read_text())
     assert summary["updates"] == pytest.approx(50, abs=1)
     updates = pd.read_csv(run_dir / "train.csv").dropna(subset=["train/loss/policy"])

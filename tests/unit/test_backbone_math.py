@@ -9,6 +9,8 @@ import torch
 
 from phbench.behavior import ActorCritic, ReturnNormalizer, lambda_returns
 from phbench.nets.dists import BoundedNormal, TwoHot, symexp, symlog
+from phbench.nets.encoder import ConvEncoder
+from phbench.nets.layers import ChannelRMSNorm, compile_channel_norms
 from phbench.nets.rssm import RSSM, categorical_kl, scale_action
 from phbench.objectives import barlow_twins_loss
 from phbench.optim import LaProp, adaptive_clip_
@@ -197,3 +199,24 @@ def test_slow_critic_ema_fraction() -> None:
         ac.slow_critic.state_dict().items(), ac.critic.state_dict().values(), strict=True
     ):
         torch.testing.assert_close(slow, 0.98 * before[name] + 0.02 * critic)
+
+
+def test_compiled_channel_norm_matches_eager_in_value_and_gradient() -> None:
+    """The fused kernel computes the same function: outputs and all gradients agree (fp32),
+    on two stages' shapes through the one dynamic-shape kernel, channels-last input included."""
+    encoder = ConvEncoder((3, 16, 16), depth=2, mults=[1, 2], kernel=3)
+    compiled = copy.deepcopy(encoder)
+    assert compile_channel_norms(compiled) == 2
+    image = torch.randint(0, 256, (2, 3, 3, 16, 16), dtype=torch.uint8)
+    outputs = []
+    for net in (encoder, compiled):
+        with torch.no_grad():  # non-unit norm scales, so the scale's gradient is checked too
+            for norm in net.modules():
+                if isinstance(norm, ChannelRMSNorm):
+                    norm.scale.copy_(torch.linspace(0.5, 1.5, norm.scale.numel()))
+        out = net(image)
+        (out * torch.arange(out.shape[-1])).sum().backward()
+        outputs.append(out)
+    torch.testing.assert_close(outputs[1], outputs[0], rtol=1e-5, atol=1e-5)
+    for (name, eager), fused in zip(encoder.named_parameters(), compiled.parameters(), strict=True):
+        torch.testing.assert_close(fused.grad, eager.grad, rtol=1e-4, atol=1e-5, msg=name)

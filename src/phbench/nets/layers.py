@@ -6,7 +6,9 @@ truncated at +-2 std (1.1368 undoes the variance lost by truncation), biases zer
 
 from __future__ import annotations
 
+import functools
 import math
+from collections.abc import Callable
 
 import torch
 from torch import Tensor, nn
@@ -48,14 +50,52 @@ class RMSNorm(nn.Module):
         return (x * self.scale).to(dtype)
 
 
+def channel_rms_norm(x: Tensor, scale: Tensor, eps: float) -> Tensor:
+    """RMSNorm over dim 1, statistic and scaling in fp32. Shapes: x (N, C, H, W), scale (C,)."""
+    dtype = x.dtype
+    x = x.float()
+    x = x * torch.rsqrt(x.square().mean(1, keepdim=True) + eps)
+    return (x * scale[:, None, None]).to(dtype)
+
+
+@functools.cache
+def compiled_channel_rms_norm() -> Callable[[Tensor, Tensor, float], Tensor]:
+    """`channel_rms_norm` as one fused torch.compile kernel (forward and backward).
+
+    Eagerly it is five memory-bound passes over the encoder's largest maps, each with a dtype
+    cast under bf16 autocast, and costs more than the first stage's convolution; fused it is
+    ~5x faster on CPU (tests/bench). `dynamic=True`: one kernel for every stage and batch shape.
+    """
+    return torch.compile(channel_rms_norm, dynamic=True)
+
+
 class ChannelRMSNorm(RMSNorm):
-    """RMSNorm over the channel dim of (N, C, H, W) feature maps."""
+    """RMSNorm over the channel dim of (N, C, H, W) feature maps.
+
+    `compiled` (set by `compile_channel_norms`) picks the fused kernel; same function either way.
+    """
+
+    compiled = False
 
     def forward(self, x: Tensor) -> Tensor:
-        dtype = x.dtype
-        x = x.float()
-        x = x * torch.rsqrt(x.square().mean(1, keepdim=True) + self.eps)
-        return (x * self.scale[:, None, None]).to(dtype)
+        if not self.compiled:
+            return channel_rms_norm(x, self.scale, self.eps)
+        try:
+            return compiled_channel_rms_norm()(x, self.scale, self.eps)
+        except torch._dynamo.exc.BackendCompilerFailed as error:
+            raise RuntimeError(
+                f"torch.compile could not build the fused channel norm ({error.__class__.__name__}:"
+                f" {str(error).splitlines()[0]}); it needs a C++ compiler on CPU or Triton on "
+                "CUDA. Run with compile_norms=false to use the eager norm."
+            ) from error
+
+
+def compile_channel_norms(module: nn.Module) -> int:
+    """Switch every ChannelRMSNorm below `module` to the fused kernel; returns how many."""
+    norms = [m for m in module.modules() if isinstance(m, ChannelRMSNorm)]
+    for norm in norms:
+        norm.compiled = True
+    return len(norms)
 
 
 class BlockLinear(nn.Module):

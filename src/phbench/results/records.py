@@ -187,7 +187,15 @@ def package_versions(names: Iterable[str] = VERSIONED_PACKAGES) -> dict[str, str
 
 # Keys that only say how a run executes or where it is filed, not what it computes; they may
 # change on resume (a run folder moved to another experiment is still the same run).
-RUNTIME_KEYS = ("torch_threads", "resume", "deterministic", "device", "logger", "experiment_name")
+RUNTIME_KEYS = (
+    "torch_threads",
+    "compile_norms",
+    "resume",
+    "deterministic",
+    "device",
+    "logger",
+    "experiment_name",
+)
 
 
 def _flatten(config: Mapping[str, Any], prefix: str = "") -> dict[str, Any]:
