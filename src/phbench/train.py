@@ -35,6 +35,7 @@ from phbench.results.records import (
     config_changes,
     is_complete,
     recorded_config,
+    set_aside_attempt,
     write_manifest,
     write_run_config,
 )
@@ -180,7 +181,8 @@ def checkpoint_to_resume(run_dir: Path, resume: bool) -> Path | None:
     except Exception as error:  # noqa: BLE001 - any unreadable file is reported the same way
         sys.exit(
             f"phbench-train: corrupt checkpoint {path} ({type(error).__name__}: {error}); "
-            "it was left untouched - move it away to start this run over, or pass resume=false"
+            "it was left untouched - move it away, or pass resume=false to start this run over "
+            "(the old records then go to discarded/)"
         )
     return path
 
@@ -217,6 +219,8 @@ def train(cfg: DictConfig) -> Path:
     torch.use_deterministic_algorithms(cfg.deterministic, warn_only=True)
     device = device_of(cfg)
     checkpoint = checkpoint_to_resume(run_dir, cfg.resume)
+    if checkpoint is None and (moved := set_aside_attempt(run_dir)) is not None:
+        print(f"phbench-train: starting over from frame 0; the earlier records are in {moved}")
     write_manifest(
         run_dir,
         config,

@@ -176,6 +176,29 @@ def test_resume_continues_frame_count(tmp_path: Path) -> None:
     assert len(evals) == 3
 
 
+def test_kill_before_first_checkpoint_then_rerun_keeps_one_attempt(tmp_path: Path) -> None:
+    """Killed after its frame-0 evaluation but before any checkpoint, a rerun starts over: the
+    earlier rows go to discarded/<time>/ instead of being duplicated in eval.csv."""
+    run_dir = tmp_path / "run"
+    overrides = ["method=r2dreamer", "env.task=walker_walk"]
+    proc = subprocess.Popen(
+        train_command(run_dir, *overrides), cwd=REPO, stdout=subprocess.DEVNULL, text=True
+    )
+    deadline = time.time() + 400
+    while not (run_dir / "eval.csv").exists() and proc.poll() is None and time.time() < deadline:
+        time.sleep(0.1)
+    proc.send_signal(signal.SIGKILL)
+    proc.wait()
+    assert not (run_dir / "checkpoints" / "last.ckpt").exists()
+    first_rows = (run_dir / "eval.csv").read_text()
+    rerun = run_train(run_dir, *overrides)
+    assert "starting over from frame 0" in rerun.stdout
+    evals = assert_complete_records(run_dir, "r2dreamer")
+    assert not evals.duplicated(["env_frames", "episode"]).any()
+    (discarded,) = (run_dir / "discarded").iterdir()
+    assert (discarded / "eval.csv").read_text() == first_rows
+
+
 def test_corrupt_checkpoint_is_reported_and_kept(tmp_path: Path) -> None:
     run_dir = tmp_path / "run"
     (run_dir / "checkpoints").mkdir(parents=True)

@@ -156,3 +156,18 @@ def test_corrupt_record_error_names_the_file(tmp_path: Path, name: str, content:
 def test_missing_eval_is_not_a_run(tmp_path: Path) -> None:
     with pytest.raises(RecordError, match="not a run folder"):
         records.read_run(tmp_path)
+
+
+def test_set_aside_attempt_moves_only_attempt_records(tmp_path: Path) -> None:
+    run = tmp_path / "run"
+    (run / "checkpoints").mkdir(parents=True)
+    (run / "checkpoints" / "last.ckpt").write_bytes(b"ckpt")
+    (run / "eval.csv").write_text("old evals")
+    (run / "manifest.json").write_text("{}")
+    moved = records.set_aside_attempt(run)
+    assert moved is not None and moved.parent == run / "discarded"
+    assert (moved / "eval.csv").read_text() == "old evals"
+    assert (moved / "checkpoints" / "last.ckpt").read_bytes() == b"ckpt"
+    assert not (run / "eval.csv").exists() and not (run / "checkpoints").exists()
+    assert (run / "manifest.json").exists()  # the run's identity stays
+    assert records.set_aside_attempt(run) is None  # nothing left to move

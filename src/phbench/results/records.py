@@ -10,6 +10,8 @@ A run folder is ``results/runs/<experiment>/<method>/<task>/seed<k>/`` with::
     phase_probes.npz     states along the experiment's shared probe trajectories, added after
                          training by phbench.probes (path only; Table 2 prefers it)
     summary.json         written last (`write_summary`); its presence marks the run complete
+    discarded/<time>/    an earlier attempt's records, moved aside by a start from frame 0
+                         (`set_aside_attempt`)
 
 Every write goes through `atomic_write_text`: a crash or preemption leaves either the old file or
 the new one, never a truncated file, so a resumed run and the aggregation can always trust what
@@ -381,6 +383,31 @@ def is_complete(run_dir: Path | str) -> bool:
         return _read_json(path).get("status") == "complete"
     except RecordError:
         return False
+
+
+# Records of a training attempt (not the run's identity: manifest and config stay in place).
+ATTEMPT_RECORDS = (EVAL_FILE, TRAIN_FILE, PROBES_FILE, "checkpoints", "tensorboard")
+DISCARDED_DIR = "discarded"
+
+
+def set_aside_attempt(run_dir: Path | str) -> Path | None:
+    """Move an earlier attempt's records to ``discarded/<UTC time>/`` before a fresh start.
+
+    A run that starts from frame 0 in a folder with records (killed before its first
+    checkpoint, or `resume=false`) would otherwise append duplicate evaluations to them; moved
+    aside, nothing is lost and the new records are those of one attempt. Returns the folder the
+    records went to, or None if there were none.
+    """
+    run_dir = Path(run_dir)
+    present = [name for name in ATTEMPT_RECORDS if (run_dir / name).exists()]
+    if not present:
+        return None
+    stamp = datetime.now(UTC).strftime("%Y%m%dT%H%M%S.%fZ")
+    target = run_dir / DISCARDED_DIR / stamp
+    target.mkdir(parents=True)
+    for name in present:
+        os.replace(run_dir / name, target / name)  # same file system: atomic per entry
+    return target
 
 
 # -- reading whole runs -------------------------------------------------------------------------
