@@ -72,13 +72,15 @@ tables-from-records: install
 # returns beside those of a random and a zero-action policy.
 LEARNING_METHODS ?= r2dreamer dreamerv3 dreamer_infonce dreamer_pro hrssm ph_dreamer
 LEARNING_EXPERIMENT ?= cpu_check
+LEARNING_TASK ?= walker_stand
 learning-check: install
 	for method in $(LEARNING_METHODS); do \
-	  OMP_NUM_THREADS=$(THREADS) $(BIN)/phbench-train method=$$method env.task=cartpole_balance \
+	  OMP_NUM_THREADS=$(THREADS) $(BIN)/phbench-train method=$$method env.task=$(LEARNING_TASK) \
 	    budget=cpu torch_threads=$(THREADS) experiment_name=$(LEARNING_EXPERIMENT) || exit 1; \
 	done
 	$(BIN)/python reproduce/action_effects.py --all results/runs/$(LEARNING_EXPERIMENT)
-	$(BIN)/python reproduce/learning_check.py --runs results/runs/$(LEARNING_EXPERIMENT)
+	$(BIN)/python reproduce/learning_check.py --runs results/runs/$(LEARNING_EXPERIMENT) \
+	  --task $(LEARNING_TASK)
 
 clean:
 	rm -rf $(VENV) .pytest_cache .benchmarks

@@ -4,10 +4,10 @@
     python reproduce/learning_check.py --runs results/runs/cpu_check --baseline-episodes 10
 
 Reads every complete-or-running run folder below --runs for --task, and writes
-results/scores/learning_check_<budget>.csv (one row per method and evaluation: mean and std of
-the episode returns, TEC and MSJ; one row per baseline policy) and prints a markdown summary:
-final return, the returns of a random and of a zero-action policy on the same env wrapper
-(`baseline_policies.py`), TEC/MSJ of the final evaluation, for methods with an energy probe
+results/scores/learning_check_<budget>_<task>.csv (one row per method and evaluation, with the
+run's status, mean and std of the episode returns, TEC and MSJ; one row per baseline policy)
+and prints a markdown summary: final return, the returns of a random and of a zero-action
+policy on the same env wrapper (`baseline_policies.py`), TEC/MSJ of the final evaluation, for methods with an energy probe
 (PH-Dreamer) the Pearson r of predicted vs MuJoCo energy on the final evaluation episode, and,
 where `reproduce/action_effects.py` has measured the run, whether its world model knows what
 actions do (model / MuJoCo spread of 15-step returns over constant actions, rank correlation).
@@ -43,7 +43,8 @@ def eval_curve(run: records.RunRecord) -> pd.DataFrame:
         msj=("msj", "mean"),
     ).reset_index()
     method, task, seed = aggregate.run_identity(run)
-    return curve.assign(method=method, task=task, seed=seed)
+    status = "complete" if run.complete else "incomplete"
+    return curve.assign(method=method, task=task, seed=seed, status=status)
 
 
 def energy_alignment(run: records.RunRecord) -> dict[str, float]:
@@ -99,7 +100,7 @@ def summary_table(runs: list[records.RunRecord], baselines: dict[str, np.ndarray
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--runs", type=Path, default=REPO / "results/runs/cpu_check")
-    parser.add_argument("--task", default="cartpole_balance")
+    parser.add_argument("--task", default="walker_stand")
     parser.add_argument("--baseline-episodes", type=int, default=10)
     parser.add_argument("--scores", type=Path, default=REPO / "results/scores")
     args = parser.parse_args()
@@ -124,6 +125,7 @@ def main() -> None:
                 "method": f"{policy}_policy",
                 "task": args.task,
                 "seed": 0,
+                "status": "baseline",
                 "env_frames": 0,
                 "return_mean": returns.mean(),
                 "return_std": returns.std(ddof=1),
@@ -132,8 +134,9 @@ def main() -> None:
             for policy, returns in baselines.items()
         ]
     )
-    out = args.scores / f"learning_check_{budget}.csv"
-    columns = ["method", "task", "seed", "env_frames", "return_mean", "return_std", "episodes"]
+    out = args.scores / f"learning_check_{budget}_{args.task}.csv"
+    columns = ["method", "task", "seed", "status", "env_frames", "return_mean", "return_std"]
+    columns += ["episodes"]
     columns += ["tec_work", "tec_heat", "msj"]
     table = pd.concat([curves, baseline_rows], ignore_index=True)[columns]
     records.atomic_write_text(out, table.to_csv(index=False))
