@@ -7,10 +7,11 @@ Reads every complete-or-running run folder below --runs for --task, and writes
 results/scores/learning_check_<budget>_<task>.csv (one row per method and evaluation, with the
 run's status, mean and std of the episode returns, TEC and MSJ; one row per baseline policy)
 and prints a markdown summary: final return, the returns of a random and of a zero-action
-policy on the same env wrapper (`baseline_policies.py`), TEC/MSJ of the final evaluation, for methods with an energy probe
-(PH-Dreamer) the Pearson r of predicted vs MuJoCo energy on the final evaluation episode, and,
-where `reproduce/action_effects.py` has measured the run, whether its world model knows what
-actions do (model / MuJoCo spread of 15-step returns over constant actions, rank correlation).
+policy on the same env wrapper (`baseline_policies.py`), TEC/MSJ of the final evaluation, for
+methods with an energy probe (PH-Dreamer) the Pearson r of predicted vs MuJoCo energy on the
+final evaluation episode, and, where `reproduce/action_effects.py` has measured the run,
+whether its world model knows what actions do (model / MuJoCo spread of 15-step returns over
+constant actions, rank correlation).
 A cpu-budget number is a cpu-budget number: it says whether a method learns on a small
 budget, not what it scores under the paper's protocol.
 """
