@@ -64,7 +64,8 @@ def assert_complete_records(run_dir: Path, method: str, budget_frames: int = 600
     assert summary["env_frames"] == budget_frames and summary["updates"] > 0
     evals = pd.read_csv(run_dir / "eval.csv")
     assert tuple(evals.columns) == EVAL_COLUMNS
-    assert evals["env_frames"].tolist() == [0, 300, 600]  # start, every 300, final
+    # start, every 300, final
+    assert evals["env_frames"].tolist() == list(range(0, budget_frames + 1, 300))
     assert not evals.duplicated(["env_frames", "episode"]).any()
     train = pd.read_csv(run_dir / "train.csv")
     assert {"env_frames", "train/loss/policy", "train/ac/imag_reward"} <= set(train.columns)
@@ -180,7 +181,7 @@ def test_kill_before_first_checkpoint_then_rerun_keeps_one_attempt(tmp_path: Pat
     """Killed after its frame-0 evaluation but before any checkpoint, a rerun starts over: the
     earlier rows go to discarded/<time>/ instead of being duplicated in eval.csv."""
     run_dir = tmp_path / "run"
-    overrides = ["method=r2dreamer", "env.task=walker_walk"]
+    overrides = ["method=r2dreamer", "env.task=walker_walk", "budget.env_frames=300"]
     proc = subprocess.Popen(
         train_command(run_dir, *overrides), cwd=REPO, stdout=subprocess.DEVNULL, text=True
     )
@@ -193,7 +194,7 @@ def test_kill_before_first_checkpoint_then_rerun_keeps_one_attempt(tmp_path: Pat
     first_rows = (run_dir / "eval.csv").read_text()
     rerun = run_train(run_dir, *overrides)
     assert "starting over from frame 0" in rerun.stdout
-    evals = assert_complete_records(run_dir, "r2dreamer")
+    evals = assert_complete_records(run_dir, "r2dreamer", budget_frames=300)
     assert not evals.duplicated(["env_frames", "episode"]).any()
     (discarded,) = (run_dir / "discarded").iterdir()
     assert (discarded / "eval.csv").read_text() == first_rows
