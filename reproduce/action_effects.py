@@ -21,8 +21,6 @@ from phbench.metrics.action_effects import action_effects, summarize
 from phbench.probes import load_run
 from phbench.results import records
 
-OUTPUT = "action_effects.csv"
-
 
 def measure(run_dir: Path, horizon: int, starts: list[int]) -> dict[str, float]:
     loaded = load_run(run_dir)  # its probe env is in-process, so its physics can be restored
@@ -31,7 +29,7 @@ def measure(run_dir: Path, horizon: int, starts: list[int]) -> dict[str, float]:
         rows = action_effects(loaded.agent, loaded.env.local_env(), starts=starts, horizon=horizon)
     finally:
         loaded.env.close()
-    records.atomic_write_text(run_dir / OUTPUT, rows.to_csv(index=False))
+    records.atomic_write_text(run_dir / records.ACTION_EFFECTS_FILE, rows.to_csv(index=False))
     return summarize(rows)
 
 

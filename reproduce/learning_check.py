@@ -60,7 +60,7 @@ def energy_alignment(run: records.RunRecord) -> dict[str, float]:
 
 def action_effect_summary(run: records.RunRecord) -> dict[str, float]:
     """The run's action_effects.csv summarised, or {} if it was not measured."""
-    path = run.path / "action_effects.csv"
+    path = run.path / records.ACTION_EFFECTS_FILE
     return summarize_action_effects(pd.read_csv(path)) if path.exists() else {}
 
 

@@ -171,3 +171,5 @@ def test_set_aside_attempt_moves_only_attempt_records(tmp_path: Path) -> None:
     assert not (run / "eval.csv").exists() and not (run / "checkpoints").exists()
     assert (run / "manifest.json").exists()  # the run's identity stays
     assert records.set_aside_attempt(run) is None  # nothing left to move
+    (run / "eval.csv").write_text("new evals")
+    assert records.find_runs(tmp_path) == [run]  # a discarded attempt is not a run

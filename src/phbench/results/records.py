@@ -386,7 +386,17 @@ def is_complete(run_dir: Path | str) -> bool:
 
 
 # Records of a training attempt (not the run's identity: manifest and config stay in place).
-ATTEMPT_RECORDS = (EVAL_FILE, TRAIN_FILE, PROBES_FILE, "checkpoints", "tensorboard")
+ACTION_EFFECTS_FILE = "action_effects.csv"  # written after training by reproduce/action_effects.py
+ATTEMPT_RECORDS = (
+    EVAL_FILE,
+    TRAIN_FILE,
+    SUMMARY_FILE,
+    PROBES_FILE,
+    PHASE_PROBES_FILE,
+    ACTION_EFFECTS_FILE,
+    "checkpoints",
+    "tensorboard",
+)
 DISCARDED_DIR = "discarded"
 
 
@@ -512,8 +522,13 @@ def read_run(run_dir: Path | str) -> RunRecord:
 
 
 def find_runs(root: Path | str) -> list[Path]:
-    """Every folder below `root` (inclusive) that holds an eval.csv, sorted."""
+    """Every folder below `root` (inclusive) that holds an eval.csv, sorted; attempts set aside
+    in a run's `discarded/` are not runs."""
     root = Path(root)
     if not root.exists():
         return []
-    return sorted(path.parent for path in root.rglob(EVAL_FILE) if path.is_file())
+    return sorted(
+        path.parent
+        for path in root.rglob(EVAL_FILE)
+        if path.is_file() and DISCARDED_DIR not in path.relative_to(root).parts
+    )
