@@ -137,8 +137,7 @@ def main() -> None:
     )
     out = args.scores / f"learning_check_{budget}_{args.task}.csv"
     columns = ["method", "task", "seed", "status", "env_frames", "return_mean", "return_std"]
-    columns += ["episodes"]
-    columns += ["tec_work", "tec_heat", "msj"]
+    columns += ["episodes", "tec_work", "tec_heat", "msj"]
     table = pd.concat([curves, baseline_rows], ignore_index=True)[columns]
     records.atomic_write_text(out, table.to_csv(index=False))
     print(f"{budget}-budget learning check on {args.task} ({out}):\n")

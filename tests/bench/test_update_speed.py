@@ -44,50 +44,52 @@ def stage_setup(agent, stage: int) -> None:
     agent.env_frames.fill_(1_000 if stage == 1 else 9_000)
 
 
-CASES = [
-    pytest.param(
+def case(method: str, size: str, precision: str, stage: int, compiled_norms: bool = False):
+    suffix = "-compiled-norms" if compiled_norms else ""
+    return pytest.param(
         method,
         size,
         precision,
         stage,
-        id=f"{method}-{size}-{precision}-stage{stage}",
+        compiled_norms,
+        id=f"{method}-{size}-{precision}-stage{stage}{suffix}",
         marks=[pytest.mark.benchmark(group=f"update-{size}-{precision}")],
     )
+
+
+# `compile_norms=true` (the cpu budget's setting) beside the eager rows of the same group, e.g.
+# r2dreamer bf16 compiled / fp32 eager; small size only (compiling takes ~20 s per dtype).
+CASES = [
+    case(method, size, precision, stage)
     for size in SIZES
     for precision in PRECISIONS
     for method in METHODS
     for stage in ((1, 2) if method.startswith("ph_dreamer") else (1,))
+] + [
+    case(method, "small", precision, 1, compiled_norms=True)
+    for precision in PRECISIONS
+    for method in ("r2dreamer", "dreamerv3")
 ]
 
 
-@pytest.mark.parametrize(("method", "size", "precision", "stage"), CASES)
-def test_update_speed(benchmark, walker_info, method, size, precision, stage) -> None:
+@pytest.mark.parametrize(("method", "size", "precision", "stage", "compiled_norms"), CASES)
+def test_update_speed(
+    benchmark, walker_info, method, size, precision, stage, compiled_norms
+) -> None:
     if size == "small" and benchmark.disabled:
         pytest.skip("small size only when benchmarking (make bench); tiny covers the code path")
     agent = make_agent(method, walker_info, f"model={size}")
+    if compiled_norms:
+        compile_channel_norms(agent)
     stage_setup(agent, stage)
     B, T = SIZES[size]
     batch = random_batch(agent, walker_info, B, T)
     fit_and_benchmark(
         benchmark, agent, batch, PRECISIONS[precision], rounds=5 if size == "small" else 10
     )
-    benchmark.extra_info.update(method=method, size=size, precision=precision, stage=stage)
-
-
-@pytest.mark.parametrize("precision", list(PRECISIONS))
-@pytest.mark.parametrize("method", ["r2dreamer", "dreamerv3"])
-def test_update_speed_compiled_norms(benchmark, walker_info, method, precision) -> None:
-    """`compile_norms=true` (the cpu budget's setting) at the small size, in the groups above:
-    compare with the eager rows of the same run (e.g. r2dreamer bf16 compiled / fp32 eager)."""
-    if benchmark.disabled:
-        pytest.skip("only when benchmarking (make bench): compiling takes ~20 s per dtype")
-    agent = make_agent(method, walker_info, "model=small")
-    compile_channel_norms(agent)
-    B, T = SIZES["small"]
-    batch = random_batch(agent, walker_info, B, T)
-    benchmark.group = f"update-small-{precision}"
-    fit_and_benchmark(benchmark, agent, batch, PRECISIONS[precision], rounds=5)
-    benchmark.extra_info.update(method=method, size="small", precision=precision, norms="compiled")
+    benchmark.extra_info.update(
+        method=method, size=size, precision=precision, stage=stage, compiled_norms=compiled_norms
+    )
 
 
 @pytest.mark.benchmark(group="lightning-overhead")

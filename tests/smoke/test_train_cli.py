@@ -8,6 +8,7 @@ import signal
 import subprocess
 import sys
 import time
+from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
@@ -143,23 +144,25 @@ def test_updates_begin_after_start_frames_at_the_train_ratio(tmp_path: Path) -> 
     assert span == pytest.approx(8 * (len(updates) - 1), abs=8)
 
 
+def kill_when(run_dir: Path, overrides: list[str], ready: Callable[[], bool]) -> None:
+    """Start `phbench-train` and SIGKILL it (preemption: no chance to clean up) as soon as
+    `ready()` holds, or when it exits or 400 s pass."""
+    proc = subprocess.Popen(
+        train_command(run_dir, *overrides), cwd=REPO, stdout=subprocess.DEVNULL, text=True
+    )
+    deadline = time.time() + 400
+    while not ready() and proc.poll() is None and time.time() < deadline:
+        time.sleep(0.1)
+    proc.send_signal(signal.SIGKILL)
+    proc.wait()
+
+
 def test_resume_continues_frame_count(tmp_path: Path) -> None:
     """Kill a run after its first checkpoint, rerun the same command, check the records."""
     run_dir = tmp_path / "run"
     overrides = ["method=r2dreamer", "env.task=walker_walk"]
-    proc = subprocess.Popen(
-        train_command(run_dir, *overrides),
-        cwd=REPO,
-        stdout=subprocess.DEVNULL,
-        stderr=subprocess.PIPE,
-        text=True,
-    )
     checkpoint = run_dir / "checkpoints" / "last.ckpt"
-    deadline = time.time() + 400
-    while not checkpoint.exists() and proc.poll() is None and time.time() < deadline:
-        time.sleep(0.2)
-    proc.send_signal(signal.SIGKILL)  # preemption: no chance to clean up
-    proc.wait()
+    kill_when(run_dir, overrides, checkpoint.exists)
     assert checkpoint.exists() and not (run_dir / "summary.json").exists()
     import torch
 
@@ -182,14 +185,7 @@ def test_kill_before_first_checkpoint_then_rerun_keeps_one_attempt(tmp_path: Pat
     earlier rows go to discarded/<time>/ instead of being duplicated in eval.csv."""
     run_dir = tmp_path / "run"
     overrides = ["method=r2dreamer", "env.task=walker_walk", "budget.env_frames=300"]
-    proc = subprocess.Popen(
-        train_command(run_dir, *overrides), cwd=REPO, stdout=subprocess.DEVNULL, text=True
-    )
-    deadline = time.time() + 400
-    while not (run_dir / "eval.csv").exists() and proc.poll() is None and time.time() < deadline:
-        time.sleep(0.1)
-    proc.send_signal(signal.SIGKILL)
-    proc.wait()
+    kill_when(run_dir, overrides, (run_dir / "eval.csv").exists)
     assert not (run_dir / "checkpoints" / "last.ckpt").exists()
     first_rows = (run_dir / "eval.csv").read_text()
     rerun = run_train(run_dir, *overrides)

@@ -9,6 +9,7 @@ A run folder is ``results/runs/<experiment>/<method>/<task>/seed<k>/`` with::
     probes.npz           arrays of the final evaluation (path only; see the metrics modules)
     phase_probes.npz     states along the experiment's shared probe trajectories, added after
                          training by phbench.probes (path only; Table 2 prefers it)
+    action_effects.csv   counterfactual action probe, added after training (path only)
     summary.json         written last (`write_summary`); its presence marks the run complete
     discarded/<time>/    an earlier attempt's records, moved aside by a start from frame 0
                          (`set_aside_attempt`)
@@ -79,6 +80,7 @@ SUMMARY_FILE = "summary.json"
 MANIFEST_FILE = "manifest.json"
 PROBES_FILE = "probes.npz"
 PHASE_PROBES_FILE = "phase_probes.npz"
+ACTION_EFFECTS_FILE = "action_effects.csv"  # added after training by reproduce/action_effects.py
 HYDRA_CONFIG = Path(".hydra") / "config.yaml"
 
 
@@ -386,7 +388,6 @@ def is_complete(run_dir: Path | str) -> bool:
 
 
 # Records of a training attempt (not the run's identity: manifest and config stay in place).
-ACTION_EFFECTS_FILE = "action_effects.csv"  # written after training by reproduce/action_effects.py
 ATTEMPT_RECORDS = (
     EVAL_FILE,
     TRAIN_FILE,
