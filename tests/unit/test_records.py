@@ -119,6 +119,22 @@ def test_config_changes_name_dotted_keys_and_ignore_runtime_keys() -> None:
     assert records.recorded_config(Path("/nonexistent/run")) is None
 
 
+def test_key_added_later_with_behaviour_preserving_default_is_no_change(monkeypatch) -> None:
+    monkeypatch.setitem(records.ADDED_KEY_DEFAULTS, "train.log_every", 1)
+    recorded = {"seed": 0, "train": {"train_ratio": 128}}
+    assert (
+        records.config_changes(recorded, {"seed": 0, "train": {"train_ratio": 128, "log_every": 1}})
+        == []
+    )
+    # another value than the one the old runs used is a change, as is an unlisted new key
+    assert records.config_changes(
+        recorded, {"seed": 0, "train": {"train_ratio": 128, "log_every": 5}}
+    ) == ["train.log_every: 1 -> 5"]
+    assert records.config_changes(
+        recorded, {"seed": 0, "train": {"train_ratio": 128, "other": 0}}
+    ) == ["train.other: <unset> -> 0"]
+
+
 def test_read_run_and_find_runs(tmp_path: Path) -> None:
     run = tmp_path / "exp" / "r2dreamer" / "walker_walk" / "seed0"
     EvalLog(run / "eval.csv").append([_row(0, 0)])

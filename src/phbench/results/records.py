@@ -213,10 +213,20 @@ def _flatten(config: Mapping[str, Any], prefix: str = "") -> dict[str, Any]:
     return flat
 
 
+# Keys added to the configs after runs were recorded, each with the value that reproduces what
+# a run did before the key existed. A recorded config without such a key is read as holding
+# this value, so a run started before the key was added still resumes (and still counts as the
+# same cell) when the new default keeps the old behaviour; an override to another value is a
+# change like any other. A new key whose default changes what is computed does not belong here.
+ADDED_KEY_DEFAULTS: dict[str, Any] = {}
+
+
 def config_changes(previous: Mapping[str, Any], current: Mapping[str, Any]) -> list[str]:
     """Dotted keys whose values differ between two resolved configs, as "key: old -> new"
-    (a missing key shows as <unset>), ignoring `RUNTIME_KEYS`."""
+    (a missing key shows as <unset>), ignoring `RUNTIME_KEYS`. A key the recorded config lacks
+    is read from `ADDED_KEY_DEFAULTS` when it is listed there."""
     old, new = _flatten(previous), _flatten(current)
+    old = {key: ADDED_KEY_DEFAULTS[key] for key in new if key in ADDED_KEY_DEFAULTS} | old
     return [
         f"{key}: {old.get(key, '<unset>')} -> {new.get(key, '<unset>')}"
         for key in sorted(set(old) | set(new))
