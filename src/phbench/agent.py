@@ -28,7 +28,8 @@ __all__ = ["Batch", "NonFiniteLossError", "State", "WorldModelAgent", "WorldMode
 
 
 class NonFiniteLossError(RuntimeError):
-    """Raised before the optimiser step when the summed loss is NaN or infinite."""
+    """Raised before the optimiser step when the summed loss is NaN or infinite; the agent's
+    state is then the one before the update (`WorldModelAgent.training_step`)."""
 
 
 @dataclass
@@ -177,7 +178,30 @@ class WorldModelAgent(L.LightningModule, abc.ABC):
         }
 
     def training_step(self, batch: Batch, batch_idx: int) -> dict[str, Tensor]:
-        """One update: all losses from the pre-update parameters, one backward, one step."""
+        """One update: all losses from the pre-update parameters, one backward, one step.
+
+        A non-finite loss leaves the agent as it was before the call: some state changes before
+        the loss exists (the slow critic's EMA step, the return normaliser's quantiles, method
+        normalisers), so every such tensor is copied first and put back before the error
+        propagates. The copy uses no RNG and changes nothing a finite update computes.
+        """
+        saved = self.state_changed_outside_optimizer()
+        snapshot = [t.clone() for t in saved]
+        try:
+            return self.update_step(batch)
+        except NonFiniteLossError:
+            with torch.no_grad():
+                torch._foreach_copy_(saved, snapshot)
+            raise
+
+    def state_changed_outside_optimizer(self) -> list[Tensor]:
+        """Every tensor an update may change before its optimiser step: all buffers and the
+        parameters the optimiser does not train (slow critic, EMA/target copies). Trainable
+        parameters change only in the step, which a non-finite loss never reaches."""
+        return [*self.buffers(), *(p for p in self.parameters() if not p.requires_grad)]
+
+    def update_step(self, batch: Batch) -> dict[str, Tensor]:
+        """The body of `training_step` (which restores the state if it raises)."""
         self.behavior.update_slow_critic()
         frozen = self.world_model_frozen()
         losses: dict[str, Tensor] = {}
