@@ -6,7 +6,8 @@ display_name: PH-Dreamer         # the only spelling that reaches a table
 barlow_lambda: 5.0e-4            # off-diagonal weight of the Barlow-Twins loss, as r2dreamer
 implicit: true                   # §2.6.1 shadow transition on h^phys (false: w/o Implicit)
 explicit: true                   # §2.6.2-4 energy model + constraints (false: w/o Explicit)
-stage2_fraction: 0.8             # budget fraction where the world model freezes (G16; 400k of 500k)
+stage2_fraction: 0.8             # budget fraction where stage 2 begins (G16; 400k of 500k)
+freeze_world_model: true         # stage 2 freezes world model + energy model (the paper's fine-tuning)
 ph:
   state_dim: 32                  # N = 16 coordinates + 16 momenta (G3); h^phys = deter[:D//4] (G4)
   hidden: 128                    # H_phi: MLP N-128-128-1, SiLU (G2)
@@ -24,8 +25,9 @@ constraints:
   calibration_updates: 1000      # at most this many updates with lambda = 0 at stage-2 start (G17)
   calibration_fraction: 0.1      # ... and at most this fraction of the stage-2 frames
   dual_lr: 0.01                  # eta_lambda of the projected dual ascent (G17)
-  margin: 0.1                    # eps = sign(Cbar) - margin on normalised constraints (G17)
-  log_mean_action: true          # also log C for the policy mean (G19; costs one more HVP)
+  margin: 0.1                    # eps = Cbar / mean|C| - margin on C / mean|C| (G17)
+  lambda_cap: 10.0               # projected dual ascent onto [0, lambda_cap] (G17)
+  log_sample_action: true        # also log C for a policy sample (the constraints use the mean, G19; one more HVP)
 loss_scales:
   barlow: 0.05                   # R2 config loss_scales.barlow
   ph: 1.0                        # L_PH, times the curriculum weight lambda_PH(s)

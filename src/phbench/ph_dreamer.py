@@ -11,12 +11,22 @@ shadow transition of Eq. 3 on `h^phys` (§2.6.1) and the explicit energy model o
 agent skips every world-model loss) and the actor trains on L_AC plus the Lagrangian energy and
 smoothness constraints of Eqs. 7-8, with projected dual ascent after each step (§2.6.4).
 
-Ablations (§2.6.7): `implicit: false` drops the shadow transition; `explicit: false` drops the
-energy model and the constraints, keeping the two-stage freeze.
+The constraints act on what the agent executes at evaluation, the policy mean `tanh(mu)`,
+reparameterised through the actor (G19): on a sample `a = mu + sigma eps`,
+`C_energy = (g.mu)^2 + sum_j g_j^2 sigma_j^2` can be met by shrinking sigma alone, which changes
+nothing that evaluation executes. The sample's values are still logged (`*_sample`).
+
+Variants (§2.6.7): `implicit: false` drops the shadow transition; `explicit: false` drops the
+energy model and the constraints, keeping the two-stage freeze; `freeze_world_model: false`
+keeps stage 2's constraints and dual ascent but trains the world model (and energy model)
+throughout, separating the effect of the constraints from that of the freeze;
+`ph.grad_into_rssm: true` lets L_PH shape the RSSM (G1).
 """
 
 from __future__ import annotations
 
+from collections.abc import Iterator
+from contextlib import contextmanager
 from typing import Any
 
 import numpy as np
@@ -39,9 +49,28 @@ DEVIATIONS: tuple[str, ...] = (
     "consistency; the paper does not say how it is trained (G11)",
     "q is physics.data.qpos, rootx handled translation-invariantly (G9)",
     "constraints are evaluated on replay posterior states with real q histories (G18)",
-    "constraints are normalised by their calibration means, eps = sign(Cbar) - 0.1 (G17)",
+    "constraints are normalised by the calibration period's mean |C|, eps = Cbar / mean|C| - "
+    "0.1, multipliers capped at lambda_cap = 10 (G17)",
+    "constraints act on the policy mean (what evaluation executes), not on a policy sample (G19)",
+    "the energy model's momentum sees k = 4 frames of q history (G10)",
+    "stage 2 starts at 0.8 of the env-frame budget; the paper does not say when (G16)",
     "stage 2 keeps the replay value loss (critic only), as the R2 code base does",
+    "lambda-returns weight every imagined step including j = 0, as the R2 code base does",
 )
+
+
+@contextmanager
+def as_constants(module: nn.Module) -> Iterator[None]:
+    """Graphs built inside treat `module`'s parameters as constants: no gradient from them
+    reaches the module, while its own losses (built before) still train it."""
+    flags = [(p, p.requires_grad) for p in module.parameters()]
+    for parameter, _ in flags:
+        parameter.requires_grad_(False)
+    try:
+        yield
+    finally:
+        for parameter, flag in flags:
+            parameter.requires_grad_(flag)
 
 
 class PHDreamer(WorldModelAgent):
@@ -51,11 +80,13 @@ class PHDreamer(WorldModelAgent):
         barlow_lambda: off-diagonal weight of the Barlow-Twins loss (as R2-Dreamer).
         implicit: build the shadow transition (§2.6.1).
         explicit: build the energy model and the stage-2 constraints (§2.6.2-4).
-        stage2_fraction: budget fraction at which the world model freezes (G16).
+        stage2_fraction: budget fraction at which stage 2 begins (G16).
+        freeze_world_model: freeze the world model, PH module and energy model in stage 2 (the
+            paper's fine-tuning phase); false keeps training them beside the constraints.
         ph: `state_dim`, `hidden`, `lambda_max`, `anneal_fraction`, `grad_into_rssm`.
         energy: `history`, `hidden`, `tcn_channels`, `action_hidden`, `decay`.
         constraints: `samples`, `calibration_updates`, `calibration_fraction`, `dual_lr`,
-            `margin`, `log_mean_action`.
+            `margin`, `lambda_cap`, `log_sample_action`.
         **base: the shared `WorldModelAgent` arguments (env_spec must hold `task`, `agent_dt`).
     """
 
@@ -66,6 +97,7 @@ class PHDreamer(WorldModelAgent):
         implicit: bool,
         explicit: bool,
         stage2_fraction: float,
+        freeze_world_model: bool,
         ph: DictConfig | dict,
         energy: DictConfig | dict,
         constraints: DictConfig | dict,
@@ -76,6 +108,7 @@ class PHDreamer(WorldModelAgent):
             raise ValueError(f"{self.name} needs env_spec task and agent_dt, got {self.env_spec}")
         self.barlow_lambda = barlow_lambda
         self.stage2_fraction = stage2_fraction
+        self.freeze_world_model = bool(freeze_world_model)
         self.dt = float(self.env_spec["agent_dt"])  # both clocks: agent control period (G6, G12)
         self.projector = nn.Linear(self.feat_dim, self.encoder.out_dim, bias=False)  # F -> E
         init_backbone_(self.projector)
@@ -94,9 +127,16 @@ class PHDreamer(WorldModelAgent):
             joints = self.joint_spec()
             self.energy_model = EnergyModel(joints, self.act_dim, **dict(energy))
             self.dual = DualAscent(
-                constraints["calibration_updates"], constraints["dual_lr"], constraints["margin"]
+                constraints["calibration_updates"],
+                constraints["dual_lr"],
+                constraints["margin"],
+                constraints["lambda_cap"],
             )
         self._constraint_values: tuple[Tensor, Tensor] | None = None
+        # Stage 2: the constraint term's gradient on the actor (scaled as in the total loss),
+        # kept until the backward so the policy loss's share can be measured beside it.
+        self._constraint_grads: list[Tensor] | None = None
+        self._gradient_stats: dict[str, Tensor] = {}
 
     def joint_spec(self) -> JointSpec:
         """Joint kinds from env_spec when the env provides them, else from the suite model."""
@@ -111,9 +151,13 @@ class PHDreamer(WorldModelAgent):
         return joints
 
     # -- schedules -----------------------------------------------------------------------------
-    def world_model_frozen(self) -> bool:
-        """Stage 2: env frames >= stage2_fraction x budget (no stage 2 without a budget)."""
+    def in_stage2(self) -> bool:
+        """Env frames >= stage2_fraction x budget (no stage 2 without a budget)."""
         return self.budget_frames > 0 and self.progress >= self.stage2_fraction
+
+    def world_model_frozen(self) -> bool:
+        """Stage 2, unless the variant keeps training the world model (`freeze_world_model`)."""
+        return self.freeze_world_model and self.in_stage2()
 
     def ph_weight(self) -> float:
         """`lambda_PH(s) = lambda_max min(1, s / (anneal_fraction S))` (paper: linear; G7)."""
@@ -158,48 +202,98 @@ class PHDreamer(WorldModelAgent):
         """Stage 2: `lambda_e (Ctilde_e - eps_e) + lambda_s (Ctilde_s - eps_s)` on replay states.
 
         Samples (G18): batch posterior states whose `q` history lies in one episode, at most
-        `constraints.samples` of them; `a = pi(sg(feat))` reparameterised and scaled as in the
-        RSSM, so the constraint gradient reaches the actor through `a` only.
+        `constraints.samples` of them; the action is the policy mean `pi(sg(feat))`, scaled as
+        in the RSSM, with the energy model held constant, so the constraint gradient reaches
+        the actor only. Draws no numbers from the global generator (the subsample and the
+        logged sample's noise come from a generator seeded by the env-frame clock), so the
+        constraints change nothing else that the update computes.
         """
-        if self.energy_model is None or not self.world_model_frozen():
+        stage = 2 if self.in_stage2() else 1
+        logged: dict[str, Tensor | float] = {"ph/stage": float(stage)}
+        if self.dual is not None:
+            logged["constraints/calibrating"] = float(stage == 2 and self.dual.calibrating)
+        self.log_dict({f"train/{k}": v for k, v in logged.items()}, on_step=True, on_epoch=False)
+        if self.energy_model is None or stage == 1:
             return {}
-        self.energy_model.requires_grad_(False)  # frozen at stage 2: gradients reach only `a`
+        if self.world_model_frozen():
+            self.energy_model.requires_grad_(False)  # frozen: its optimiser slots stay empty
         history, valid = self.energy_model.histories(batch.qpos, batch.is_first)  # (B, T, ...)
         feat, history = wm.feat.detach()[valid], history[valid]  # (M, F), (M, k, d_q)
-        limit = int(self.constraint_cfg["samples"])
-        if len(feat) > limit:
-            keep = torch.randperm(len(feat), device=feat.device)[:limit]
-            feat, history = feat[keep], history[keep]
         if len(feat) == 0:
             return {}
+        generator = torch.Generator(feat.device).manual_seed(int(self.env_frames))
+        limit = int(self.constraint_cfg["samples"])
+        if len(feat) > limit:
+            keep = torch.randperm(len(feat), device=feat.device, generator=generator)[:limit]
+            feat, history = feat[keep], history[keep]
         policy = self.behavior.policy(feat)
-        action = scale_action(policy.rsample().float())  # (M, A)
-        c_energy, c_smooth = energy_constraints(self.energy_model, history, action, self.dt)
-        penalty, stats = self.dual.penalty(c_energy, c_smooth)
+        with as_constants(self.energy_model):
+            action = scale_action(policy.mean.float())  # (M, A), graph into the actor
+            c_energy, c_smooth = energy_constraints(self.energy_model, history, action, self.dt)
+            penalty, stats = self.dual.penalty(c_energy, c_smooth)
+            if self.constraint_cfg["log_sample_action"]:  # what a sample would have scored
+                noise = torch.randn(policy.mean.shape, device=feat.device, generator=generator)
+                sample = scale_action((policy.mean + policy.stddev * noise).detach().float())
+                sample_e, sample_s = energy_constraints(self.energy_model, history, sample, self.dt)
+                stats |= {
+                    "c_energy_sample": sample_e.detach(),
+                    "c_smooth_sample": sample_s.detach(),
+                }
         self._constraint_values = (c_energy.detach(), c_smooth.detach())
-        if self.constraint_cfg.get("log_mean_action", True):  # G19: what evaluation executes
-            mean_action = scale_action(policy.mean.detach().float())
-            mean_e, mean_s = energy_constraints(self.energy_model, history, mean_action, self.dt)
-            stats |= {
-                "c_energy_mean_action": mean_e.detach(),
-                "c_smooth_mean_action": mean_s.detach(),
-            }
-        stats["samples"] = float(len(feat))
+        stats |= {"samples": float(len(feat)), "action_std": policy.stddev.mean().detach()}
+        if not self.dual.calibrating:
+            actor = [p for p in self.behavior.actor.parameters() if p.requires_grad]
+            scaled = self.loss_scales["constraints"] * penalty
+            self._constraint_grads = list(
+                torch.autograd.grad(scaled, actor, retain_graph=True, allow_unused=True)
+            )
         self.log_dict(
             {f"train/constraints/{k}": v for k, v in stats.items()}, on_step=True, on_epoch=False
         )
         return {"constraints": penalty}
 
-    def on_update_end(self, metrics: dict[str, Tensor]) -> None:
-        """Stage 2: freeze the energy normalisers; one dual step from this batch's constraints."""
-        if not self.world_model_frozen() or self.energy_model is None:
+    def adjust_gradients(self) -> None:
+        """Stage 2: the constraint term's and the policy loss's gradient norms on the actor and
+        their cosine (the actor's gradient is the sum of the two; gradients are unscaled here).
+        """
+        if self._constraint_grads is None:
             return
-        self.energy_model.freeze()
+        actor = [p for p in self.behavior.actor.parameters() if p.requires_grad]
+        constraint, policy = [], []
+        for parameter, grad in zip(actor, self._constraint_grads, strict=True):
+            total = parameter.grad if parameter.grad is not None else torch.zeros_like(parameter)
+            grad = torch.zeros_like(total) if grad is None else grad.to(total.dtype)
+            constraint.append(grad.flatten())
+            policy.append((total - grad).flatten())
+        constraint_flat, policy_flat = torch.cat(constraint).float(), torch.cat(policy).float()
+        self._gradient_stats = {
+            "grad_norm_constraint": constraint_flat.norm().detach(),
+            "grad_norm_policy": policy_flat.norm().detach(),
+            "grad_cosine": torch.nn.functional.cosine_similarity(
+                constraint_flat, policy_flat, dim=0, eps=1e-30
+            ).detach(),
+        }
+        self._constraint_grads = None
+
+    def on_update_end(self, metrics: dict[str, Tensor]) -> None:
+        """Stage 2: freeze the energy normalisers (frozen variant); one dual step from this
+        batch's constraints; log the actor-gradient comparison of `adjust_gradients`."""
+        if not self.in_stage2() or self.energy_model is None:
+            return
+        if self.world_model_frozen():
+            self.energy_model.freeze()
         if self._constraint_values is not None:
             if self.calibration_over():
                 self.dual.end_calibration()
             self.dual.step(*self._constraint_values)
             self._constraint_values = None
+        if self._gradient_stats:
+            self.log_dict(
+                {f"train/constraints/{k}": v for k, v in self._gradient_stats.items()},
+                on_step=True,
+                on_epoch=False,
+            )
+            self._gradient_stats = {}
 
     # -- probes ---------------------------------------------------------------------------------
     @torch.no_grad()

@@ -7,8 +7,14 @@ Paper: PH-Dreamer, §3.3, Eqs. 7-8 and the dual update; methods.md §2.6.4 and G
     L_total  = L_AC + lambda_e (Ctilde_e - eps_e) + lambda_s (Ctilde_s - eps_s)   (no hinge)
     lambda  <- max(0, lambda + eta (Ctilde - eps))                               (after the step)
 
-with `Ctilde = C / max(|Cbar|, 1e-8)` and `eps = sign(Cbar) - 0.1`, where `Cbar` is the mean of
-`C` over a calibration period that runs with both multipliers at 0 (G17).
+with `Ctilde = C / s`, `s = max(mean |C|, 1e-8)` and `eps = Cbar / s - 0.1`, where `Cbar` and
+`mean |C|` are taken over a calibration period that runs with both multipliers at 0 (G17), and
+the multipliers capped at `lambda_cap`. For `C_energy >= 0` this is `Ctilde = C / Cbar`,
+`eps = 0.9`. `C_smooth` is sign-indefinite (to first order in dt it is the action MLP's
+curvature signed by the direction of motion), so `Cbar_s` can be ~0 while each batch's `C_s` is
+not: dividing by `|Cbar_s|` would turn batch noise into large violations, while `mean |C_s|` is
+at least of the order of that noise. Either way the violation is `(C - Cbar) / s + 0.1`: the
+constraint asks for a 10 % (of the typical magnitude) improvement over the calibration mean.
 """
 
 from __future__ import annotations
@@ -61,20 +67,31 @@ class DualAscent(nn.Module):
 
     Args:
         calibration_updates: updates at the start of stage 2 with both multipliers at 0 that
-            only record `Cbar` (at most 1000; `end_calibration` ends it earlier, at 10% of
-            the stage-2 frames, when the update count of stage 2 is not known in advance).
+            only record `Cbar`, `mean |C|` and `std C` (at most 1000; `end_calibration` ends it
+            earlier, at 10% of the stage-2 frames, when the update count of stage 2 is not
+            known in advance).
         lr: `eta_lambda`, the dual step size.
-        margin: requested relative improvement; `eps = sign(Cbar) - margin`.
+        margin: requested improvement over the calibration mean, in units of `mean |C|`.
+        lambda_cap: upper bound of both multipliers (projected ascent onto `[0, lambda_cap]`).
     """
 
-    def __init__(self, calibration_updates: int, lr: float = 0.01, margin: float = 0.1) -> None:
+    NAMES = ("energy", "smooth")
+
+    def __init__(
+        self,
+        calibration_updates: int,
+        lr: float = 0.01,
+        margin: float = 0.1,
+        lambda_cap: float = 10.0,
+    ) -> None:
         super().__init__()
-        self.lr, self.margin = lr, margin
+        self.lr, self.margin, self.lambda_cap = lr, margin, lambda_cap
         self.register_buffer("calibration_updates", torch.tensor(calibration_updates))
-        self.register_buffer("lambda_energy", torch.zeros(()))
-        self.register_buffer("lambda_smooth", torch.zeros(()))
-        self.register_buffer("mean_energy", torch.zeros(()))  # Cbar_e
-        self.register_buffer("mean_smooth", torch.zeros(()))  # Cbar_s
+        for name in self.NAMES:
+            self.register_buffer(f"lambda_{name}", torch.zeros(()))
+            self.register_buffer(f"mean_{name}", torch.zeros(()))  # Cbar
+            self.register_buffer(f"mean_abs_{name}", torch.zeros(()))  # mean |C|: the scale
+            self.register_buffer(f"sq_dev_{name}", torch.zeros(()))  # Welford's sum of squares
         self.register_buffer("updates", torch.zeros((), dtype=torch.long))
 
     @property
@@ -87,13 +104,26 @@ class DualAscent(nn.Module):
         if self.calibrating and int(self.updates) > 0:
             self.calibration_updates.copy_(self.updates)
 
+    def scale(self, name: str) -> Tensor:
+        """`s = max(mean |C|, 1e-8)` of the calibration period."""
+        return getattr(self, f"mean_abs_{name}").clamp_min(1e-8)
+
+    def threshold(self, name: str) -> Tensor:
+        """`eps = Cbar / s - margin` on the normalised constraint."""
+        return getattr(self, f"mean_{name}") / self.scale(name) - self.margin
+
+    def calibration_std(self, name: str) -> Tensor:
+        """Sample std of the calibration period's `C` (0 before two updates)."""
+        count = int(min(self.updates, self.calibration_updates))
+        return (getattr(self, f"sq_dev_{name}") / max(count - 1, 1)).sqrt()
+
     def normalised(self, c_energy: Tensor, c_smooth: Tensor) -> tuple[Tensor, Tensor]:
         """`Ctilde - eps` for both constraints (graphs kept). Shapes: (), () -> (), ()."""
-        out = []
-        for value, mean in ((c_energy, self.mean_energy), (c_smooth, self.mean_smooth)):
-            threshold = torch.sign(mean) - self.margin
-            out.append(value / mean.abs().clamp_min(1e-8) - threshold)
-        return out[0], out[1]
+        energy, smooth = (
+            value / self.scale(name) - self.threshold(name)
+            for name, value in zip(self.NAMES, (c_energy, c_smooth), strict=True)
+        )
+        return energy, smooth
 
     def penalty(self, c_energy: Tensor, c_smooth: Tensor) -> tuple[Tensor, dict[str, Tensor]]:
         """The term added to the actor loss, `lambda_e (Ctilde_e - eps_e) + lambda_s (...)`.
@@ -102,23 +132,26 @@ class DualAscent(nn.Module):
         carries the constraints' graph (so the backward sees the same graph in both phases).
 
         Returns:
-            `(penalty, stats)`: stats hold `C`, `Ctilde`, `Ctilde - eps` (`margin_*`) and `lambda`.
+            `(penalty, stats)`: stats hold `C`, the multipliers, the calibration statistics
+            (`cbar_*`, `mean_abs_*`, `std_*`) and, after calibration, `Ctilde` and
+            `Ctilde - eps` (`margin_*`).
         """
-        stats = {
-            "c_energy": c_energy.detach(),
-            "c_smooth": c_smooth.detach(),
-            "lambda_energy": self.lambda_energy.clone(),
-            "lambda_smooth": self.lambda_smooth.clone(),
-            "calibrating": torch.tensor(float(self.calibrating)),
-        }
+        values = dict(zip(self.NAMES, (c_energy, c_smooth), strict=True))
+        stats = {"calibrating": torch.tensor(float(self.calibrating))}
+        for name, value in values.items():
+            stats |= {
+                f"c_{name}": value.detach(),
+                f"lambda_{name}": getattr(self, f"lambda_{name}").clone(),
+                f"cbar_{name}": getattr(self, f"mean_{name}").clone(),
+                f"mean_abs_{name}": getattr(self, f"mean_abs_{name}").clone(),
+                f"std_{name}": self.calibration_std(name),
+            }
         if self.calibrating:
             return 0.0 * (c_energy + c_smooth), stats
         violation_e, violation_s = self.normalised(c_energy, c_smooth)
         stats |= {"margin_energy": violation_e.detach(), "margin_smooth": violation_s.detach()}
-        stats |= {  # Ctilde itself, = margin + eps
-            "ctilde_energy": c_energy.detach() / self.mean_energy.abs().clamp_min(1e-8),
-            "ctilde_smooth": c_smooth.detach() / self.mean_smooth.abs().clamp_min(1e-8),
-        }
+        for name, value in values.items():  # Ctilde itself, = margin + eps
+            stats[f"ctilde_{name}"] = value.detach() / self.scale(name)
         penalty = self.lambda_energy * violation_e + self.lambda_smooth * violation_s
         return penalty, stats
 
@@ -126,16 +159,23 @@ class DualAscent(nn.Module):
     def step(self, c_energy: Tensor, c_smooth: Tensor) -> None:
         """One dual update after the primal step, from the same batch's (detached) values.
 
-        Calibration: running mean of `C`. Afterwards:
-        `lambda <- max(0, lambda + eta (Ctilde - eps))`.
+        Calibration: running mean of `C` and `|C|`, Welford's sum of squared deviations.
+        Afterwards: `lambda <- clip(lambda + eta (Ctilde - eps), 0, lambda_cap)`.
         """
-        c_energy, c_smooth = c_energy.detach(), c_smooth.detach()
+        values = dict(zip(self.NAMES, (c_energy.detach(), c_smooth.detach()), strict=True))
         if self.calibrating:
             count = self.updates.to(self.mean_energy.dtype) + 1
-            self.mean_energy.add_((c_energy - self.mean_energy) / count)
-            self.mean_smooth.add_((c_smooth - self.mean_smooth) / count)
+            for name, value in values.items():
+                mean = getattr(self, f"mean_{name}")
+                delta = value - mean
+                mean.add_(delta / count)
+                getattr(self, f"sq_dev_{name}").add_(delta * (value - mean))
+                getattr(self, f"mean_abs_{name}").add_(
+                    (value.abs() - getattr(self, f"mean_abs_{name}")) / count
+                )
         else:
-            violation_e, violation_s = self.normalised(c_energy, c_smooth)
-            self.lambda_energy.copy_((self.lambda_energy + self.lr * violation_e).clamp_min(0))
-            self.lambda_smooth.copy_((self.lambda_smooth + self.lr * violation_s).clamp_min(0))
+            violations = dict(zip(self.NAMES, self.normalised(*values.values()), strict=True))
+            for name, violation in violations.items():
+                multiplier = getattr(self, f"lambda_{name}")
+                multiplier.copy_((multiplier + self.lr * violation).clamp(0, self.lambda_cap))
         self.updates.add_(1)
