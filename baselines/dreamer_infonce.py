@@ -18,7 +18,11 @@ from torch import Tensor, nn
 from phbench.agent import Batch, WorldModelAgent, WorldModelPass
 from phbench.nets.layers import init_backbone_
 
-DEVIATIONS: tuple[str, ...] = ()
+DEVIATIONS: tuple[str, ...] = (
+    "the R2-Dreamer reproduction's InfoNCE: raw dot-product logits (no normalisation, no "
+    "temperature), all other B*T steps of the batch as negatives: "
+    "docs/methods/dreamer_infonce.md, Deviations",
+)
 
 
 def infonce_loss(query: Tensor, key: Tensor) -> Tensor:

@@ -28,7 +28,14 @@ from phbench.agent import Batch, WorldModelAgent, WorldModelPass
 from phbench.nets.layers import ema_update_
 from phbench.nets.rssm import State
 
-DEVIATIONS: tuple[str, ...] = ()
+DEVIATIONS: tuple[str, ...] = (
+    "follows the R2-Dreamer reproduction, not the original TF2 agent: R2-Dreamer's backbone "
+    "instead of DreamerV2's, and only the prototype losses see the augmented 2B batch (KL, "
+    "reward, continue and actor-critic use the clean batch): docs/methods/dreamer_pro.md, "
+    "Deviations",
+    "Sinkhorn eps 0.05 (R2-Dreamer's reproduction) instead of the original DMC config's 0.0125: "
+    "docs/methods/dreamer_pro.md, Deviations",
+)
 
 
 def random_shift(image: Tensor, offset: Tensor, pad: int) -> Tensor:

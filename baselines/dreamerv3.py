@@ -12,7 +12,11 @@ from torch import Tensor, nn
 from phbench.agent import Batch, WorldModelAgent, WorldModelPass
 from phbench.nets.layers import BlockLinear, ChannelRMSNorm, RMSNorm, init_backbone_
 
-DEVIATIONS: tuple[str, ...] = ()
+DEVIATIONS: tuple[str, ...] = (
+    "the DreamerV3 agent as reproduced in the R2-Dreamer code base (straight-through Gumbel "
+    "latents, KL from raw logits, two-hot bins interpolated in raw space, R2's decoder), not the "
+    "official JAX agent: docs/methods/dreamerv3.md, Deviations",
+)
 
 
 class ConvDecoder(nn.Module):

@@ -30,7 +30,19 @@ from phbench.agent import Batch, WorldModelAgent, WorldModelPass
 from phbench.nets.layers import ema_update_, init_backbone_
 from phbench.nets.rssm import State
 
-DEVIATIONS: tuple[str, ...] = ()
+DEVIATIONS: tuple[str, ...] = (
+    "backbone swap: HRSSM's representation learning on R2-Dreamer's backbone (block GRU, "
+    "LaProp, REINFORCE actor, repval) instead of its dreamerv3-torch one (deter 512, Adam, "
+    "dynamics-backprop actor): docs/methods/hrssm.md, Deviations",
+    "KL dyn scale 1.0 (the shared backbone's) instead of HRSSM's 0.5: "
+    "docs/methods/hrssm.md, Deviations",
+    "a window starts from the latent stored in the replay (zeros at episode starts), not from "
+    "HRSSM's learned initial state tanh(W): docs/methods/hrssm.md, Deviations",
+    "SimSR's pairwise cosine matrices are computed inside the update's autocast region (bf16 / "
+    "fp16 matmuls under mixed precision, fp32 inputs): docs/methods/hrssm.md, Deviations",
+    "the target posteriors (imagination start states) are the latents written back to the "
+    "replay: docs/methods/hrssm.md, Deviations",
+)
 
 
 def cube_mask(length: int, height: int, width: int, grid: int, block: int, ratio: float) -> Tensor:

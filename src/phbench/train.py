@@ -8,6 +8,7 @@ Rerunning the same command resumes from `<run dir>/checkpoints/last.ckpt`; a run
 
 from __future__ import annotations
 
+import importlib
 import os
 import sys
 from pathlib import Path
@@ -46,6 +47,35 @@ CONFIG_DIR = Path(__file__).resolve().parents[2] / "configs"
 def env_seed(run_seed: int, worker: int, split: Literal["train", "eval"]) -> int:
     """Reproducible per-worker env seeds; eval seeds never coincide with train seeds."""
     return run_seed * 10_000 + (5_000 if split == "eval" else 0) + worker
+
+
+# Departures of the shared backbone from the reference code and the paper's text, common to
+# every method; each method module adds its own in `DEVIATIONS`.
+BACKBONE_DEVIATIONS: tuple[str, ...] = (
+    "evaluation envs are seeded apart from the training envs (the reference seeds both with "
+    "seed + worker): docs/backbone.md §14",
+    "one more evaluation after the last update, at exactly the budget: docs/backbone.md §14",
+    "replay latents are stored as float16 deter and the class index of each stochastic group: "
+    "docs/backbone.md §14",
+    "under fp16 AMP a step skipped by the loss scaler does not advance LaProp's step count or "
+    "its warm-up: docs/backbone.md §14",
+    "imagination weights w_tau include j = 0 (the R2 code), where the paper writes "
+    "prod_{1..t}: docs/backbone.md §14",
+)
+
+
+def run_deviations(cfg: DictConfig) -> list[str]:
+    """What a run of `cfg` does differently from the papers and reference code, one line each
+    with the document that explains it: the backbone's, the method module's `DEVIATIONS`
+    (module of `method._target_`), and a line for any budget other than the paper's."""
+    module = importlib.import_module(cfg.method._target_.rpartition(".")[0])
+    lines = [*BACKBONE_DEVIATIONS, *getattr(module, "DEVIATIONS", ())]
+    if cfg.budget.name != "paper":
+        lines.append(
+            f"budget={cfg.budget.name} is not the paper's protocol (frames, model size, train "
+            "ratio and, at cpu, learning rate and warm-up): docs/protocol.md §1"
+        )
+    return lines
 
 
 def config_choices(group: str) -> list[str]:
@@ -226,6 +256,7 @@ def train(cfg: DictConfig) -> Path:
         config,
         cfg.budget.name,
         torch.cuda.get_device_name() if device == "cuda" else "cpu",
+        run_deviations(cfg),
     )
     train_env, eval_env = build_envs(cfg)
     try:

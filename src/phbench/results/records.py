@@ -256,7 +256,11 @@ def recorded_config(run_dir: Path | str) -> dict[str, Any] | None:
 
 
 def write_manifest(
-    run_dir: Path | str, config_dict: Mapping[str, Any], budget_name: str, device: str
+    run_dir: Path | str,
+    config_dict: Mapping[str, Any],
+    budget_name: str,
+    device: str,
+    deviations: Iterable[str] = (),
 ) -> dict[str, Any]:
     """Write manifest.json (provenance of the run) and return its content.
 
@@ -265,6 +269,9 @@ def write_manifest(
         config_dict: The resolved config as plain containers (e.g. OmegaConf.to_container).
         budget_name: Name of the budget preset (smoke, cpu, paper).
         device: Human-readable device, e.g. "cpu" or "NVIDIA H100 80GB HBM3".
+        deviations: What this run does differently from the papers and reference code, one
+            line each, pointing at the document that explains it (`phbench.train`
+            `run_deviations`): a run says what it was.
     """
     manifest = {
         "git": git_state(),
@@ -273,6 +280,7 @@ def write_manifest(
         "config_sha256": config_hash(config_dict),
         "config": dict(config_dict),  # what a resumed or rerun command is checked against
         "budget": budget_name,
+        "deviations": list(deviations),
         "start_time_utc": datetime.now(UTC).isoformat(timespec="seconds"),
     }
     atomic_write_json(Path(run_dir) / MANIFEST_FILE, manifest)
