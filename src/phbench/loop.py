@@ -25,7 +25,12 @@ from phbench.envs import VectorEnv
 from phbench.metrics.energy import EpisodePhysics
 from phbench.results.records import EvalLog, write_summary
 
-REPLAY_FILE = "replay.npz"
+REPLAY_FILE = "replay.npz"  # the snapshot of checkpoints written before they named one
+
+
+class CheckpointError(RuntimeError):
+    """A checkpoint and its replay snapshot cannot be resumed together (missing, corrupt or
+    from different saves)."""
 
 
 @dataclass
@@ -73,6 +78,8 @@ class OnlineLoop(L.Callback):
         self.next_checkpoint_frames = settings.checkpoint_every_frames
         self.wall_s = 0.0
         self.last_eval_return = float("nan")
+        self.checkpoint_saves = 0
+        self.replay_file = REPLAY_FILE  # the snapshot paired with the last checkpoint
         # Transient acting state (a resumed run starts fresh episodes).
         self.obs: dict[str, np.ndarray] | None = None
         self.act_state = None
@@ -303,13 +310,25 @@ class OnlineLoop(L.Callback):
         self.finished = True
 
     def save_checkpoint(self) -> None:
-        """checkpoints/last.ckpt + replay snapshot, each written atomically."""
+        """checkpoints/last.ckpt and the replay snapshot it names, as one atomic pair.
+
+        Each save writes the replay to a new file (`replay-<save number>.npz`), then the
+        checkpoint, which records that name, by one rename: the rename is the commit. A kill
+        before it leaves the previous checkpoint with the previous replay (still on disk; the
+        newer file is an orphan), a kill after it the new pair. Older snapshots are deleted
+        only after the commit.
+        """
         folder = self.run_dir / "checkpoints"
         folder.mkdir(parents=True, exist_ok=True)
-        self.replay.save(folder / REPLAY_FILE)
+        self.checkpoint_saves += 1
+        self.replay_file = f"replay-{self.checkpoint_saves}.npz"
+        self.replay.save(folder / self.replay_file)
         tmp = folder / "last.ckpt.tmp"
         self.trainer.save_checkpoint(tmp)
         os.replace(tmp, folder / "last.ckpt")
+        for stale in folder.glob("replay*.npz"):
+            if stale.name != self.replay_file:
+                stale.unlink()
 
     def state_dict(self) -> dict[str, Any]:
         return {
@@ -321,14 +340,35 @@ class OnlineLoop(L.Callback):
             "next_checkpoint_frames": self.next_checkpoint_frames,
             "wall_s": self.wall_s + time.perf_counter() - self._clock,
             "last_eval_return": self.last_eval_return,
+            "checkpoint_saves": self.checkpoint_saves,
+            "replay_file": self.replay_file,
         }
 
     def load_state_dict(self, state: dict[str, Any]) -> None:
-        """Resume: counters from the checkpoint, replay from its snapshot, no duplicate evals."""
-        state = {"train_start_steps": 0, **state}  # checkpoints before the key: ratio from 0
+        """Resume: counters from the checkpoint, replay from its snapshot, no duplicate evals.
+
+        The replay must hold exactly the steps the checkpoint counted (one per agent step);
+        `CheckpointError` otherwise. The episode each stream was in when the run stopped is
+        closed as a truncation (`Replay.close_open_episodes`): the resumed run starts new
+        episodes, and no return may bootstrap across into them.
+        """
+        # Checkpoints written before these keys: the ratio counts from 0, the replay is
+        # replay.npz.
+        state = {"train_start_steps": 0, "checkpoint_saves": 0, "replay_file": REPLAY_FILE, **state}
         for key, value in state.items():
             setattr(self, key, value)
-        self.replay.load(self.run_dir / "checkpoints" / REPLAY_FILE)
+        path = self.run_dir / "checkpoints" / self.replay_file
+        try:
+            self.replay.load(path)
+        except ValueError as error:
+            raise CheckpointError(str(error)) from error
+        stored = int(self.replay.total.sum())
+        if stored != self.agent_steps:
+            raise CheckpointError(
+                f"replay snapshot {path} holds {stored} steps but the checkpoint counted "
+                f"{self.agent_steps} agent steps: the two come from different saves"
+            )
+        self.replay.close_open_episodes()
         self.eval_log.truncate_after(self.env_frames)
 
     def log_row(self, metrics: dict[str, float]) -> None:

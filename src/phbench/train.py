@@ -29,7 +29,7 @@ from phbench.data.replay import Replay
 from phbench.envs import VectorEnv
 from phbench.envs.dmc import resolve_task
 from phbench.loggers import TrainCSVLogger
-from phbench.loop import LoopSettings, OnlineLoop
+from phbench.loop import CheckpointError, LoopSettings, OnlineLoop
 from phbench.nets.layers import compile_channel_norms
 from phbench.results.records import (
     RecordError,
@@ -316,6 +316,11 @@ def train(cfg: DictConfig) -> Path:
         except NonFiniteLossError as error:
             sys.exit(
                 f"phbench-train: {error}; the last finite state is in {run_dir / 'checkpoints'}"
+            )
+        except CheckpointError as error:
+            sys.exit(
+                f"phbench-train: cannot resume: {error}; pass resume=false to start this run "
+                "over (the old records then go to discarded/)"
             )
     finally:
         train_env.close()

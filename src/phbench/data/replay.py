@@ -73,6 +73,23 @@ class Replay:
             for key in LATENT_KEYS:
                 self.arrays[i][key][pos[alive] % size] = latents[key][b][alive]
 
+    def close_open_episodes(self) -> None:
+        """Mark each stream's last stored step as the end of its episode (a truncation:
+        `is_last` without `is_terminal`, action zeroed as after any `is_last`).
+
+        Used on resume: the interrupted episode's successor observation was never stored and the
+        envs restart with new episodes, so without this the replay value loss would bootstrap
+        from the old episode into the next one.
+        """
+        for i in range(self.num_envs):
+            if self.total[i] == 0:
+                continue
+            arrays = self.arrays[i]
+            slot = (self.total[i] - 1) % len(arrays["is_last"])
+            if not arrays["is_last"][slot]:
+                arrays["is_last"][slot] = True
+                arrays["action"][slot] = 0
+
     # -- reading -----------------------------------------------------------------------------
     def can_sample(self, length: int) -> bool:
         return bool(self.num_envs) and bool((self.total >= length + 1).all())

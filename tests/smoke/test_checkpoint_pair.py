@@ -1,0 +1,133 @@
+"""Checkpoint and replay snapshot form one pair, also when a run is killed between the writes,
+and a resumed run closes the interrupted episodes (small real runs of `phbench-train`)."""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import pytest
+import torch
+
+from tests.helpers import REPO
+
+pytestmark = pytest.mark.slow
+
+# 160 env frames with a checkpoint every 60: saves after ~60 and ~120 frames, then the final
+# one. Episodes of 100 frames (50 agent steps), so both checkpoints fall inside an episode.
+OVERRIDES = [
+    "budget=smoke",
+    "torch_threads=1",
+    "method=r2dreamer",
+    "env.task=walker_walk",
+    "budget.env_frames=160",
+    "budget.checkpoint_every_frames=60",
+    "budget.eval_every_frames=1000",
+    "env.time_limit=100",
+]
+
+# phbench-train with a replay that SIGKILLs the process right after its Nth snapshot is on
+# disk, i.e. between the replay write and the checkpoint write of that save.
+KILL_AFTER_SAVE = """
+import os, signal, sys
+from phbench import train
+from phbench.data.replay import Replay
+
+KILL_AT = int(sys.argv[1])
+
+class KilledAfterSave(Replay):
+    saves = 0
+
+    def save(self, path):
+        super().save(path)
+        KilledAfterSave.saves += 1
+        if KilledAfterSave.saves == KILL_AT:
+            os.kill(os.getpid(), signal.SIGKILL)
+
+train.Replay = KilledAfterSave
+sys.argv = ["phbench-train", *sys.argv[2:]]
+train.main()
+"""
+
+
+def run(args: list[str], run_dir: Path) -> subprocess.CompletedProcess:
+    return subprocess.run(
+        [*args, *OVERRIDES, f"hydra.run.dir={run_dir}"],
+        cwd=REPO,
+        env={**os.environ, "MUJOCO_GL": os.environ.get("MUJOCO_GL", "egl")},
+        capture_output=True,
+        text=True,
+        timeout=600,
+    )
+
+
+def loop_state(checkpoint: Path) -> dict:
+    return torch.load(checkpoint, map_location="cpu", weights_only=False)["callbacks"]["OnlineLoop"]
+
+
+def stream0(replay_file: Path, key: str) -> np.ndarray:
+    with np.load(replay_file) as data:
+        return data[f"0/{key}"][: int(data["total"][0])]
+
+
+@pytest.fixture(scope="module")
+def killed_then_resumed(tmp_path_factory) -> dict:
+    """A run killed between the replay and checkpoint writes of its second save, what it left
+    on disk, and the same command rerun to completion."""
+    run_dir = tmp_path_factory.mktemp("pair") / "run"
+    killed = run([sys.executable, "-c", KILL_AFTER_SAVE, "2"], run_dir)
+    assert killed.returncode == -9, killed.stderr[-3000:]
+    folder = run_dir / "checkpoints"
+    left = {
+        "files": sorted(p.name for p in folder.iterdir()),
+        "state": loop_state(folder / "last.ckpt"),
+        "is_last": stream0(folder / "replay-1.npz", "is_last"),
+    }
+    resumed = run([sys.executable, "-m", "phbench.train"], run_dir)
+    assert resumed.returncode == 0, resumed.stderr[-3000:]
+    final = loop_state(folder / "last.ckpt")
+    return {"run_dir": run_dir, "left": left, "final": final}
+
+
+def test_kill_between_the_writes_leaves_the_previous_pair(killed_then_resumed) -> None:
+    left = killed_then_resumed["left"]
+    # The second replay reached the disk, its checkpoint did not: last.ckpt is the first save's
+    # and names the first snapshot, which holds exactly the steps that checkpoint counted.
+    assert left["files"] == ["last.ckpt", "replay-1.npz", "replay-2.npz"]
+    assert left["state"]["replay_file"] == "replay-1.npz"
+    assert len(left["is_last"]) == left["state"]["agent_steps"]
+
+
+def test_resume_completes_and_keeps_one_snapshot(killed_then_resumed) -> None:
+    run_dir, final = killed_then_resumed["run_dir"], killed_then_resumed["final"]
+    summary = json.loads((run_dir / "summary.json").read_text())
+    assert summary["status"] == "complete" and summary["env_frames"] == 160
+    files = sorted(p.name for p in (run_dir / "checkpoints").iterdir())
+    assert files == ["last.ckpt", final["replay_file"]]
+    assert (
+        len(stream0(run_dir / "checkpoints" / final["replay_file"], "is_last"))
+        == (final["agent_steps"])
+    )
+    logged = pd.read_csv(run_dir / "train.csv").dropna(subset=["train/loss/policy"])
+    assert logged["env_frames"].is_monotonic_increasing
+
+
+def test_resume_closes_the_interrupted_episode_as_a_truncation(killed_then_resumed) -> None:
+    """The step stored last before the resume becomes `is_last` (not terminal), and the resumed
+    run's first stored step starts a new episode."""
+    left, run_dir = killed_then_resumed["left"], killed_then_resumed["run_dir"]
+    boundary = left["state"]["agent_steps"]  # steps in the resumed-from snapshot (one env)
+    assert not left["is_last"][-1]  # the checkpoint fell inside an episode
+    replay = run_dir / "checkpoints" / killed_then_resumed["final"]["replay_file"]
+    is_last, is_first = stream0(replay, "is_last"), stream0(replay, "is_first")
+    terminal, action = stream0(replay, "is_terminal"), stream0(replay, "action")
+    assert is_last[boundary - 1] and not terminal[boundary - 1]
+    assert not action[boundary - 1].any()  # zero, as after every is_last
+    assert is_first[boundary]
+    # Only the closing step changed before the boundary: no other episode end was invented.
+    np.testing.assert_array_equal(is_last[: boundary - 1], left["is_last"][:-1])
