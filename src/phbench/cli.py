@@ -1,0 +1,243 @@
+"""phbench-report: what a run folder or an experiment holds, in a few lines.
+
+    phbench-report results/runs/cpu_study/r2dreamer/walker_stand/seed0   # one run
+    phbench-report cpu_study                                           # every run of an experiment
+    phbench-report results/runs/cpu_study                              # the same, by path
+
+For each run: its status (complete; incomplete with a checkpoint to resume from; incomplete
+without one), env frames reached out of the budget, updates, the last evaluation (frame, mean
+return over its episodes) and where the experiment's tables are. Reads the records only (no
+torch, nothing is written), so it is safe beside runs in progress.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from dataclasses import dataclass
+from pathlib import Path
+
+import pandas as pd
+
+from phbench.results.records import (
+    EVAL_FILE,
+    HYDRA_CONFIG,
+    SUMMARY_FILE,
+    TRAIN_FILE,
+    RecordError,
+    find_runs,
+    is_complete,
+    read_eval,
+)
+
+RUNS_ROOT = Path("results/runs")
+
+
+@dataclass
+class RunStatus:
+    """One run folder's state as the report shows it."""
+
+    path: Path
+    method: str
+    task: str
+    seed: str
+    budget: str
+    experiment: str
+    status: str
+    frames: int | None
+    budget_frames: int | None
+    updates: int | None
+    eval_frames: int | None
+    eval_return: float | None
+    eval_episodes: int
+
+
+def _config(run_dir: Path) -> dict:
+    path = run_dir / HYDRA_CONFIG
+    if not path.exists():
+        return {}
+    from omegaconf import OmegaConf
+
+    try:
+        return OmegaConf.to_container(OmegaConf.load(path), resolve=False)
+    except Exception:  # noqa: BLE001 - an unreadable config only loses the labels
+        return {}
+
+
+def _summary(run_dir: Path) -> dict:
+    import json
+
+    try:
+        return json.loads((run_dir / SUMMARY_FILE).read_text())
+    except (OSError, ValueError):
+        return {}
+
+
+def _train_progress(run_dir: Path) -> tuple[int | None, int | None]:
+    """(env frames, updates) of the last row of train.csv, or None where unknown."""
+    path = run_dir / TRAIN_FILE
+    if not path.exists():
+        return None, None
+    try:
+        frame = pd.read_csv(path, usecols=lambda c: c in ("env_frames", "train/loss/policy"))
+    except (OSError, ValueError, pd.errors.ParserError, pd.errors.EmptyDataError):
+        return None, None
+    frames = frame["env_frames"].dropna() if "env_frames" in frame else pd.Series(dtype=float)
+    updates = frame["train/loss/policy"].notna().sum() if "train/loss/policy" in frame else None
+    return (int(frames.iloc[-1]) if len(frames) else None), (
+        int(updates) if updates is not None else None
+    )
+
+
+def run_status(run_dir: Path) -> RunStatus:
+    """Read one run folder's records into a `RunStatus` (unreadable files give the status)."""
+    run_dir = Path(run_dir)
+    config = _config(run_dir)
+    method = config.get("method", {}).get("name") or run_dir.parent.parent.name
+    task = config.get("env", {}).get("task") or run_dir.parent.name
+    budget = config.get("budget", {})
+    seed = str(config.get("seed", run_dir.name.removeprefix("seed")))
+    eval_frames = eval_return = None
+    episodes = 0
+    status = None
+    try:
+        evals = read_eval(run_dir / EVAL_FILE)
+        if len(evals):
+            eval_frames = int(evals["env_frames"].max())
+            last = evals[evals["env_frames"] == eval_frames]
+            eval_return, episodes = float(last["return"].mean()), len(last)
+    except RecordError as error:
+        status = f"unreadable ({error})"
+    frames, updates = _train_progress(run_dir)
+    if is_complete(run_dir):
+        summary = _summary(run_dir)
+        status = status or "complete"
+        frames, updates = summary.get("env_frames", frames), summary.get("updates", updates)
+    elif status is None:
+        resumable = (run_dir / "checkpoints" / "last.ckpt").exists()
+        status = "incomplete, resumable" if resumable else "incomplete, no checkpoint"
+    return RunStatus(
+        path=run_dir,
+        method=str(method),
+        task=str(task),
+        seed=seed,
+        budget=str(budget.get("name", "?")),
+        experiment=str(config.get("experiment_name", run_dir.parents[2].name)),
+        status=status,
+        frames=frames,
+        budget_frames=budget.get("env_frames"),
+        updates=updates,
+        eval_frames=eval_frames,
+        eval_return=eval_return,
+        eval_episodes=episodes,
+    )
+
+
+def tables_dir(run_dir: Path, experiment: str, budget: str) -> Path:
+    """``<results>/tables/<experiment>/<budget>`` for a run below ``<results>/runs/``
+    (the layout reproduce/ writes); the current folder's results/ otherwise."""
+    for parent in Path(run_dir).resolve().parents:
+        if parent.name == "runs":
+            return parent.parent / "tables" / experiment / budget
+    return Path("results") / "tables" / experiment / budget
+
+
+def tables_line(folder: Path) -> str:
+    if not folder.is_dir():
+        return f"{folder} (no tables yet: reproduce/*.py or make table1|table2|... write them)"
+    names = sorted(p.name for p in folder.iterdir() if p.suffix in (".csv", ".tex"))
+    return f"{folder} ({', '.join(names) if names else 'empty'})"
+
+
+def _count(value: int | None, total: int | None = None) -> str:
+    if value is None:
+        return "?"
+    if not total:
+        return str(value)
+    return f"{value} / {total} ({100 * value / total:.0f}%)"
+
+
+def format_run(run: RunStatus) -> str:
+    last = "none yet"
+    if run.eval_frames is not None:
+        last = (
+            f"at {run.eval_frames} frames: mean return {run.eval_return:.1f} "
+            f"over {run.eval_episodes} episode{'s' if run.eval_episodes != 1 else ''}"
+        )
+    lines = [
+        ("run", str(run.path)),
+        ("identity", f"{run.method} on {run.task}, seed {run.seed}, budget {run.budget}"),
+        ("status", run.status),
+        ("frames", _count(run.frames, run.budget_frames)),
+        ("updates", _count(run.updates)),
+        ("last eval", last),
+        ("tables", tables_line(tables_dir(run.path, run.experiment, run.budget))),
+    ]
+    return "\n".join(f"{key:<10} {value}" for key, value in lines)
+
+
+def format_experiment(root: Path, runs: list[RunStatus]) -> str:
+    rows = pd.DataFrame(
+        {
+            "method": [r.method for r in runs],
+            "task": [r.task for r in runs],
+            "seed": [r.seed for r in runs],
+            "budget": [r.budget for r in runs],
+            "status": [r.status for r in runs],
+            "frames": [_count(r.frames, r.budget_frames) for r in runs],
+            "updates": [_count(r.updates) for r in runs],
+            "eval_frames": [_count(r.eval_frames) for r in runs],
+            "eval_return": ["?" if r.eval_return is None else f"{r.eval_return:.1f}" for r in runs],
+        }
+    )
+    counts = rows["status"].value_counts()
+    head = f"experiment {root}: {len(runs)} runs (" + ", ".join(
+        f"{n} {status}" for status, n in counts.items()
+    )
+    lines = [head + ")", rows.to_string(index=False)]
+    for experiment, budget in sorted({(r.experiment, r.budget) for r in runs}):
+        folder = tables_dir(runs[0].path, experiment, budget)
+        lines.append(f"tables ({experiment}, {budget}): {tables_line(folder)}")
+    return "\n".join(lines)
+
+
+def resolve(target: str, runs_root: Path) -> Path:
+    """The folder `target` names: a path, or an experiment name below `runs_root`."""
+    path = Path(target)
+    if path.is_dir():
+        return path
+    if (runs_root / target).is_dir():
+        return runs_root / target
+    experiments = (
+        sorted(p.name for p in runs_root.iterdir() if p.is_dir()) if runs_root.is_dir() else []
+    )
+    valid = ", ".join(experiments) if experiments else f"none in {runs_root}"
+    raise SystemExit(
+        f"phbench-report: '{target}' is neither a folder nor an experiment in {runs_root}; "
+        f"experiments: {valid}"
+    )
+
+
+def report(argv: list[str] | None = None) -> None:
+    """Entry point of `phbench-report` (see the module docstring)."""
+    parser = argparse.ArgumentParser(
+        prog="phbench-report",
+        description="Status, frames, last evaluation and tables of a run folder or experiment.",
+    )
+    parser.add_argument("target", help="a run folder, an experiment folder or experiment name")
+    parser.add_argument(
+        "--runs-root", type=Path, default=RUNS_ROOT, help="where experiments live (results/runs)"
+    )
+    args = parser.parse_args(sys.argv[1:] if argv is None else argv)
+    folder = resolve(args.target, args.runs_root)
+    if (folder / EVAL_FILE).is_file():
+        print(format_run(run_status(folder)))
+        return
+    runs = find_runs(folder)
+    if not runs:
+        raise SystemExit(f"phbench-report: {folder} holds no run (no eval.csv below it)")
+    print(format_experiment(folder, [run_status(r) for r in runs]))
+
+
+if __name__ == "__main__":
+    report()

@@ -1,0 +1,94 @@
+"""The installed console scripts, and phbench-report on the fixture runs."""
+
+from __future__ import annotations
+
+import importlib.metadata
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from tests.fixtures.runs import BUDGET, BUDGET_FRAMES, EPISODES, EXPERIMENT, final_return, make_runs
+
+SCRIPTS = {ep.name: ep for ep in importlib.metadata.entry_points(group="console_scripts")}
+OURS = sorted(
+    name for name, ep in SCRIPTS.items() if ep.dist is not None and ep.dist.name == "phbench"
+)
+
+
+def installed(name: str) -> str:
+    """The script pip installed beside this interpreter (the venv's bin/)."""
+    path = Path(sys.executable).parent / name
+    found = str(path) if path.exists() else shutil.which(name)
+    assert found, f"{name} is not installed; pip install -e ."
+    return found
+
+
+def test_pyproject_scripts_are_the_installed_ones() -> None:
+    import tomllib
+
+    declared = tomllib.loads(Path(__file__).parents[2].joinpath("pyproject.toml").read_text())
+    assert sorted(declared["project"]["scripts"]) == OURS == ["phbench-report", "phbench-train"]
+
+
+@pytest.mark.parametrize("name", OURS)
+def test_entry_point_loads_and_runs(name: str) -> None:
+    assert callable(SCRIPTS[name].load())
+    proc = subprocess.run([installed(name), "--help"], capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    assert proc.stdout.strip()
+
+
+@pytest.fixture(scope="module")
+def runs_root(tmp_path_factory) -> Path:
+    root = make_runs(tmp_path_factory.mktemp("results") / "runs")
+    tables = root.parent / "tables" / EXPERIMENT / BUDGET
+    tables.mkdir(parents=True)
+    (tables / "table1_returns.csv").write_text("method\n")
+    return root
+
+
+def report(*args: str) -> subprocess.CompletedProcess:
+    return subprocess.run(
+        [installed("phbench-report"), *args], capture_output=True, text=True, timeout=120
+    )
+
+
+def test_report_of_a_complete_run(runs_root: Path) -> None:
+    run = runs_root / EXPERIMENT / "r2dreamer" / "walker_walk" / "seed1"
+    proc = report(str(run))
+    assert proc.returncode == 0, proc.stderr
+    fields = dict(line.split(None, 1) for line in proc.stdout.splitlines())
+    assert fields["status"] == "complete"
+    assert fields["frames"] == f"{BUDGET_FRAMES} / {BUDGET_FRAMES} (100%)"
+    assert fields["updates"] == "250"
+    expected = final_return("r2dreamer", "walker_walk", 1)  # the episodes are -5 and +5 around it
+    assert fields["last"] == (
+        f"eval  at {BUDGET_FRAMES} frames: mean return {expected:.1f} over {EPISODES} episodes"
+    )
+    tables = runs_root.parent / "tables" / EXPERIMENT / BUDGET
+    assert fields["tables"] == f"{tables} (table1_returns.csv)"
+
+
+def test_report_of_an_experiment_by_name(runs_root: Path) -> None:
+    proc = report(EXPERIMENT, "--runs-root", str(runs_root))
+    assert proc.returncode == 0, proc.stderr
+    lines = proc.stdout.splitlines()
+    # 3 methods x 2 tasks x 2 seeds without dreamerv3/walker_walk, plus one hrssm cpu run.
+    assert lines[0] == (
+        f"experiment {runs_root / EXPERIMENT}: 11 runs (10 complete, 1 incomplete, no checkpoint)"
+    )
+    incomplete = [line for line in lines if "incomplete" in line and "ph_dreamer" in line]
+    assert len(incomplete) == 1 and "walker_walk" in incomplete[0]
+    assert any(line.startswith(f"tables ({EXPERIMENT}, cpu): ") for line in lines)
+
+
+def test_report_of_an_unknown_target_fails_in_one_line(runs_root: Path) -> None:
+    proc = report("no_such_experiment", "--runs-root", str(runs_root))
+    assert proc.returncode != 0
+    lines = proc.stderr.strip().splitlines()
+    assert len(lines) == 1
+    assert "'no_such_experiment' is neither a folder nor an experiment" in lines[0]
+    assert f"experiments: {EXPERIMENT}" in lines[0]
