@@ -89,6 +89,24 @@ def test_method_trains_and_writes_complete_records(method: str, smoke_runs) -> N
     assert_complete_records(smoke_runs[method], method)
 
 
+@pytest.mark.parametrize("method", METHODS)
+def test_manifest_lists_the_method_deviations(method: str, smoke_runs) -> None:
+    """A run says what it was: manifest.json lists the backbone's deviations, then the method
+    module's `DEVIATIONS`, then the budget's line, the shared ones pointing at docs/."""
+    import importlib
+
+    from phbench.train import BACKBONE_DEVIATIONS
+    from tests.helpers import compose_config
+
+    manifest = json.loads((smoke_runs[method] / "manifest.json").read_text())
+    target = compose_config(f"method={method}").method._target_
+    module = importlib.import_module(target.rpartition(".")[0])
+    *listed, budget_line = manifest["deviations"]
+    assert listed == [*BACKBONE_DEVIATIONS, *module.DEVIATIONS]
+    assert budget_line.startswith("budget=smoke is not the paper's protocol")
+    assert all("docs/" in line for line in (*BACKBONE_DEVIATIONS, budget_line))
+
+
 def test_eval_physics_metrics_equal_recomputation_from_traces(smoke_runs) -> None:
     """tec_* and msj of the final eval episode, recomputed from its recorded probe traces."""
     run_dir = smoke_runs["r2dreamer"]
