@@ -124,6 +124,22 @@ def test_eval_physics_metrics_equal_recomputation_from_traces(smoke_runs) -> Non
     assert row["msj"] == pytest.approx(mean_squared_jerk(qacc, dt=0.025), rel=1e-9)
 
 
+def test_env_frame_clock_drives_ph_dreamer_schedules(smoke_runs) -> None:
+    """In a real run the curriculum weight rises above 0, the run crosses into stage 2 at
+    0.8 of the budget, and after calibration the constraints are evaluated (non-zero) with
+    the multipliers updated from them; a clock that never advanced would fail every line."""
+    train = pd.read_csv(smoke_runs["ph_dreamer"] / "train.csv")
+    updates = train.dropna(subset=["train/ph/stage"])
+    assert (updates["train/ph/lambda"].dropna() > 0).any()
+    stage2 = updates[updates["train/ph/stage"] == 2]
+    assert len(stage2) and (stage2["env_frames"] >= 0.8 * 600).all()
+    assert (updates.loc[updates["train/ph/stage"] == 1, "env_frames"] < 0.8 * 600).all()
+    constrained = stage2[stage2["train/constraints/calibrating"] == 0]
+    assert len(constrained) and (constrained["train/constraints/c_energy"].abs() > 0).all()
+    assert constrained["train/constraints/mean_abs_energy"].gt(0).all()
+    assert constrained["train/constraints/grad_norm_policy"].notna().all()
+
+
 def test_rerun_of_complete_run_does_nothing(smoke_runs) -> None:
     run_dir = smoke_runs["r2dreamer"]
     before = (run_dir / "eval.csv").read_text()

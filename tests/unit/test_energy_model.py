@@ -221,8 +221,8 @@ def test_loss_terms_and_gradient_only_into_energy_model() -> None:
     )
     loss.backward()
     assert qpos.grad is None and action.grad is None
-    assert model.potential_net[0].weight.grad.abs().sum() > 0
-    assert model.tcn[0].weight.grad.abs().sum() > 0
+    without = [n for n, p in model.named_parameters() if p.grad is None or not p.grad.any()]
+    assert without == [], f"no gradient from L_energy into {without}"
     assert stats["samples"] == 3 * (T - 3)
 
 

@@ -140,3 +140,44 @@ def test_joint_spec_from_suite_when_env_spec_lacks_it() -> None:
     spec = {k: v for k, v in WALKER.items() if k not in ("joint_kinds", "rootx")}
     agent = build("ph_dreamer_wo_implicit", spec)
     assert agent.energy_model.joints.rootx == 1 and agent.energy_model.joints.dim == NQ
+
+
+@pytest.mark.filterwarnings("ignore")
+def test_energy_alignment_pairs_each_state_with_the_action_executed_from_it() -> None:
+    """`energy_pred_next[t]` is the step from the history ending at `qpos[t]` under
+    `action[t]` (chosen after observation t, executed until t + 1); an off-by-one in either
+    index gives another, known prediction and fails."""
+    agent = build("ph_dreamer")
+    update(agent, STAGE1)
+    steps, k = 12, agent.energy_model.history
+    rng = np.random.default_rng(3)
+    is_first = np.zeros(steps, dtype=bool)
+    is_first[0] = True
+    trace = {
+        "qpos": 0.2 * rng.standard_normal((steps, NQ)).cumsum(0),
+        "energy": rng.random((steps, 2)),
+        "action": np.where(np.arange(steps)[:, None] % 2 == 0, 0.9, -0.9)
+        * np.ones((steps, A), dtype=np.float32),  # alternates, so a shifted action differs
+        "is_first": is_first,
+    }
+    deter = np.zeros((steps, agent.dynamics.deter_dim), dtype=np.float32)
+    probes = agent.evaluation_probes(trace, deter)
+    model = agent.energy_model
+
+    def predicted(t: int, action_index: int, history_end: int) -> tuple[float, float]:
+        history = torch.tensor(trace["qpos"][history_end - k + 1 : history_end + 1][None]).float()
+        action = torch.tensor(trace["action"][action_index][None])
+        with torch.enable_grad():
+            energy_t, energy_next, _, _ = model.step(history, action, agent.dt)
+        return float(model.denormalise(energy_t)), float(model.denormalise(energy_next))
+
+    for t in range(k - 1, steps):
+        current, post_action = predicted(t, t, t)
+        assert probes["energy_pred_current"][t] == pytest.approx(current, rel=1e-5)
+        assert probes["energy_pred_next"][t] == pytest.approx(post_action, rel=1e-5)
+        _, stale_action = predicted(t, t - 1, t)
+        tolerance = 1e-5 * abs(post_action)  # that of the equalities above
+        assert abs(stale_action - post_action) > 10 * tolerance
+        if t + 1 < steps:
+            _, shifted_state = predicted(t, t, t + 1)
+            assert abs(shifted_state - post_action) > 10 * tolerance
