@@ -1,20 +1,22 @@
-"""Shared command line of the reproduce/ scripts: run an experiment's sweep, then aggregate.
+"""Shared command line of the reproduce/ scripts: run an experiment's sweep, then report.
 
 Every script is ``python reproduce/<artefact>.py [--budget B] [--no-run] [--launcher L] ...``:
 
-1. the experiment (``configs/experiment/<name>.yaml``) is composed with the budget to learn its
-   grid (methods x tasks x seeds) and its runs folder (``experiment_name``); methods without a
-   ``configs/method/<id>.yaml`` are left out of the sweep and reported, their rows stay missing;
+1. the experiment (``configs/experiment/<name>.yaml``) gives the grid (methods x tasks x seeds)
+   and its runs folder (``experiment_name``); methods without a ``configs/method/<id>.yaml``
+   are left out of the sweep and reported, their rows stay missing;
 2. unless ``--no-run``: ``phbench-train -m experiment=<name> budget=<B> method=... env.task=...
    seed=... hydra.sweep.dir=<runs-root>/<experiment_name>`` (a Hydra multirun on the chosen
-   launcher; complete runs are skipped and preempted ones resume, so relaunching finishes a
-   sweep; nothing is launched when every run of the grid is complete);
-3. read the run records under ``<runs-root>/<experiment_name>``, write the score file
-   ``<scores-dir>/<experiment>_<B>.csv.gz`` and the artefact (tables or figures), and print
-   which (method, task) cells are missing.
+   launcher; complete runs are skipped and preempted ones resume; nothing is launched when
+   every run of the grid is complete). Without --budget, training uses the experiment's own
+   budget, else smoke;
+3. the complete runs under ``<runs-root>/<experiment_name>`` are exported to compact scores in
+   ``<scores-dir>/<experiment_name>/<budget>/`` and the artefact is built from those scores
+   (`phbench.results.report`): the committed scores alone rebuild it on a fresh clone. Without
+   --budget, the budget is the one the scores hold. --seeds filters what is loaded.
 
-The paper experiments share one runs folder, so a run that two tables need trains once. The
-scripts read records, never live training objects (design.md, Tables and figures).
+Nothing found for the experiment and budget: one line on stderr, exit status 1, nothing written.
+The paper experiments share one runs folder, so a run that two tables need trains once.
 """
 
 from __future__ import annotations
@@ -27,28 +29,30 @@ from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
-from hydra import compose, initialize_config_dir
-from hydra.core.override_parser.overrides_parser import OverridesParser
-
-from phbench.results import aggregate, records, tables
-from phbench.results.aggregate import TableData
-from phbench.results.records import RunRecord
+from phbench.results import catalog, records, report
+from phbench.results.records import RecordError
+from phbench.results.selection import Selection, SelectionError
+from phbench.results.tabledata import TableData
 
 REPO = Path(__file__).resolve().parents[1]
 CONFIG_DIR = REPO / "configs"
 LAUNCHERS = ("basic", "submitit_local", "submitit_slurm", "slurm")
 # A smoke table proves the pipeline; one seed per cell keeps `make table1` within minutes.
 DEFAULT_SEEDS = {"smoke": "0"}
-GRID_KEYS = ("method", "env.task", "seed")
-
-Builder = Callable[[Sequence[RunRecord], argparse.Namespace, dict], TableData]
+GRID_KEYS = catalog.GRID_KEYS
+sweep_values = catalog.sweep_values
 
 
 def parser(description: str, experiment: str) -> argparse.ArgumentParser:
     """Arguments shared by every reproduce script."""
     p = argparse.ArgumentParser(description=description)
     p.add_argument("--experiment", default=experiment, help="configs/experiment/<name>.yaml")
-    p.add_argument("--budget", default="smoke", help="configs/budget/<name>.yaml: smoke|cpu|paper")
+    p.add_argument(
+        "--budget",
+        default=None,
+        help="configs/budget/<name>.yaml: smoke|cpu|paper; default: to train, the "
+        "experiment's own budget or smoke; to report, the budget the scores hold",
+    )
     p.add_argument("--no-run", action="store_true", help="only aggregate existing run records")
     p.add_argument(
         "--launcher",
@@ -59,7 +63,15 @@ def parser(description: str, experiment: str) -> argparse.ArgumentParser:
     )
     p.add_argument("--runs-root", type=Path, default=Path("results/runs"))
     p.add_argument("--scores-dir", type=Path, default=Path("results/scores"))
-    p.add_argument("--out", type=Path, default=None, help="default results/tables or figures")
+    p.add_argument(
+        "--out",
+        type=Path,
+        default=None,
+        help="default results/tables|figures/<experiment_name>/<budget>",
+    )
+    p.add_argument(
+        "--force", action="store_true", help="replace a table even if it holds more numbers"
+    )
     p.add_argument(
         "--reference",
         type=Path,
@@ -71,8 +83,8 @@ def parser(description: str, experiment: str) -> argparse.ArgumentParser:
     p.add_argument(
         "--seeds",
         default=None,
-        help="Hydra sweep value, e.g. 0 or 0,1 or 'range(0,5)'; default: 0 at budget smoke, "
-        "else the experiment's",
+        help="Hydra sweep value, e.g. 0 or 0,1 or 'range(0,5)': the seeds trained and the only "
+        "ones loaded; default: train 0 at budget smoke, else the experiment's; load all",
     )
     p.add_argument("overrides", nargs="*", help="extra Hydra overrides for the sweep")
     return p
@@ -80,14 +92,6 @@ def parser(description: str, experiment: str) -> argparse.ArgumentParser:
 
 def _ids(text: str) -> tuple[str, ...]:
     return tuple(part.strip() for part in text.split(",") if part.strip())
-
-
-def sweep_values(key: str, text: str) -> list[str]:
-    """The values a Hydra sweep string stands for: ``a,b`` -> [a, b], ``range(0,3)`` -> 0, 1, 2."""
-    override = OverridesParser.create().parse_overrides([f"{key}={text}"])[0]
-    if override.is_sweep_override():
-        return [str(v) for v in override.sweep_string_iterator()]
-    return [override.get_value_element_as_str()]
 
 
 def method_configs(config_dir: Path = CONFIG_DIR) -> set[str]:
@@ -102,13 +106,15 @@ class Plan:
     Attributes:
         experiment: Config name (configs/experiment/<experiment>.yaml); names the score file.
         experiment_name: Runs folder below the runs root (the config's ``experiment_name``).
-        budget: Budget name.
+        budget: Budget name of the training runs.
         methods: Rows of the artefact, in the experiment's order.
         missing_methods: Those of `methods` without a method config (not swept, rows missing).
         tasks: Columns, in the experiment's order.
         seeds: Seeds of the sweep.
         runs_dir: ``<runs root>/<experiment_name>``.
         overrides: Remaining command-line overrides, passed to every job.
+        loaded_seeds: The seeds asked for on the command line (only those are loaded), or
+            None (every seed the scores hold).
     """
 
     experiment: str
@@ -120,6 +126,7 @@ class Plan:
     seeds: tuple[int, ...]
     runs_dir: Path
     overrides: tuple[str, ...] = ()
+    loaded_seeds: tuple[int, ...] | None = None
 
     @property
     def swept_methods(self) -> tuple[str, ...]:
@@ -141,32 +148,30 @@ class Plan:
 def make_plan(
     args: argparse.Namespace,
     config_dir: Path = CONFIG_DIR,
-    default_methods: Sequence[str] = aggregate.TABLE1_METHODS,
+    default_methods: Sequence[str] | None = None,
 ) -> Plan:
-    """Compose the experiment with the budget; apply --methods/--tasks/--seeds and overrides.
+    """The experiment's grid with --methods/--tasks/--seeds and the grid overrides applied.
 
     A ``method=``, ``env.task=`` or ``seed=`` override on the command line replaces that axis of
     the experiment's grid, as it would in a plain Hydra multirun. With --no-run, an
     ``--experiment`` without a config names a runs folder (e.g. one copied back from a cluster),
-    whose rows and columns are --methods (default `default_methods`) and --tasks (the paper's).
+    whose rows and columns are --methods (default `default_methods`, else the paper's Table 1)
+    and --tasks (the paper's).
     """
-    if (config_dir / "experiment" / f"{args.experiment}.yaml").exists():
-        with initialize_config_dir(config_dir=str(config_dir.resolve()), version_base="1.3"):
-            cfg = compose(
-                "train",
-                overrides=[f"experiment={args.experiment}", f"budget={args.budget}"],
-                return_hydra_config=True,
-            )
-        params = dict(cfg.hydra.sweeper.params or {})
-        grid = {key: sweep_values(key, str(params[key])) for key in GRID_KEYS if key in params}
-        experiment_name = str(cfg.experiment_name)
+    names = catalog.experiment_names(config_dir)
+    if args.experiment in names:
+        found = catalog.experiment(args.experiment, config_dir)
+        grid = {"method": list(found.methods), "env.task": list(found.tasks)}
+        grid["seed"] = [str(s) for s in found.seeds]
+        experiment_name, own_budget = found.experiment_name, found.budget
     elif args.no_run:
-        grid = {"method": list(default_methods), "env.task": list(aggregate.PAPER_TASKS)}
+        paper = catalog.experiment(catalog.PAPER_EXPERIMENT, config_dir)
+        grid = {"method": list(default_methods or paper.methods), "env.task": list(paper.tasks)}
         grid["seed"] = ["0"]  # unused: nothing is launched
-        experiment_name = args.experiment
+        experiment_name, own_budget = args.experiment, None
     else:
-        known = sorted(p.stem for p in (config_dir / "experiment").glob("*.yaml"))
-        raise SystemExit(f"unknown experiment '{args.experiment}'; valid: {', '.join(known)}")
+        raise SystemExit(f"unknown experiment '{args.experiment}'; valid: {', '.join(names)}")
+    budget = args.budget or own_budget or "smoke"
     rest = []
     for override in args.overrides:
         key, _, value = override.partition("=")
@@ -183,8 +188,8 @@ def make_plan(
     seed_override = any(o.partition("=")[0] == "seed" for o in args.overrides)
     if args.seeds is not None:
         grid["seed"] = sweep_values("seed", args.seeds)
-    elif not seed_override and args.budget in DEFAULT_SEEDS:
-        grid["seed"] = sweep_values("seed", DEFAULT_SEEDS[args.budget])
+    elif not seed_override and budget in DEFAULT_SEEDS:
+        grid["seed"] = sweep_values("seed", DEFAULT_SEEDS[budget])
     for key in GRID_KEYS:
         if not grid.get(key):
             raise SystemExit(f"experiment {args.experiment}: no values for {key}")
@@ -193,13 +198,16 @@ def make_plan(
     return Plan(
         experiment=args.experiment,
         experiment_name=experiment_name,
-        budget=args.budget,
+        budget=budget,
         methods=methods,
         missing_methods=tuple(m for m in methods if m not in available),
         tasks=tuple(grid["env.task"]),
         seeds=tuple(int(s) for s in grid["seed"]),
         runs_dir=Path(args.runs_root) / experiment_name,
         overrides=tuple(rest),
+        loaded_seeds=tuple(int(s) for s in grid["seed"])
+        if args.seeds is not None or seed_override
+        else None,
     )
 
 
@@ -257,54 +265,64 @@ def run_sweep(args: argparse.Namespace, plan: Plan) -> None:
     subprocess.run(command, check=True)
 
 
-def load(args: argparse.Namespace, plan: Plan) -> list[RunRecord]:
-    """Run records of the plan's methods and tasks; writes its score file as a side effect."""
-    runs = [
-        run
-        for run in aggregate.load_runs(args.runs_root, plan.experiment_name)
-        if aggregate.run_identity(run)[:2] in set(itertools.product(plan.methods, plan.tasks))
-    ]
-    scores = aggregate.collect_scores(args.runs_root, plan.experiment_name)
-    scores = scores[
-        (scores["budget"] == plan.budget)
-        & scores["method"].isin(plan.methods)
-        & scores["task"].isin(plan.tasks)
-    ]
-    if len(scores):
-        for path in aggregate.write_scores(scores, args.scores_dir, plan.experiment):
-            print(f"scores: {path}")
-    return runs
+def load(args: argparse.Namespace, plan: Plan) -> Selection:
+    """Export the plan's complete runs and load the compact scores of its tasks and seeds.
+
+    Exits with one line on stderr (status 1) when there is nothing to build from.
+    """
+    try:
+        return report.collect(
+            plan.experiment_name,
+            args.budget,
+            plan.tasks,
+            plan.loaded_seeds,
+            args.runs_root,
+            args.scores_dir,
+        )
+    except (SelectionError, RecordError) as error:
+        fail(error)
 
 
-def reference(args: argparse.Namespace) -> dict:
-    """The paper's numbers, or {} with --reference none."""
-    if str(args.reference).lower() == "none":
-        return {}
-    return aggregate.load_reference(args.reference)
+def fail(error: Exception) -> None:
+    print(f"{Path(sys.argv[0]).name}: {error}", file=sys.stderr, flush=True)
+    raise SystemExit(1)
 
 
-def options(plan: Plan, with_methods: bool = True) -> dict:
-    """Keyword arguments of an aggregate builder: the plan's rows and columns."""
-    out: dict = {"tasks": plan.tasks}
-    if with_methods:
-        out["methods"] = plan.methods
-    return out
+def reference_dir(args: argparse.Namespace) -> Path | None:
+    """The paper's numbers folder, or None with --reference none."""
+    return None if str(args.reference).lower() == "none" else args.reference
+
+
+def tables_of(
+    args: argparse.Namespace, plan: Plan, chosen: Selection, names: Sequence[str]
+) -> list[TableData]:
+    """The named tables of the plan's rows (--methods or a method= override replace them)."""
+    methods = plan.methods if (args.methods or _overridden(args, "method")) else None
+    return report.build_tables(chosen, names, plan.tasks, methods, reference_dir(args))
+
+
+def _overridden(args: argparse.Namespace, key: str) -> bool:
+    return any(o.partition("=")[0] == key for o in args.overrides)
 
 
 def write_tables(args: argparse.Namespace, plan: Plan, built: Sequence[TableData]) -> list[Path]:
     """Write each table's CSV and LaTeX and report its missing cells."""
-    out = args.out or Path("results/tables")
-    paths = []
+    budget = built[0].budget if built else plan.budget
+    out = args.out or report.out_dir(report.TABLES_ROOT, plan.experiment_name, budget)
     for data in built:
         if plan.missing_methods:
             data.notes.append(
                 "Not trained (no method config in this checkout): "
-                + ", ".join(aggregate.display_name(m) for m in plan.missing_methods)
+                + ", ".join(catalog.display_name(m) for m in plan.missing_methods)
                 + "."
             )
-        paths += tables.write_table(data, out)
+    try:
+        paths = report.write_tables(built, out, force=args.force)
+    except report.EmptierTable as error:
+        fail(error)
+    for data in built:
         missing = ", ".join(f"{r}/{c}" for r, c in data.missing) or "none"
-        print(f"{data.name}: budget {data.budget}; missing cells: {missing}")
+        print(f"{data.name}: {data.protocol.text()}; missing cells: {missing}")
     for path in paths:
         print(f"wrote {path}")
     return paths
@@ -315,11 +333,10 @@ def main(
     experiment: str,
     build: Callable,
     argv: list[str] | None,
-    default_methods: Sequence[str] = aggregate.TABLE1_METHODS,
+    default_methods: Sequence[str] | None = None,
 ) -> list:
-    """Parse, plan, sweep, load; then `build(runs, args, plan)` writes the artefact."""
+    """Parse, plan, sweep, load; then `build(selection, args, plan)` writes the artefact."""
     args = parser(description, experiment).parse_args(argv)
     plan = make_plan(args, default_methods=default_methods)
     run_sweep(args, plan)
-    runs = load(args, plan)
-    return build(runs, args, plan)
+    return build(load(args, plan), args, plan)

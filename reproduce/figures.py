@@ -1,27 +1,26 @@
 """Figures: learning curves, the 3-D PCA phase space (Figure 2), energy alignment (Figure 3).
 
-python reproduce/figures.py --budget smoke --no-run   # figures of the Table 1 runs
+python reproduce/figures.py --no-run                          # figures of the Table 1 runs
+python reproduce/figures.py --experiment cpu_study --no-run   # the cpu study's figures
 """
 
 from __future__ import annotations
 
-from pathlib import Path
-
 import _sweep
 
-from phbench.results import aggregate, figures
+from phbench.results import report
 
 
-def build(runs: list, args, plan: _sweep.Plan) -> list:
-    out = args.out or Path("results/figures")
-    paths = figures.figures_from_runs(runs, out, plan.tasks, budget=plan.budget)
+def build(chosen, args, plan: _sweep.Plan) -> list:
+    out = args.out or report.out_dir(report.FIGURES_ROOT, plan.experiment_name, chosen.budget)
+    paths = report.write_figures(chosen, out, plan.tasks)
     for path in paths:
         print(f"wrote {path}")
     return paths
 
 
 def main(argv: list[str] | None = None) -> list:
-    return _sweep.main(__doc__.splitlines()[0], "table1", build, argv, aggregate.TABLE1_METHODS)
+    return _sweep.main(__doc__.splitlines()[0], "table1", build, argv)
 
 
 if __name__ == "__main__":

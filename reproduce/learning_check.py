@@ -27,9 +27,27 @@ import pandas as pd
 
 from phbench.metrics.action_effects import summarize as summarize_action_effects
 from phbench.metrics.alignment import alignment_metrics
-from phbench.results import aggregate, records
+from phbench.results import records
 
 REPO = Path(__file__).resolve().parents[1]
+
+
+def run_identity(run: records.RunRecord) -> tuple[str, str, int]:
+    """(method, task, seed) of a run, from its eval rows or else its summary."""
+    if len(run.eval):
+        first = run.eval.iloc[0]
+        return str(first["method"]), str(first["task"]), int(first["seed"])
+    if run.summary:
+        return str(run.summary["method"]), str(run.summary["task"]), int(run.summary["seed"])
+    raise records.RecordError(run.path, "empty eval.csv and no summary: cannot tell which run")
+
+
+def run_budget(run: records.RunRecord) -> str:
+    """Budget name of a run: its summary's, else its manifest's; "unknown" without either."""
+    for source in (run.summary, run.manifest):
+        if source and source.get("budget"):
+            return str(source["budget"])
+    return "unknown"
 
 
 def eval_curve(run: records.RunRecord) -> pd.DataFrame:
@@ -43,7 +61,7 @@ def eval_curve(run: records.RunRecord) -> pd.DataFrame:
         tec_heat=("tec_heat", "mean"),
         msj=("msj", "mean"),
     ).reset_index()
-    method, task, seed = aggregate.run_identity(run)
+    method, task, seed = run_identity(run)
     status = "complete" if run.complete else "incomplete"
     return curve.assign(method=method, task=task, seed=seed, status=status)
 
@@ -107,10 +125,10 @@ def main() -> None:
     args = parser.parse_args()
 
     runs = [records.read_run(path) for path in records.find_runs(args.runs)]
-    runs = [run for run in runs if aggregate.run_identity(run)[1] == args.task]
+    runs = [run for run in runs if run_identity(run)[1] == args.task]
     if not runs:
         raise SystemExit(f"no runs of task {args.task!r} below {args.runs}")
-    budgets = {aggregate.run_budget(run) for run in runs}
+    budgets = {run_budget(run) for run in runs}
     if len(budgets) != 1:
         raise SystemExit(f"runs below {args.runs} mix budgets {sorted(budgets)}; pass one folder")
     budget = budgets.pop()

@@ -18,24 +18,21 @@ import phase_trajectories
 SMOKE_PROBES = {"episodes": 2, "max_steps": 100}
 
 
-def build(runs: list, args, plan: _sweep.Plan) -> list:
-    from phbench.results import aggregate, records
-
-    if not args.no_run:
-        small = SMOKE_PROBES if plan.budget == "smoke" else {}
-        phase_trajectories.build(
-            plan.runs_dir,
-            plan.tasks,
-            plan.methods,
-            episodes=args.probe_episodes
-            or small.get("episodes", phase_trajectories.probes.EPISODES),
-            max_steps=args.probe_max_steps or small.get("max_steps"),
-        )
-        runs = [records.read_run(run.path) for run in runs]  # now with phase_probes.npz
-    table = aggregate.table2_phase_volume(
-        runs, plan.budget, reference=_sweep.reference(args), **_sweep.options(plan, False)
+def probe(args, plan: _sweep.Plan) -> None:
+    """Build the shared probe trajectories and feed them to every complete run of the plan."""
+    small = SMOKE_PROBES if plan.budget == "smoke" else {}
+    phase_trajectories.build(
+        plan.runs_dir,
+        plan.tasks,
+        plan.methods,
+        episodes=args.probe_episodes or small.get("episodes", phase_trajectories.probes.EPISODES),
+        max_steps=args.probe_max_steps or small.get("max_steps"),
     )
-    return _sweep.write_tables(args, plan, [table])
+
+
+def build(chosen, args, plan: _sweep.Plan) -> list:
+    built = _sweep.tables_of(args, plan, chosen, ["table2_phase_volume"])
+    return _sweep.write_tables(args, plan, built)
 
 
 def main(argv: list[str] | None = None) -> list:
@@ -45,6 +42,8 @@ def main(argv: list[str] | None = None) -> list:
     args = p.parse_args(argv)
     plan = _sweep.make_plan(args, default_methods=("r2dreamer", "ph_dreamer"))
     _sweep.run_sweep(args, plan)
+    if not args.no_run:
+        probe(args, plan)  # before loading: the exported scores then hold the shared LPV
     return build(_sweep.load(args, plan), args, plan)
 
 

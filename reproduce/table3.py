@@ -1,25 +1,22 @@
-"""Table 3: cross-task normalised TEC and MSJ, and their change relative to R2-Dreamer.
+"""Table 3: TEC and MSJ normalised by R2-Dreamer, and their change relative to it.
 
 python reproduce/table3.py --budget smoke            # train the sweep, then write the table
-python reproduce/table3.py --budget paper --no-run   # table from existing records only
+python reproduce/table3.py --budget paper --no-run   # table from records and scores only
+
+R2-Dreamer's runs are the normaliser: they are loaded even when --methods leaves them out.
 """
 
 from __future__ import annotations
 
 import _sweep
 
-from phbench.results import aggregate
 
-
-def build(runs: list, args, plan: _sweep.Plan) -> list:
-    table = aggregate.table3_energy(
-        runs, plan.budget, reference=_sweep.reference(args), **_sweep.options(plan)
-    )
-    return _sweep.write_tables(args, plan, [table])
+def build(chosen, args, plan: _sweep.Plan) -> list:
+    return _sweep.write_tables(args, plan, _sweep.tables_of(args, plan, chosen, ["table3_energy"]))
 
 
 def main(argv: list[str] | None = None) -> list:
-    return _sweep.main(__doc__.splitlines()[0], "table3", build, argv, aggregate.TABLE3_METHODS)
+    return _sweep.main(__doc__.splitlines()[0], "table3", build, argv)
 
 
 if __name__ == "__main__":

@@ -40,6 +40,7 @@ from phbench.results.records import (
     write_manifest,
     write_run_config,
 )
+from phbench.results.scores import write_in_run
 
 CONFIG_DIR = Path(__file__).resolve().parents[2] / "configs"
 
@@ -325,6 +326,8 @@ def train(cfg: DictConfig) -> Path:
     finally:
         train_env.close()
         eval_env.close()
+    if is_complete(run_dir):  # compact scores for the tables, once train.csv has its last rows
+        write_in_run(run_dir)
     print(f"phbench-train: records in {run_dir} (eval.csv, train.csv, summary.json)")
     return run_dir
 

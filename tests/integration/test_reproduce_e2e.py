@@ -7,8 +7,6 @@ cores. Everything is written below tmp_path (the runs root is the sweep's hydra.
 
 from __future__ import annotations
 
-import gzip
-import io
 import os
 import subprocess
 import sys
@@ -37,6 +35,7 @@ RUN_FILES = {
     "eval.csv",
     "manifest.json",
     "probes.npz",
+    "scores",  # the compact scores the run writes when it completes
     "summary.json",
     "train.csv",
 }
@@ -104,15 +103,18 @@ def test_reduced_table1_through_submitit_local(swept: dict) -> None:
         assert ours[column].str.fullmatch(r"-?\d+\.\d").all(), ours[column]
     tex = (tables / "table1_returns.tex").read_text()
     assert "smoke" in tex and "R2-Dreamer" in tex and "DreamerV3" in tex
+    assert "NOT the paper's protocol" in tex
 
-    # Long-format scores: one row per (method, task, seed, env_frames, episode).
-    with gzip.open(scores / "ci_smoke_smoke.csv.gz", "rt") as handle:
-        frame = pd.read_csv(io.StringIO(handle.read()))
-    assert set(map(tuple, frame[["method", "task"]].drop_duplicates().to_numpy())) == {
-        (m, t) for m in METHODS for t in TASKS
-    }
-    assert set(frame["env_frames"]) == {0, 200}
-    assert not frame.duplicated(["method", "task", "seed", "env_frames", "episode"]).any()
+    # Compact scores, one folder per run, equal to what each run wrote itself at completion.
+    for method in METHODS:
+        for task in TASKS:
+            folder = scores / "ci_smoke" / "smoke" / method / task / "seed0"
+            own = sweep_dir / method / task / "seed0" / "scores"
+            for name in ("score.json", "evaluations.csv", "probes.npz"):
+                assert (folder / name).read_bytes() == (own / name).read_bytes(), name
+            frame = pd.read_csv(folder / "evaluations.csv")
+            assert set(frame["env_frames"]) == {0, 200}
+            assert not frame.duplicated(["env_frames", "episode"]).any()
 
     # Relaunching a finished sweep trains nothing.
     again = _script("table1", *common, "--out", tables, *TINY, timeout=120)

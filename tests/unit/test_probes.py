@@ -79,18 +79,19 @@ def test_rollout_restores_the_global_torch_rng() -> None:
 
 
 def test_table2_prefers_shared_trajectories(tmp_path: Path) -> None:
-    root = fixture.make_runs(tmp_path)
-    runs = aggregate.load_runs(root, fixture.EXPERIMENT)
-    own = aggregate.table2_phase_volume(runs, fixture.BUDGET, tasks=fixture.TASKS)
+    root = fixture.make_runs(tmp_path / "runs")
+    own = aggregate.table2_phase_volume(
+        fixture.fixture_selection(root, tmp_path / "own"), tasks=fixture.TASKS
+    )
     assert any("not built" in note for note in own.notes)
     # The shared states of every compared run: an isotropic Gaussian with a known log volume.
     rng = np.random.default_rng(1)
-    for run in runs:
-        if aggregate.run_identity(run)[0] in ("r2dreamer", "ph_dreamer") and run.complete:
+    for method in ("r2dreamer", "ph_dreamer"):
+        for run in sorted((root / fixture.EXPERIMENT / method).glob("*/seed*")):
             states = rng.normal(scale=2.0, size=(4, 400, 32))
-            np.savez(run.path / "phase_probes.npz", deter_phys=states)
+            np.savez(run / "phase_probes.npz", deter_phys=states)
     shared = aggregate.table2_phase_volume(
-        aggregate.load_runs(root, fixture.EXPERIMENT), fixture.BUDGET, tasks=fixture.TASKS
+        fixture.fixture_selection(root, tmp_path / "shared"), tasks=fixture.TASKS
     )
     assert not any("not built" in note for note in shared.notes)
     value = shared.cell("cheetah_run", "ours", "r2dreamer")["value"]

@@ -1,6 +1,5 @@
 """Aggregation of fixture runs into tables, compared with golden CSV/LaTeX files."""
 
-import gzip
 import importlib.util
 import io
 import sys
@@ -9,7 +8,7 @@ from pathlib import Path
 import pandas as pd
 import pytest
 
-from phbench.results import aggregate, figures, records, tables
+from phbench.results import catalog, records, report, tables
 
 REPO = Path(__file__).resolve().parents[2]
 GOLDEN = REPO / "tests" / "golden"
@@ -27,6 +26,11 @@ def runs_root(tmp_path_factory: pytest.TempPathFactory) -> Path:
 @pytest.fixture(scope="module")
 def rendered(runs_root: Path) -> dict:
     return {data.name: data for data in fixture.fixture_tables(runs_root, REFERENCE)}
+
+
+@pytest.fixture(scope="module")
+def chosen(runs_root: Path, tmp_path_factory: pytest.TempPathFactory):
+    return fixture.fixture_selection(runs_root, tmp_path_factory.mktemp("scores"))
 
 
 def _read(csv_text: str) -> pd.DataFrame:
@@ -47,7 +51,7 @@ def test_table_matches_golden(rendered: dict, tmp_path: Path, name: str) -> None
 def test_missing_cells_are_marked_not_averaged(rendered: dict) -> None:
     table = _read(tables.to_csv(rendered["table1_returns"])).set_index(["id", "statistic"])
     dreamer = table.loc[("dreamerv3", "ours: best of seeds")]
-    assert dreamer["Walker-W"] == "--" and dreamer["Avg"] == "missing"
+    assert dreamer["Walker-W"] == "--" and dreamer["Avg"] == "--"
     # hrssm has only a run of another budget: every cell of ours is missing.
     assert table.loc[("hrssm", "ours: best of seeds")]["Cheetah-Run"] == "--"
     assert ("dreamerv3", "walker_walk") in rendered["table1_returns"].missing
@@ -56,6 +60,20 @@ def test_missing_cells_are_marked_not_averaged(rendered: dict) -> None:
     assert cell["n"] == 1 and cell["value"] == fixture.final_return("ph_dreamer", "walker_walk", 0)
     tex = tables.to_latex(rendered["table1_returns"])
     assert "DreamerV3 / Walker-W" in tex and "& -- &" in tex
+    assert "\\resizebox{\\linewidth}{!}{%\n\\begin{tabular}" in tex and "\\end{tabular}}" in tex
+
+
+def test_fewer_than_three_seeds_print_the_count_not_an_interval(rendered: dict) -> None:
+    table = _read(tables.to_csv(rendered["table1_returns"])).set_index(["id", "statistic"])
+    iqm = table.loc[("r2dreamer", "ours: IQM [95% CI]")]
+    assert iqm["Cheetah-Run"] == "405.0 (n=2)" and "[" not in "".join(iqm)
+    assert table.loc[("ph_dreamer", "ours: IQM [95% CI]")]["Walker-W"] == "650.0 (n=1)"
+    three = tables.format_cell(
+        {"status": "ok", "value": 1.0, "std": float("nan"), "low": 0.5, "high": 1.5, "n": 3},
+        1,
+        interval=True,
+    )
+    assert three == "1.0 [0.5, 1.5]"
 
 
 def test_paper_numbers_in_paper_rows(rendered: dict) -> None:
@@ -70,16 +88,11 @@ def test_paper_numbers_in_paper_rows(rendered: dict) -> None:
     assert phase.loc[("cheetah_run", "paper"), "Delta S (%)"] == "7.35"
 
 
-def test_caption_states_budget_and_not_a_reproduction(rendered: dict) -> None:
+def test_caption_states_what_was_run_and_not_a_reproduction(rendered: dict) -> None:
     caption = tables.caption(rendered["table1_returns"])
     assert "budget 'smoke'" in caption and "1,000 env frames" in caption
-    assert "1-2 seed(s) per cell" in caption and "NOT a reproduction" in caption
-    paper_like = rendered["table1_returns"]
-    paper_like.budget = "paper"
-    try:
-        assert "NOT a reproduction" not in tables.caption(paper_like)
-    finally:
-        paper_like.budget = fixture.BUDGET
+    assert "model 'tiny'" in caption and "train ratio 16" in caption
+    assert "1-2 seed(s) per cell" in caption and "NOT the paper's protocol" in caption
 
 
 def test_best_is_bold_per_column_and_direction(rendered: dict) -> None:
@@ -88,7 +101,10 @@ def test_best_is_bold_per_column_and_direction(rendered: dict) -> None:
         ("ph_dreamer", "walker_walk"),
         ("ph_dreamer", "avg"),
     }
-    assert tables.bold_cells(rendered["table2_phase_volume"]) == {("cheetah_run", "ph_dreamer")}
+    assert tables.bold_cells(rendered["table2_phase_volume"]) == {
+        ("cheetah_run", "ph_dreamer"),
+        ("walker_domain", "ph_dreamer"),
+    }
     assert tables.bold_cells(rendered["table3_energy"]) == {
         ("ph_dreamer", "tec"),
         ("ph_dreamer", "msj"),
@@ -101,48 +117,23 @@ def test_table3_normalisation_on_fixture(rendered: dict) -> None:
     assert data.cell("r2dreamer", "ours", "tec")["value"] == pytest.approx(100.0)
     assert data.cell("ph_dreamer", "ours", "tec_change")["value"] == pytest.approx(-10.0)
     assert data.cell("ph_dreamer", "ours", "msj")["value"] == pytest.approx(90.0)
-    assert data.cell("dreamerv3", "ours", "tec")["status"] == "incomplete"
+    assert data.cell("dreamerv3", "ours", "tec")["status"] == "missing"
 
 
-def test_scores_file_is_deterministic_and_complete(runs_root: Path, tmp_path: Path) -> None:
-    scores = aggregate.collect_scores(runs_root, fixture.EXPERIMENT)
-    complete_runs = scores.groupby(["method", "task", "seed", "budget"])["complete"].first()
-    assert complete_runs.sum() == 10 and (~complete_runs).sum() == 1  # 11 run folders
-    assert set(scores["budget"]) == {"smoke", "cpu"}
-    assert list(scores.columns) == [*records.EVAL_COLUMNS, "budget", "complete"]
-    first = aggregate.write_scores(scores, tmp_path / "a", fixture.EXPERIMENT)
-    second = aggregate.write_scores(scores, tmp_path / "b", fixture.EXPERIMENT)
-    assert [p.name for p in first] == ["fixture_cpu.csv.gz", "fixture_smoke.csv.gz"]
-    assert [p.read_bytes() for p in first] == [p.read_bytes() for p in second]
-    assert gzip.decompress(first[1].read_bytes()).startswith(b"method,task,seed,env_frames")
-    roundtrip = aggregate.read_scores(first[1])
-    assert len(roundtrip) == (scores["budget"] == "smoke").sum()
-
-
-def test_mixed_budgets_need_a_choice(runs_root: Path) -> None:
-    runs = aggregate.load_runs(runs_root, fixture.EXPERIMENT)
-    with pytest.raises(ValueError, match="several budgets"):
-        aggregate.table1_returns(runs)
-
-
-def test_display_name_comes_from_config(runs_root: Path) -> None:
-    runs = aggregate.load_runs(runs_root, fixture.EXPERIMENT)
-    custom = [r for r in runs if aggregate.run_identity(r)[0] == "r2dreamer"][0]
-    custom.config["method"]["display_name"] = "R2 (custom)"
-    assert aggregate.display_name("r2dreamer", [custom]) == "R2 (custom)"
-    assert aggregate.display_name("ph_dreamer_wo_explicit") == "PH-Dreamer w/o Explicit"
+def test_display_names_come_from_the_method_configs(rendered: dict) -> None:
+    assert catalog.display_name("ph_dreamer_wo_explicit") == "PH-Dreamer w/o Explicit"
+    assert rendered["table1_returns"].row_labels["r2dreamer"] == catalog.display_name("r2dreamer")
 
 
 def test_corrupt_run_is_named(tmp_path: Path) -> None:
     run = fixture.make_runs(tmp_path) / fixture.EXPERIMENT / "r2dreamer" / "cheetah_run" / "seed0"
     (run / "eval.csv").write_text("garbage\n")
     with pytest.raises(records.RecordError, match=str(run / "eval.csv")):
-        aggregate.load_runs(tmp_path, fixture.EXPERIMENT)
+        fixture.fixture_selection(tmp_path, tmp_path / "scores")
 
 
-def test_figures_written_as_png_and_pdf(runs_root: Path, tmp_path: Path) -> None:
-    runs = aggregate.load_runs(runs_root, fixture.EXPERIMENT)
-    paths = figures.figures_from_runs(runs, tmp_path, fixture.TASKS, budget=fixture.BUDGET)
+def test_figures_written_as_png_and_pdf(chosen, tmp_path: Path) -> None:
+    paths = report.write_figures(chosen, tmp_path, fixture.TASKS)
     names = sorted(p.name for p in paths)
     stems = [
         "energy_alignment",
@@ -188,7 +179,7 @@ def test_reproduce_table1_no_run_matches_golden(
         assert (tmp_path / "tables" / f"{name}.tex").read_text() == (
             GOLDEN / f"{name}.tex"
         ).read_text()
-    assert [p.name for p in (tmp_path / "scores").iterdir()] == ["fixture_smoke.csv.gz"]
+    assert [p.name for p in (tmp_path / "scores").iterdir()] == [fixture.EXPERIMENT]
     sweep = sys.modules["_sweep"]
     plan = sweep.make_plan(
         sweep.parser("", "table1").parse_args(["--budget", "paper", "--runs-root", str(tmp_path)])

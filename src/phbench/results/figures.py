@@ -1,9 +1,10 @@
-"""Figures from run records (seaborn on matplotlib's Agg canvas): learning curves, the 3-D PCA
-phase-space plot (paper Figure 2) and the energy-alignment plot (paper Figure 3).
+"""Figures from compact scores (matplotlib's Agg canvas): learning curves, the 3-D PCA phase
+space (paper Figure 2) and the energy alignment (paper Figure 3).
 
-Every figure is written as PNG and PDF under the given folder. Figures are drawn on
-`matplotlib.figure.Figure` objects with an Agg canvas, so no GUI backend or pyplot global state is
-involved and the module works on headless machines.
+Every figure is written as PNG and PDF. Figures are drawn on `matplotlib.figure.Figure` objects
+with an Agg canvas, so no GUI backend or pyplot state is involved (headless machines). A method
+has one colour in every figure (`catalog.method_colour`), and methods appear in the
+experiment's order.
 """
 
 from __future__ import annotations
@@ -15,17 +16,21 @@ from pathlib import Path
 import mpl_toolkits.mplot3d  # noqa: F401  (registers the "3d" projection)
 import numpy as np
 import pandas as pd
-import seaborn as sns
+from matplotlib import colormaps
 from matplotlib.backends.backend_agg import FigureCanvasAgg
+from matplotlib.cm import ScalarMappable
+from matplotlib.colors import Normalize
 from matplotlib.figure import Figure
 
-from phbench.metrics import phase_volume, returns
-from phbench.results import records
-from phbench.results.aggregate import TASK_LABELS, display_name, run_identity, select_budget
-from phbench.results.records import RecordError, RunRecord
+from phbench.metrics import control, returns
+from phbench.results import catalog, records, scores
+from phbench.results.selection import ScoreRecord, Selection
 
-INSET_STEPS = 50  # Figure 3's zoom on the end of the episode
+INSET_STEPS = 60  # Figure 3's zoom: this many agent steps from the middle of the episode
 CI_BOOTSTRAP = 2000
+PH_METHOD = "ph_dreamer"
+PHASE_MODELS = (control.REFERENCE_METHOD, PH_METHOD)
+TIME_CMAP = "viridis"
 
 
 def save_figure(fig: Figure, out_dir: Path | str, name: str) -> list[Path]:
@@ -41,9 +46,12 @@ def save_figure(fig: Figure, out_dir: Path | str, name: str) -> list[Path]:
     return paths
 
 
+# -- learning curves ----------------------------------------------------------------------------
+
+
 def learning_curves_figure(
     eval_rows: pd.DataFrame,
-    labels: Mapping[str, str],
+    methods: Sequence[str],
     tasks: Sequence[str],
     title: str,
     grid_points: int = 101,
@@ -52,14 +60,14 @@ def learning_curves_figure(
     """Evaluation return vs env frames per task: mean over seeds with a 95% bootstrap CI band.
 
     Each run's curve is interpolated onto a common grid from 0 to the largest env frame reached
-    (`phbench.metrics.returns.learning_curves`), so seeds evaluated at different frames average;
-    the band resamples seeds (`phbench.metrics.returns.curve_bands`).
+    (`returns.learning_curves`); the band resamples whole seeds (`returns.curve_bands`). The
+    legend gives each method's seed count.
 
     Args:
-        eval_rows: eval.csv rows of the runs to plot.
-        labels: Method id -> legend text.
+        eval_rows: Evaluation rows of the runs to plot.
+        methods: Methods in legend order.
         tasks: One panel per task, in order.
-        title: Figure title (should name the budget).
+        title: Figure title (says what was run).
         grid_points: Points of the common env-frame grid.
         seed: Seed of the bootstrap, for reproducible bands.
     """
@@ -68,10 +76,11 @@ def learning_curves_figure(
     bands = returns.curve_bands(curves, reps=CI_BOOTSTRAP, random_state=seed)
     columns = min(3, max(1, len(tasks)))
     rows = -(-len(tasks) // columns)
-    fig = Figure(figsize=(4.2 * columns, 3.2 * rows), layout="constrained")
+    width = 7.5 if len(tasks) == 1 else 4.4 * columns
+    fig = Figure(figsize=(width, 3.6 * rows + 1.0), layout="constrained")
     axes = fig.subplots(rows, columns, squeeze=False).ravel()
-    methods = list(dict.fromkeys(eval_rows["method"]))
-    colours = dict(zip(methods, sns.color_palette("deep", len(methods)), strict=True))
+    counts = eval_rows[eval_rows["task"].isin(tasks)].groupby(["method", "task"])["seed"].nunique()
+    handles: dict[str, object] = {}
     for ax, task in zip(axes, tasks, strict=False):
         part = bands[bands["task"] == task]
         if part.empty:
@@ -80,175 +89,273 @@ def learning_curves_figure(
             band = part[part["method"] == method]
             if band.empty:
                 continue
-            ax.plot(
-                band["env_frames"],
-                band["mean"],
-                color=colours[method],
-                label=labels.get(method, method),
-                linewidth=1.2,
-            )
+            colour = catalog.method_colour(method)
+            n = sorted(set(counts[method].to_numpy())) if method in counts else [0]
+            seeds = f"{n[0]}" if len(n) == 1 else f"{n[0]}-{n[-1]}"
+            label = f"{catalog.display_name(method)} ({seeds} seed{'' if seeds == '1' else 's'})"
+            (line,) = ax.plot(band["env_frames"], band["mean"], color=colour, linewidth=1.4)
             ax.fill_between(
-                band["env_frames"],
-                band["low"],
-                band["high"],
-                color=colours[method],
-                alpha=0.2,
-                linewidth=0,
+                band["env_frames"], band["low"], band["high"], color=colour, alpha=0.15, lw=0
             )
-        ax.set_title(TASK_LABELS.get(task, task))
+            handles.setdefault(label, line)
+        ax.set_title(catalog.task_label(task))
         ax.set_xlabel("env frames")
         ax.set_ylabel("evaluation return")
-    handles, names = [], []
-    for ax in axes:
-        for handle, name in zip(*ax.get_legend_handles_labels(), strict=True):
-            if name not in names:
-                handles.append(handle)
-                names.append(name)
-    if handles:
-        fig.legend(handles, names, loc="outside lower center", ncols=min(len(names), 4))
+        ax.grid(alpha=0.3)
     for ax in axes[len(tasks) :]:
         ax.set_visible(False)
-    fig.suptitle(title)
-    return fig
-
-
-def phase_space_figure(states: Mapping[str, np.ndarray], title: str) -> Figure:
-    """3-D PCA trajectories of latent states, one panel per model/space (Figure 2).
-
-    Args:
-        states: Panel title -> states along the shared probe trajectories (N, D), burn-in
-            already dropped (`phbench.metrics.phase_volume.phase_states`).
-        title: Figure title.
-    """
-    fig = Figure(figsize=(4.5 * len(states), 4.2), layout="constrained")
-    for i, (label, cloud) in enumerate(states.items()):
-        ax = fig.add_subplot(1, len(states), i + 1, projection="3d")
-        projected, ratio = phase_volume.pca_project(cloud, 3)
-        # Points, not a line: episodes are concatenated and a line would join their ends.
-        colours = np.linspace(0.0, 1.0, len(projected))
-        ax.scatter(*projected.T, c=colours, cmap="viridis", s=2)
-        ax.set_title(f"{label}\n(PC1-3: {100 * ratio.sum():.0f}% of variance)")
-        ax.set_xlabel("PC1")
-        ax.set_ylabel("PC2")
-        ax.set_zlabel("PC3")
-    fig.suptitle(title)
-    return fig
-
-
-def energy_alignment_figure(episodes: Mapping[str, Mapping[str, np.ndarray]], title: str) -> Figure:
-    """MuJoCo energy vs PH-Dreamer's predictions, one panel per task, with an end-of-episode inset.
-
-    The post-action prediction made at step t is drawn at t + 1, where its target lies.
-
-    Args:
-        episodes: Task -> probes with energy_true, energy_pred_current, energy_pred_next (T,) J.
-        title: Figure title.
-    """
-    columns = min(3, max(1, len(episodes)))
-    rows = -(-len(episodes) // columns)
-    fig = Figure(figsize=(4.6 * columns, 3.4 * rows), layout="constrained")
-    axes = fig.subplots(rows, columns, squeeze=False).ravel()
-    palette = sns.color_palette("deep", 3)
-    for ax, (task, probes) in zip(axes, episodes.items(), strict=False):
-        true = np.asarray(probes["energy_true"], dtype=np.float64)
-        steps = np.arange(len(true))
-        lines = (
-            (steps, true, "MuJoCo energy", palette[0], "-"),
-            (
-                steps,
-                np.asarray(probes["energy_pred_current"], dtype=np.float64),
-                "predicted (current)",
-                palette[1],
-                "--",
-            ),
-            (
-                steps + 1,
-                np.asarray(probes["energy_pred_next"], dtype=np.float64),
-                "predicted (post-action)",
-                palette[2],
-                ":",
-            ),
+    if handles:
+        fig.legend(
+            list(handles.values()),
+            list(handles),
+            loc="outside lower center",
+            ncols=min(len(handles), 3 if len(tasks) == 1 else 4),
+            fontsize=8,
+            title="line: mean over seeds; band: 95% bootstrap CI of the mean (seeds resampled)",
+            title_fontsize=8,
         )
-        inset = ax.inset_axes([0.58, 0.58, 0.4, 0.38])
-        for x, y, label, colour, style in lines:
-            ax.plot(x, y, style, color=colour, label=label, linewidth=1.0)
-            tail = x >= len(true) - INSET_STEPS
-            inset.plot(x[tail], y[tail], style, color=colour, linewidth=1.0)
-        inset.set_title(f"last {INSET_STEPS} steps", fontsize=7)
-        inset.tick_params(labelsize=6)
-        ax.set_title(TASK_LABELS.get(task, task))
-        ax.set_xlabel("agent step")
-        ax.set_ylabel("energy (J)")
-        if ax is axes[0]:
-            ax.legend(fontsize=7, loc="lower left")
-    for ax in axes[len(episodes) :]:
-        ax.set_visible(False)
-    fig.suptitle(title)
+    fig.suptitle(title, fontsize=10)
     return fig
 
 
-def _first_seed(runs: Sequence[RunRecord], method: str, task: str) -> RunRecord | None:
-    chosen = [r for r in runs if run_identity(r)[:2] == (method, task) and r.probes is not None]
-    return min(chosen, key=lambda r: run_identity(r)[2]) if chosen else None
+# -- Figure 2 -----------------------------------------------------------------------------------
 
 
-def _load_probes(path: Path) -> dict[str, np.ndarray]:
-    try:
-        with np.load(path) as probes:
-            return {key: probes[key] for key in probes.files}
-    except (OSError, ValueError, EOFError) as error:
-        raise RecordError(path, f"unreadable probes ({error})") from error
+def shared_basis(
+    clouds: Sequence[np.ndarray], components: int = 3
+) -> tuple[np.ndarray, np.ndarray]:
+    """One PCA basis for several state clouds of equal width: mean (D,) and axes (k, D) of
+    their union, so every cloud is drawn in the same coordinates."""
+    union = np.concatenate([np.asarray(c, dtype=np.float64) for c in clouds])
+    mean = union.mean(axis=0)
+    _, _, vt = np.linalg.svd(union - mean, full_matrices=False)
+    return mean, vt[:components]
 
 
-def figures_from_runs(
-    runs: Sequence[RunRecord],
+def project_panels(panels: Mapping[str, tuple[ScoreRecord, str]]):
+    """3-D coordinates of every panel of Figure 2.
+
+    The h^phys panels (key ``deter_phys``) of equal width share one PCA basis fitted on their
+    states together, and one set of axis limits; any other panel has its own basis and limits.
+
+    Returns:
+        (projected, bases, limits): label -> (N, 3) points; label -> (mean (D,), axes (3, D));
+        label -> (low (3,), high (3,)).
+    """
+    states = {
+        label: scores.stored_states(record.arrays, key) for label, (record, key) in panels.items()
+    }
+    shared = [label for label, (_, key) in panels.items() if key == "deter_phys"]
+    bases = {}
+    if shared and len({states[label].shape[1] for label in shared}) == 1:
+        basis = shared_basis([states[label] for label in shared])
+        bases |= dict.fromkeys(shared, basis)
+    for label in states:
+        bases.setdefault(label, shared_basis([states[label]]))
+    projected = {label: (s - bases[label][0]) @ bases[label][1].T for label, s in states.items()}
+    limits = {}
+    for label in projected:
+        group = [other for other in projected if bases[other] is bases[label]]
+        stacked = np.concatenate([projected[other] for other in group])
+        limits[label] = (stacked.min(axis=0), stacked.max(axis=0))
+    return projected, bases, limits
+
+
+def _lpv_text(record: ScoreRecord, key: str) -> str:
+    source = record.score.get("phase_source", "own")
+    entry = (record.score["lpv"].get(source) or {}).get(key)
+    if not entry or entry["value"] is None:
+        return "LPV: n/a"
+    return f"LPV = {entry['value']:.2f} (k = {entry['components']})"
+
+
+def phase_space_figure(panels: Mapping[str, tuple[ScoreRecord, str]], title: str) -> Figure:
+    """3-D PCA trajectories of latent states, one panel per (run, state space) (Figure 2).
+
+    The h^phys panels share one PCA basis (fitted on their states together) and one set of axis
+    limits, so their extents compare by eye; a panel of another width (PH-Dreamer's x) gets its
+    own basis, said in its title. Colour is the step along the trajectories (colour bar); each
+    panel prints its run's LPV.
+
+    Args:
+        panels: Panel title -> (run, "deter_phys" or "ph_x").
+        title: Figure title.
+    """
+    projected, bases, limits = project_panels(panels)
+    shared = [label for label, (_, key) in panels.items() if key == "deter_phys"]
+    fig = Figure(figsize=(4.6 * len(panels) + 0.8, 4.8), layout="constrained")
+    steps = max(len(s) for s in projected.values())
+    norm = Normalize(0, steps - 1)
+    cmap = colormaps[TIME_CMAP]
+    for i, (label, (record, key)) in enumerate(panels.items()):
+        ax = fig.add_subplot(1, len(panels), i + 1, projection="3d")
+        points = projected[label]
+        # Points, not a line: trajectories are concatenated episodes; a line would join them.
+        ax.scatter(*points.T, c=np.arange(len(points)), cmap=cmap, norm=norm, s=2, linewidths=0)
+        low, high = limits[label]
+        ax.set_xlim(low[0], high[0])
+        ax.set_ylim(low[1], high[1])
+        ax.set_zlim(low[2], high[2])
+        together = label in shared and bases[label] is bases[shared[0]] and len(shared) > 1
+        basis_note = (
+            "basis shared with " + ", ".join(o.split(" ")[0] for o in shared if o != label)
+            if together
+            else "own basis"
+        )
+        ax.set_title(f"{label}\n{record.name.split('/')[-1]}, PCA {basis_note}", fontsize=9)
+        ax.text2D(0.02, 0.95, _lpv_text(record, key), transform=ax.transAxes, fontsize=8)
+        ax.set_xlabel("PC1", fontsize=8)
+        ax.set_ylabel("PC2", fontsize=8)
+        ax.set_zlabel("PC3", fontsize=8)
+        ax.tick_params(labelsize=6)
+    bar = fig.colorbar(
+        ScalarMappable(norm=norm, cmap=cmap), ax=fig.axes, shrink=0.6, pad=0.08, location="right"
+    )
+    bar.set_label("agent step along the probe trajectories")
+    fig.suptitle(title, fontsize=10)
+    return fig
+
+
+# -- Figure 3 -----------------------------------------------------------------------------------
+
+
+def energy_alignment_figure(panels: Mapping[str, ScoreRecord], title: str) -> Figure:
+    """MuJoCo energy vs PH-Dreamer's predictions, one panel per run, with a zoomed inset.
+
+    The post-action prediction made at step t is drawn at t + 1, where its target lies. Each
+    panel prints Pearson r and NRMSE of both predictions (methods.md §4.7); the inset has its own
+    y-range over `INSET_STEPS` steps from the middle of the episode.
+
+    Args:
+        panels: Panel title -> run with energy arrays in its compact probes.
+        title: Figure title.
+    """
+    columns = min(3, max(1, len(panels)))
+    rows = -(-len(panels) // columns)
+    fig = Figure(figsize=(5.2 * columns, 3.9 * rows), layout="constrained")
+    axes = fig.subplots(rows, columns, squeeze=False).ravel()
+    styles = {
+        "true": dict(color="#000000", linestyle="-", linewidth=1.2, label="MuJoCo energy E_t"),
+        "current": dict(
+            color="#0072B2", linestyle="--", linewidth=1.0, label="predicted, current state H_t"
+        ),
+        "next": dict(
+            color="#D55E00",
+            linestyle="none",
+            marker=".",
+            markersize=2.5,
+            label="predicted, post-action (drawn at t+1)",
+        ),
+    }
+    for ax, (label, record) in zip(axes, panels.items(), strict=False):
+        arrays = record.arrays
+        true = np.asarray(arrays["energy_true"], dtype=np.float64)
+        steps = np.arange(len(true))
+        series = {
+            "true": (steps, true),
+            "current": (steps, np.asarray(arrays["energy_pred_current"], dtype=np.float64)),
+            "next": (steps + 1, np.asarray(arrays["energy_pred_next"], dtype=np.float64)),
+        }
+        start = max(0, len(true) // 2 - INSET_STEPS // 2)
+        window = (start, start + INSET_STEPS)
+        inset = ax.inset_axes([0.57, 0.50, 0.41, 0.38])
+        inset_values = []
+        for name, (x, y) in series.items():
+            ax.plot(x, y, **styles[name])
+            keep = (x >= window[0]) & (x <= window[1])
+            inset.plot(x[keep], y[keep], **{k: v for k, v in styles[name].items() if k != "label"})
+            inset_values.append(y[keep][np.isfinite(y[keep])])
+        values = np.concatenate(inset_values)
+        if values.size:
+            pad = 0.08 * max(values.max() - values.min(), 1e-9)
+            inset.set_ylim(values.min() - pad, values.max() + pad)
+        inset.set_xlim(*window)
+        inset.set_title(f"steps {window[0]}-{window[1]}", fontsize=7)
+        inset.tick_params(labelsize=6)
+        ax.indicate_inset_zoom(inset, edgecolor="0.5")
+        metrics = record.score.get("alignment") or {}
+        text = (
+            f"current: r = {_num(metrics.get('r_current'))}, NRMSE = "
+            f"{_num(metrics.get('nrmse_current'))}\npost-action: r = "
+            f"{_num(metrics.get('r_next'))}, NRMSE = {_num(metrics.get('nrmse_next'))}"
+        )
+        ax.text(
+            0.02,
+            0.03,
+            text,
+            transform=ax.transAxes,
+            fontsize=7,
+            va="bottom",
+            bbox=dict(facecolor="white", alpha=0.8, edgecolor="0.8"),
+        )
+        ax.set_title(f"{label} ({record.name.split('/')[-1]})", fontsize=9)
+        ax.set_xlabel("agent step (final evaluation episode)")
+        ax.set_ylabel("energy (J)")
+    for ax in axes[len(panels) :]:
+        ax.set_visible(False)
+    handles, names = axes[0].get_legend_handles_labels()
+    fig.legend(handles, names, loc="outside lower center", ncols=3, fontsize=8, markerscale=4)
+    fig.suptitle(title, fontsize=10)
+    return fig
+
+
+def _num(value) -> str:
+    return "n/a" if value is None or not np.isfinite(value) else f"{value:.3f}"
+
+
+# -- all figures of a selection -----------------------------------------------------------------
+
+
+def _lowest_seed(selection: Selection, method: str, task: str, keys: Sequence[str]):
+    for record in selection.cell(method, task):
+        if all(k in record.arrays for k in keys):
+            return record
+    return None
+
+
+def figures_from_selection(
+    selection: Selection,
     out_dir: Path | str,
+    methods: Sequence[str],
     tasks: Sequence[str],
-    budget: str | None = None,
 ) -> list[Path]:
-    """All figures for the runs of one budget; figures lacking their inputs are skipped.
+    """Every figure of a selection of complete runs; figures lacking their inputs are skipped.
 
     Writes ``learning_curves``, ``phase_space_<task>`` (R2-Dreamer and PH-Dreamer h^phys and
-    PH-Dreamer x, lowest seed with probes) and ``energy_alignment`` (PH-Dreamer, lowest seed).
+    PH-Dreamer x, lowest seed with stored states) and ``energy_alignment`` (PH-Dreamer, lowest
+    seed with energy traces, one panel per task).
 
     Returns:
         The paths written.
     """
-    chosen, budget = select_budget(runs, budget)
-    paths: list[Path] = []
-    tag = f"budget '{budget}'" + (
-        "" if budget == "paper" else " (pipeline check, not a reproduction)"
+    protocol = selection.protocol(methods)
+    tag = protocol.text() + (
+        "" if protocol.reproduction else "\nnot the paper's protocol: not comparable with the paper"
     )
-    if chosen:
-        eval_rows = pd.concat([r.eval for r in chosen], ignore_index=True)
-        methods = list(dict.fromkeys(eval_rows["method"]))
-        labels = {m: display_name(m, chosen) for m in methods}
-        fig = learning_curves_figure(eval_rows, labels, tasks, f"Evaluation return, {tag}")
+    paths: list[Path] = []
+    rows = selection.eval_rows(methods)
+    rows = rows[rows["task"].isin(tasks)]
+    if len(rows):
+        fig = learning_curves_figure(rows, methods, tasks, f"Evaluation return; {tag}")
         paths += save_figure(fig, out_dir, "learning_curves")
-    alignment: dict[str, dict[str, np.ndarray]] = {}
+    alignment: dict[str, ScoreRecord] = {}
     for task in tasks:
-        panels: dict[str, np.ndarray] = {}
-        for method, key, suffix in (
-            ("r2dreamer", "deter_phys", "h^phys"),
-            ("ph_dreamer", "deter_phys", "h^phys"),
-            ("ph_dreamer", "ph_x", "x"),
+        panels: dict[str, tuple[ScoreRecord, str]] = {}
+        for method, key, space in (
+            (control.REFERENCE_METHOD, "deter_phys", "$h^{\\mathrm{phys}}$"),
+            (PH_METHOD, "deter_phys", "$h^{\\mathrm{phys}}$"),
+            (PH_METHOD, "ph_x", "$x$"),
         ):
-            run = _first_seed(chosen, method, task)
-            if run is None:
-                continue
-            probes = _load_probes(run.probes)
-            # Figure 2 feeds both models one shared input trajectory when it has been built.
-            states = _load_probes(run.phase_probes) if run.phase_probes is not None else probes
-            if key in states:
-                panels[f"{display_name(method, chosen)} {suffix}"] = phase_volume.phase_states(
-                    states, key
-                )
-            if method == "ph_dreamer" and key == "ph_x" and "energy_true" in probes:
-                alignment[task] = probes
-        if panels:
-            title = f"Phase space (3-D PCA), {TASK_LABELS.get(task, task)}, {tag}"
+            record = _lowest_seed(selection, method, task, [f"{key}_coef"])
+            if record is not None:
+                panels[f"{catalog.display_name(method)} {space}"] = (record, key)
+        if any(key == "deter_phys" for _, key in panels.values()):
+            title = f"Phase space (3-D PCA), {catalog.task_label(task)}; {tag}"
             paths += save_figure(phase_space_figure(panels, title), out_dir, f"phase_space_{task}")
+        record = _lowest_seed(selection, PH_METHOD, task, scores.ENERGY_KEYS)
+        if record is not None:
+            alignment[f"{catalog.display_name(PH_METHOD)}, {catalog.task_label(task)}"] = record
     if alignment:
-        fig = energy_alignment_figure(alignment, f"Energy alignment (PH-Dreamer), {tag}")
+        fig = energy_alignment_figure(alignment, f"Energy alignment; {tag}")
         paths += save_figure(fig, out_dir, "energy_alignment")
     return paths

@@ -2,11 +2,12 @@
 
 Layout (the same for every table): one block of sub-rows per method (or task group), our
 statistics first and the paper's reported numbers last, in a sub-row labelled "paper"; columns in
-the paper's order with an Avg column where the paper has one. The best value of the primary
-statistic is bold. Cells: ``--`` = no complete run, ``missing`` = an average over a row with a
-``--`` (never computed from the remaining cells), ``n/r`` = not reported by the paper. The caption
-states the budget, its env frames and the seeds per cell, and says plainly when the budget is not
-the paper's protocol.
+the paper's order with an Avg column where the paper has one and the table has several tasks.
+The best value of the primary statistic is bold. Marks: ``--`` = no complete run for the cell (for
+an average: some of its cells have none, so it is not computed from the rest), ``n/r`` = not
+reported by the paper; ``(n=k)`` stands for a confidence interval over fewer than 3 seeds. The
+caption says what was run (env frames, model, train ratio, seeds per cell) and whether that is the
+paper's protocol.
 """
 
 from __future__ import annotations
@@ -16,10 +17,10 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from phbench.results import records
-from phbench.results.aggregate import PAPER_BUDGET, PAPER_ENV_FRAMES, TASK_LABELS, TableData
+from phbench.results import catalog, records
+from phbench.results.tabledata import MIN_CI_SEEDS, TableData
 
-_STATUS_TEXT = {"missing": "--", "incomplete": "missing", "n/r": "n/r"}
+_STATUS_TEXT = {"missing": "--", "n/r": "n/r"}
 _LATEX_SPECIAL = {
     "\\": r"\textbackslash{}",
     "&": r"\&",
@@ -40,8 +41,12 @@ def latex_escape(text: str) -> str:
     return escaped.replace("±", r"$\pm$")
 
 
-def format_cell(cell: dict, decimals: int) -> str:
-    """Text of one cell: value, ``± std`` and ``[low, high]`` where present, or a status mark."""
+def format_cell(cell: dict, decimals: int, interval: bool = False) -> str:
+    """Text of one cell: value, ``± std`` and ``[low, high]`` where present, or a status mark.
+
+    `interval`: the cell's stat carries a confidence interval; with fewer than `MIN_CI_SEEDS`
+    seeds the seed count ``(n=k)`` is printed in its place.
+    """
     if cell["status"] != "ok":
         return _STATUS_TEXT[cell["status"]]
     text = f"{cell['value']:.{decimals}f}"
@@ -49,6 +54,8 @@ def format_cell(cell: dict, decimals: int) -> str:
         text += f" ± {cell['std']:.{decimals}f}"
     if np.isfinite(cell["low"]) and np.isfinite(cell["high"]):
         text += f" [{cell['low']:.{decimals}f}, {cell['high']:.{decimals}f}]"
+    elif interval and 0 < cell["n"] < MIN_CI_SEEDS:
+        text += f" (n={int(cell['n'])})"
     return text
 
 
@@ -79,41 +86,26 @@ def bold_cells(data: TableData) -> set[tuple[str, str]]:
     return best
 
 
-def _frames_text(frames: tuple[int, ...]) -> str:
-    if not frames:
-        return "no complete runs"
-    if len(frames) == 1:
-        return f"{frames[0]:,} env frames"
-    return f"{frames[0]:,}-{frames[-1]:,} env frames (runs differ)"
-
-
 def caption(data: TableData) -> str:
-    """Caption text (plain): title, budget, env frames, seeds per cell, reproduction status."""
-    fewest, most = data.seeds_per_cell()
-    seeds = f"{fewest}" if fewest == most else f"{fewest}-{most}"
+    """Caption text (plain): title, what was run, whether it is the paper's protocol, notes."""
     parts = [
         f"{data.title}.",
-        f"Ours: budget '{data.budget}', {_frames_text(data.env_frames)}, {seeds} seed(s) per cell.",
-        f"Paper: {PAPER_ENV_FRAMES:,} env frames.",
+        f"Ours: {data.protocol.text()}.",
+        data.protocol.verdict(),
     ]
-    if data.budget != PAPER_BUDGET:
-        parts.append(
-            f"The '{data.budget}' budget is a pipeline check, NOT a reproduction of the paper; "
-            "its numbers are not comparable with the paper's."
-        )
     return " ".join(parts + data.notes)
 
 
 def footnote(data: TableData) -> str:
-    """Legend of the status marks and the list of missing cells."""
-    text = "--: no complete run for the cell; missing: average not computed because a cell of "
-    text += "the row is missing; n/r: not reported in the paper."
+    """Legend of the marks and the list of cells without a complete run."""
+    text = "--: no complete run for the cell (for an average: for one of its cells); "
+    text += "n/r: not reported in the paper."
     if data.missing:
         names = [
-            f"{data.row_labels.get(r, r)} / {data.column_labels.get(c, TASK_LABELS.get(c, c))}"
+            f"{data.row_labels.get(r, r)} / {data.column_labels.get(c, catalog.task_label(c))}"
             for r, c in data.missing
         ]
-        text += " Missing: " + "; ".join(names) + "."
+        text += " No complete run: " + "; ".join(names) + "."
     return text
 
 
@@ -127,7 +119,11 @@ def display_frame(data: TableData, latex: bool = False) -> pd.DataFrame:
             line = []
             for column in data.columns:
                 cell = lookup.get((row, stat, column))
-                text = format_cell(cell, data.decimals[column]) if cell else "n/r"
+                text = (
+                    format_cell(cell, data.decimals[column], stat in data.ci_stats)
+                    if cell
+                    else "n/r"
+                )
                 if latex:
                     text = latex_escape(text)
                     if stat == data.bold_stat and (row, column) in bold:
@@ -152,7 +148,7 @@ def to_csv(data: TableData) -> str:
 
 
 def to_latex(data: TableData) -> str:
-    """LaTeX table (booktabs) through pandas' Styler, with the legend below the tabular."""
+    """LaTeX table (booktabs, graphicx) through pandas' Styler, legend below the tabular."""
     frame = display_frame(data, latex=True)
     styler = frame.style
     latex = styler.to_latex(
@@ -167,8 +163,10 @@ def to_latex(data: TableData) -> str:
     )
     # Styler rules off every row group, the last one included; the bottom rule suffices there.
     latex = latex.replace(f"\\cline{{1-{len(data.columns) + 2}}}\n\\bottomrule", "\\bottomrule")
+    # Scaled to the text width so the wide cells (value ± std [CI]) fit a page (graphicx).
+    latex = latex.replace("\\begin{tabular}", "\\resizebox{\\linewidth}{!}{%\n\\begin{tabular}", 1)
     note = "\\par\\smallskip\n{\\footnotesize " + latex_escape(footnote(data)) + "}\n"
-    return latex.replace("\\end{tabular}\n", "\\end{tabular}\n" + note, 1)
+    return latex.replace("\\end{tabular}\n", "\\end{tabular}}\n" + note, 1)
 
 
 def write_table(data: TableData, out_dir: Path | str) -> tuple[Path, Path]:

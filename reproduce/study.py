@@ -1,0 +1,140 @@
+"""Train what is missing of an experiment, a few jobs at a time, then write all its artefacts.
+
+python reproduce/study.py                                 # cpu_study: 2 jobs, 1 thread each
+python reproduce/study.py --experiment cpu_study --jobs 2 --threads 1
+python reproduce/study.py --no-run                        # only tables and figures
+
+Every run of the grid without summary.json is trained with ``phbench-train
+experiment=<name> method=<m> env.task=<t> seed=<s> torch_threads=<threads>`` (complete runs are
+skipped, interrupted ones resume from their last checkpoint), at most --jobs at once; each job's
+output goes to ``<runs-root>/<experiment_name>/logs/``. As soon as a run completes its compact
+scores are written to results/scores (ready to commit). At the end every table and figure of the
+experiment is written (reproduce/report.py); a failed run is reported and the artefacts are
+written from what is complete, with exit status 1.
+"""
+
+from __future__ import annotations
+
+import argparse
+import itertools
+import os
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+from phbench.results import catalog, records, report, scores
+from phbench.results.selection import SelectionError
+
+
+def parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--experiment", default="cpu_study", help="configs/experiment/<name>.yaml")
+    p.add_argument("--jobs", type=int, default=2, help="training jobs at once")
+    p.add_argument("--threads", type=int, default=1, help="torch threads per job")
+    p.add_argument("--no-run", action="store_true", help="only write tables and figures")
+    p.add_argument("--runs-root", type=Path, default=report.RUNS_ROOT)
+    p.add_argument("--scores-dir", type=Path, default=report.SCORES_ROOT)
+    p.add_argument("--tables-dir", type=Path, default=report.TABLES_ROOT)
+    p.add_argument("--figures-dir", type=Path, default=report.FIGURES_ROOT)
+    p.add_argument("overrides", nargs="*", help="extra Hydra overrides for every job")
+    return p
+
+
+def todo(experiment: catalog.Experiment, runs_dir: Path) -> list[tuple[str, str, int]]:
+    """(method, task, seed) of the grid whose run folder is not complete, in grid order."""
+    grid = itertools.product(experiment.methods, experiment.tasks, experiment.seeds)
+    return [(m, t, s) for m, t, s in grid if not records.is_complete(runs_dir / m / t / f"seed{s}")]
+
+
+def command(args: argparse.Namespace, experiment: catalog.Experiment, job) -> list[str]:
+    method, task, seed = job
+    script = Path(sys.executable).with_name("phbench-train")
+    entry = [str(script)] if script.exists() else [sys.executable, "-m", "phbench.train"]
+    return [
+        *entry,
+        f"experiment={experiment.name}",
+        f"method={method}",
+        f"env.task={task}",
+        f"seed={seed}",
+        f"torch_threads={args.threads}",
+        f"hydra.sweep.dir={(args.runs_root / experiment.experiment_name).resolve()}",
+        *args.overrides,
+    ]
+
+
+def train(args: argparse.Namespace, experiment: catalog.Experiment) -> list[str]:
+    """Run the missing jobs, --jobs at a time; returns the jobs that failed."""
+    runs_dir = args.runs_root / experiment.experiment_name
+    queue = todo(experiment, runs_dir)
+    total = len(experiment.methods) * len(experiment.tasks) * len(experiment.seeds)
+    print(f"{experiment.name}: {len(queue)} of {total} runs to train or resume", flush=True)
+    logs = runs_dir / "logs"
+    logs.mkdir(parents=True, exist_ok=True)
+    env = os.environ | {"OMP_NUM_THREADS": str(args.threads)}
+    running: dict[tuple, tuple[subprocess.Popen, object]] = {}
+    failed = []
+    while queue or running:
+        while queue and len(running) < args.jobs:
+            job = queue.pop(0)
+            name = f"{job[0]}_{job[1]}_seed{job[2]}"
+            log = (logs / f"{name}.log").open("a")
+            print(f"start {name} (log {logs / name}.log)", flush=True)
+            process = subprocess.Popen(
+                command(args, experiment, job), stdout=log, stderr=subprocess.STDOUT, env=env
+            )
+            running[job] = (process, log)
+        time.sleep(5)
+        for job, (process, log) in list(running.items()):
+            if process.poll() is None:
+                continue
+            log.close()
+            del running[job]
+            run_dir = runs_dir / job[0] / job[1] / f"seed{job[2]}"
+            name = f"{job[0]}/{job[1]}/seed{job[2]}"
+            if process.returncode == 0 and records.is_complete(run_dir):
+                folder = scores.write(
+                    scores.extract(run_dir),
+                    scores.score_folder(
+                        args.scores_dir,
+                        records.read_run(run_dir).summary,
+                        experiment.experiment_name,
+                    ),
+                )
+                print(f"done {name}; scores {folder}", flush=True)
+            else:
+                print(f"FAILED {name} (exit {process.returncode})", flush=True)
+                failed.append(name)
+    return failed
+
+
+def main(argv: list[str] | None = None) -> list[Path]:
+    args = parser().parse_args(argv)
+    try:
+        experiment = catalog.experiment(args.experiment)
+    except ValueError as error:
+        raise SystemExit(f"study.py: {error}") from None
+    failed = [] if args.no_run else train(args, experiment)
+    try:
+        paths = report.report(
+            experiment.experiment_name,
+            experiment.budget,
+            None,
+            args.runs_root,
+            args.scores_dir,
+            args.tables_dir,
+            args.figures_dir,
+        )
+    except (SelectionError, records.RecordError, report.EmptierTable) as error:
+        print(f"study.py: {error}", file=sys.stderr)
+        raise SystemExit(1) from None
+    for path in paths:
+        print(f"wrote {path}")
+    if failed:
+        print(f"study.py: failed runs: {', '.join(failed)}", file=sys.stderr)
+        raise SystemExit(1)
+    return paths
+
+
+if __name__ == "__main__":
+    main()

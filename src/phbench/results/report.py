@@ -1,0 +1,178 @@
+"""Every table and figure of one experiment folder, from its compact scores.
+
+The flow of ``make tables-from-records`` and ``make study`` (and of each reproduce script):
+
+1. `collect`: complete runs under ``<runs root>/<experiment>`` (if any) are exported to compact
+   scores (`scores.export_runs`), then the scores of the budget are loaded
+   (`selection.load`), so a fresh clone with only the committed scores builds the same tables
+   as the machine that trained the runs;
+2. `build_tables`: the rows of each table come from the experiment configs
+   (`catalog`): a paper table uses its own experiment's methods when that experiment files its
+   runs in this folder, otherwise the folder's experiment's methods;
+3. `write_tables` / `write_figures`: into ``<tables root>/<experiment>/<budget>/`` and
+   ``<figures root>/<experiment>/<budget>/``; a table with fewer filled cells than the file it
+   would replace is refused (`EmptierTable`) unless forced.
+"""
+
+from __future__ import annotations
+
+import io
+from collections.abc import Sequence
+from pathlib import Path
+
+import pandas as pd
+
+from phbench.results import aggregate, catalog, figures, scores, selection, tables
+from phbench.results.selection import Selection
+from phbench.results.tabledata import TableData
+
+RUNS_ROOT = Path("results/runs")
+SCORES_ROOT = Path("results/scores")
+TABLES_ROOT = Path("results/tables")
+FIGURES_ROOT = Path("results/figures")
+REFERENCE_DIR = Path("results/reference")
+TABLES = ("table1_returns", "table1_imagined", "table2_phase_volume", "table3_energy", "ablations")
+# The paper experiment whose grid gives a table's rows, where it files runs in the folder.
+TABLE_EXPERIMENT = {
+    "table1_returns": "table1",
+    "table1_imagined": "table1",
+    "table3_energy": "table3",
+    "ablations": "ablations",
+}
+
+
+class EmptierTable(RuntimeError):
+    """A table would replace a file holding more numbers; the message names both counts."""
+
+
+def out_dir(root: Path | str, experiment: str, budget: str) -> Path:
+    """``<root>/<experiment>/<budget>``: where an experiment's tables or figures go."""
+    return Path(root) / experiment / budget
+
+
+def collect(
+    experiment: str,
+    budget: str | None = None,
+    tasks: Sequence[str] | None = None,
+    seeds: Sequence[int] | None = None,
+    runs_root: Path | str = RUNS_ROOT,
+    scores_root: Path | str = SCORES_ROOT,
+) -> Selection:
+    """Export the folder's complete runs (if any) to compact scores, then load the selection.
+
+    Raises:
+        SelectionError: Nothing to build from, several budgets, duplicates, differing configs.
+        RecordError: A run or score file that cannot be read, named.
+    """
+    runs_dir = Path(runs_root) / experiment
+    if runs_dir.is_dir():
+        for folder in scores.export_runs(runs_dir, scores_root, experiment):
+            print(f"scores: {folder}")
+    return selection.load(scores_root, experiment, budget, tasks, seeds)
+
+
+def rows(table: str, experiment: str) -> tuple[str, ...]:
+    """The methods (rows) of a table for the runs filed in folder `experiment`."""
+    own = TABLE_EXPERIMENT.get(table)
+    if own is not None and catalog.experiment(own).experiment_name == experiment:
+        return catalog.experiment(own).methods
+    found = catalog.experiment_for_folder(experiment)
+    methods = found.methods if found else tuple(catalog.method_order())
+    return tuple(aggregate.ablation_methods(methods)) if table == "ablations" else methods
+
+
+def columns(experiment: str, chosen: Selection) -> tuple[str, ...]:
+    """The tasks (columns): the experiment's grid, else those the scores hold."""
+    found = catalog.experiment_for_folder(experiment)
+    if found and found.tasks:
+        return found.tasks
+    order = list(catalog.paper_tasks())
+    return tuple(sorted({r.task for r in chosen.records}, key=lambda t: (t not in order, t)))
+
+
+def build_tables(
+    chosen: Selection,
+    names: Sequence[str] = TABLES,
+    tasks: Sequence[str] | None = None,
+    methods: Sequence[str] | None = None,
+    reference_dir: Path | str | None = REFERENCE_DIR,
+) -> list[TableData]:
+    """The named tables of a selection; `methods` replaces every table's rows when given."""
+    reference = aggregate.load_reference(reference_dir)
+    tasks = tuple(tasks or columns(chosen.experiment, chosen))
+    built = []
+    for name in names:
+        picked = tuple(methods) if methods else rows(name, chosen.experiment)
+        if name == "table1_returns":
+            built.append(aggregate.table1_returns(chosen, picked, tasks, reference))
+        elif name == "table1_imagined":
+            built.append(aggregate.table1_imagined(chosen, picked, tasks, reference))
+        elif name == "table2_phase_volume":
+            built.append(aggregate.table2_phase_volume(chosen, tasks, reference))
+        elif name == "table3_energy":
+            built.append(aggregate.table3_energy(chosen, picked, tasks, reference))
+        elif name == "ablations":
+            built.append(aggregate.ablations(chosen, picked, tasks, reference))
+        else:
+            raise ValueError(f"unknown table '{name}'; valid: {', '.join(TABLES)}")
+    return built
+
+
+def filled_cells(csv_text: str) -> int:
+    """Numbers in our (non-paper) sub-rows of a table CSV written by `tables.to_csv`."""
+    frame = pd.read_csv(io.StringIO(csv_text), comment="#", dtype=str, keep_default_na=False)
+    ours = frame[~frame["statistic"].str.startswith("paper")]
+    body = ours.drop(columns=["id", "row", "statistic"])
+    return int(body.map(lambda text: text not in ("--", "n/r", "")).to_numpy().sum())
+
+
+def write_tables(built: Sequence[TableData], out: Path | str, force: bool = False) -> list[Path]:
+    """Write each table's CSV and LaTeX into `out`; refuse to replace a fuller table.
+
+    Raises:
+        EmptierTable: If a table has fewer filled cells than the CSV it would replace (nothing
+            of the batch is written then), unless `force`.
+    """
+    out = Path(out)
+    for data in built:
+        existing = out / f"{data.name}.csv"
+        if not force and existing.exists():
+            before, after = filled_cells(existing.read_text()), filled_cells(tables.to_csv(data))
+            if after < before:
+                raise EmptierTable(
+                    f"{existing} holds {before} numbers, the new {data.name} {after}: not "
+                    "replaced (pass --force to replace it anyway)"
+                )
+    paths = []
+    for data in built:
+        paths += tables.write_table(data, out)
+    return paths
+
+
+def write_figures(
+    chosen: Selection, out: Path | str, tasks: Sequence[str] | None = None
+) -> list[Path]:
+    """Learning curves, Figure 2 per task and Figure 3 of a selection, into `out`."""
+    tasks = tuple(tasks or columns(chosen.experiment, chosen))
+    methods = rows("table1_returns", chosen.experiment)
+    present = [m for m in methods if any(chosen.cell(m, t) for t in tasks)]
+    return figures.figures_from_selection(chosen, out, present, tasks)
+
+
+def report(
+    experiment: str,
+    budget: str | None = None,
+    seeds: Sequence[int] | None = None,
+    runs_root: Path | str = RUNS_ROOT,
+    scores_root: Path | str = SCORES_ROOT,
+    tables_root: Path | str = TABLES_ROOT,
+    figures_root: Path | str = FIGURES_ROOT,
+    reference_dir: Path | str | None = REFERENCE_DIR,
+    force: bool = False,
+) -> list[Path]:
+    """Every table and figure of one experiment folder and budget; returns the paths written."""
+    chosen = collect(experiment, budget, None, seeds, runs_root, scores_root)
+    built = build_tables(chosen, reference_dir=reference_dir)
+    paths = write_tables(built, out_dir(tables_root, experiment, chosen.budget), force)
+    paths += write_figures(chosen, out_dir(figures_root, experiment, chosen.budget))
+    return paths

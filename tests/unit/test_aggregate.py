@@ -1,0 +1,317 @@
+"""Compact scores, the selection of what a table is built from, and the report's refusals.
+
+Built on the synthetic fixture runs (tests/fixtures/runs.py); every check is a property of the
+numbers or files, not a copy of an expected output.
+"""
+
+from __future__ import annotations
+
+import importlib.util
+import json
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from phbench.metrics import imagination, phase_volume
+from phbench.results import aggregate, catalog, figures, report, scores, selection, tables
+from phbench.results.selection import SelectionError
+
+REPO = Path(__file__).resolve().parents[2]
+REFERENCE = REPO / "results" / "reference"
+_spec = importlib.util.spec_from_file_location("fixture_runs", REPO / "tests/fixtures/runs.py")
+fixture = importlib.util.module_from_spec(_spec)
+_spec.loader.exec_module(fixture)
+
+
+@pytest.fixture(scope="module")
+def runs_root(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    return fixture.make_runs(tmp_path_factory.mktemp("runs"))
+
+
+@pytest.fixture(scope="module")
+def scores_root(runs_root: Path, tmp_path_factory: pytest.TempPathFactory) -> Path:
+    root = tmp_path_factory.mktemp("scores")
+    scores.export_runs(runs_root / fixture.EXPERIMENT, root)
+    return root
+
+
+def _run(runs_root: Path, method: str, task: str, seed: int) -> Path:
+    return runs_root / fixture.EXPERIMENT / method / task / f"seed{seed}"
+
+
+def _script(name: str, *args, cwd: Path = REPO) -> subprocess.CompletedProcess:
+    return subprocess.run(
+        [sys.executable, str(REPO / "reproduce" / f"{name}.py"), *map(str, args)],
+        cwd=cwd,
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
+
+
+# -- compact scores -----------------------------------------------------------------------------
+
+
+def test_compact_score_is_small_deterministic_and_keeps_the_numbers(runs_root, tmp_path) -> None:
+    run = _run(runs_root, "ph_dreamer", "cheetah_run", 0)
+    first = scores.write(scores.extract(run), tmp_path / "a")
+    second = scores.write(scores.extract(run), tmp_path / "b")
+    names = sorted(p.name for p in first.iterdir())
+    assert names == ["evaluations.csv", "probes.npz", "score.json"]
+    assert [(first / n).read_bytes() for n in names] == [(second / n).read_bytes() for n in names]
+    assert sum((first / n).stat().st_size for n in names) < 300_000
+    back = scores.read(first)
+    assert back.score["final_return"] == fixture.final_return("ph_dreamer", "cheetah_run", 0)
+    assert back.eval.equals(scores.extract(run).eval)
+    # The stored low-rank states rebuild the run's h^phys after burn-in, to float16 precision.
+    with np.load(run / "probes.npz") as probes:
+        full = phase_volume.phase_states(probes, "deter_phys")[: scores.MAX_STATES]
+    rebuilt = scores.stored_states(scores.arrays_of(first), "deter_phys")
+    assert rebuilt.shape == full.shape
+    kept = back.score["stored_variance"]["deter_phys"]
+    assert kept > 0.99 and np.abs(rebuilt - full).max() < 0.05
+
+
+def test_pooled_window_stats_equal_the_pooled_samples() -> None:
+    rng = np.random.default_rng(0)
+    samples = [rng.normal(5.0, 2.0, size=n) for n in (7, 30, 1)]
+    expected = imagination.pooled_mean_std(samples)
+    got = scores.pooled(scores._window_stats(s) for s in samples)
+    assert got == pytest.approx(expected)
+
+
+def test_a_complete_run_writes_its_compact_score_and_incomplete_ones_are_not_exported(
+    runs_root, tmp_path
+) -> None:
+    folder = scores.write_in_run(_run(runs_root, "r2dreamer", "walker_walk", 1))
+    assert folder == _run(runs_root, "r2dreamer", "walker_walk", 1) / scores.IN_RUN_DIR
+    assert scores.read(folder).score["seed"] == 1
+    written = scores.export_runs(runs_root / fixture.EXPERIMENT, tmp_path)
+    names = {str(p.relative_to(tmp_path)) for p in written}
+    assert "fixture/smoke/ph_dreamer/walker_walk/seed0" in names
+    assert "fixture/smoke/ph_dreamer/walker_walk/seed1" not in names  # no summary.json
+    assert "fixture/cpu/hrssm/cheetah_run/seed0" in names
+    shutil.rmtree(folder)
+
+
+def test_convert_script_writes_the_committed_layout(runs_root, tmp_path) -> None:
+    run = _run(runs_root, "r2dreamer", "cheetah_run", 0)
+    done = _script("scores", run, "--scores-dir", tmp_path)
+    assert done.returncode == 0, done.stderr
+    assert (tmp_path / "fixture/smoke/r2dreamer/cheetah_run/seed0/score.json").exists()
+
+
+def test_duplicate_runs_are_refused_naming_both(runs_root, tmp_path) -> None:
+    copy = tmp_path / "runs" / fixture.EXPERIMENT
+    shutil.copytree(runs_root / fixture.EXPERIMENT, copy)
+    twin = copy / "elsewhere" / "seed0"
+    shutil.copytree(copy / "r2dreamer" / "cheetah_run" / "seed0", twin)
+    with pytest.raises(scores.RecordError, match="same run") as error:
+        scores.export_runs(copy, tmp_path / "scores")
+    assert str(twin) in str(error.value) or str(copy / "r2dreamer") in str(error.value)
+    # In the scores layout: a score filed under another seed's folder.
+    root = tmp_path / "s2"
+    scores.export_runs(runs_root / fixture.EXPERIMENT, root)
+    base = root / fixture.EXPERIMENT / "smoke" / "r2dreamer" / "cheetah_run"
+    shutil.copytree(base / "seed0", base / "seed7")
+    with pytest.raises(SelectionError, match="two records of r2dreamer/cheetah_run/seed0") as e:
+        selection.load(root, fixture.EXPERIMENT, "smoke")
+    assert str(base / "seed0") in str(e.value) and str(base / "seed7") in str(e.value)
+
+
+def test_runs_of_one_cell_with_different_configs_are_refused(scores_root, tmp_path) -> None:
+    root = tmp_path / "scores"
+    shutil.copytree(scores_root, root)
+    path = (
+        root / fixture.EXPERIMENT / "smoke" / "r2dreamer" / "cheetah_run" / "seed1" / "score.json"
+    )
+    score = json.loads(path.read_text())
+    score["config"]["train"]["train_ratio"] = 512
+    path.write_text(json.dumps(score))
+    with pytest.raises(SelectionError, match=r"differ in config.*train\.train_ratio: 16 -> 512"):
+        selection.load(root, fixture.EXPERIMENT, "smoke")
+
+
+# -- selection ----------------------------------------------------------------------------------
+
+
+def test_budget_is_inferred_or_refused_naming_the_budgets(scores_root, tmp_path) -> None:
+    with pytest.raises(SelectionError, match="several budgets.*cpu, smoke"):
+        selection.load(scores_root, fixture.EXPERIMENT)
+    with pytest.raises(SelectionError, match="no scores of budget 'paper'.*holds: cpu, smoke"):
+        selection.load(scores_root, fixture.EXPERIMENT, "paper")
+    only = tmp_path / "scores"
+    shutil.copytree(scores_root / fixture.EXPERIMENT / "smoke", only / fixture.EXPERIMENT / "smoke")
+    assert selection.load(only, fixture.EXPERIMENT).budget == "smoke"
+
+
+def test_seeds_filter_what_is_loaded_so_best_of_n_grows_with_n(tmp_path) -> None:
+    runs = tmp_path / "runs"
+    for seed in range(5):
+        fixture._write_run(runs, "r2dreamer", "cheetah_run", seed, "smoke", complete=True)
+    chosen = report.collect(fixture.EXPERIMENT, None, None, (0, 1), runs, tmp_path / "scores")
+    best = aggregate.table1_returns(chosen, ["r2dreamer"], ["cheetah_run"])
+    assert best.cell("r2dreamer", "best", "cheetah_run")["value"] == fixture.final_return(
+        "r2dreamer", "cheetah_run", 1
+    )
+    assert best.cell("r2dreamer", "best", "cheetah_run")["n"] == 2
+    every = selection.load(tmp_path / "scores", fixture.EXPERIMENT)
+    table = aggregate.table1_returns(every, ["r2dreamer"], ["cheetah_run"])
+    assert table.cell("r2dreamer", "best", "cheetah_run")["value"] == fixture.final_return(
+        "r2dreamer", "cheetah_run", 4
+    )
+    iqm = table.cell("r2dreamer", "iqm", "cheetah_run")
+    assert iqm["n"] == 5 and iqm["low"] <= iqm["value"] <= iqm["high"]
+
+
+def test_table3_normalises_by_r2dreamer_even_when_the_rows_leave_it_out(scores_root) -> None:
+    chosen = selection.load(scores_root, fixture.EXPERIMENT, "smoke")
+    table = aggregate.table3_energy(chosen, ["ph_dreamer"], list(fixture.TASKS))
+    assert table.rows == ["ph_dreamer"]
+    assert table.cell("ph_dreamer", "ours", "tec_change")["value"] == pytest.approx(-10.0)
+
+
+def test_a_non_paper_protocol_called_paper_is_not_a_reproduction(tmp_path) -> None:
+    runs = tmp_path / "runs"
+    for method in ("r2dreamer", "ph_dreamer"):
+        for seed in range(5):
+            fixture._write_run(runs, method, "cheetah_run", seed, "paper", complete=True)
+    chosen = report.collect(fixture.EXPERIMENT, "paper", None, None, runs, tmp_path / "scores")
+    data = aggregate.table1_returns(chosen, ["r2dreamer", "ph_dreamer"], ["cheetah_run"])
+    assert not data.protocol.reproduction
+    assert "NOT the paper's protocol" in tables.caption(data)
+    assert "Reproduction" not in tables.caption(data)
+    # The same runs under the paper's protocol are called a reproduction.
+    for record in chosen.records:
+        record.score["protocol"] |= selection.PAPER_PROTOCOL
+    assert chosen.protocol().reproduction
+    assert "Reproduction under the paper's protocol" in chosen.protocol().verdict()
+
+
+# -- tables -------------------------------------------------------------------------------------
+
+
+def test_lpv_that_cannot_be_computed_names_the_run(runs_root, tmp_path) -> None:
+    runs = tmp_path / "runs"
+    shutil.copytree(runs_root, runs)
+    run = _run(runs, "ph_dreamer", "cheetah_run", 1)
+    np.savez(run / "probes.npz", deter_phys=np.zeros((12, 1)))  # one unit: 1 component < 2
+    chosen = fixture.fixture_selection(runs, tmp_path / "scores")
+    entry = chosen.cell("ph_dreamer", "cheetah_run")[1].score["lpv"]["own"]["deter_phys"]
+    assert entry["value"] is None and "1 component(s)" in entry["error"]
+    data = aggregate.table2_phase_volume(chosen, list(fixture.TASKS))
+    caption = tables.caption(data)
+    assert "LPV not computable" in caption and "ph_dreamer/cheetah_run/seed1" in caption
+    assert data.cell("cheetah_run", "ours", "ph_dreamer")["n"] == 1  # seed 0 only
+
+
+def test_ablation_rows_come_from_the_method_configs() -> None:
+    methods = catalog.experiment("cpu_study").methods
+    rows = aggregate.ablation_methods(methods)
+    assert rows[0] == "r2dreamer" and rows[-1] == "ph_dreamer"
+    variants = {m for m in catalog.method_ids() if catalog.is_variant_of(m, "ph_dreamer")}
+    assert set(rows[1:-1]) == (variants & set(methods)) - {"ph_dreamer"}
+    assert "dreamerv3" not in rows
+    assert catalog.method_colour("r2dreamer") != catalog.method_colour("ph_dreamer")
+    assert len({catalog.method_colour(m) for m in methods}) == len(methods)
+
+
+def test_committed_tables_regenerate_identically_from_the_committed_scores(tmp_path) -> None:
+    """Every results/tables/<experiment>/<budget>/ rebuilt from results/scores alone."""
+    committed = sorted(
+        p for p in (REPO / "results" / "tables").glob("*/*") if p.is_dir() and any(p.glob("*.csv"))
+    )
+    if not committed:
+        pytest.skip("no committed tables")
+    for folder in committed:
+        experiment, budget = folder.parent.name, folder.name
+        chosen = selection.load(REPO / "results" / "scores", experiment, budget)
+        built = report.build_tables(chosen, reference_dir=REFERENCE)
+        out = tmp_path / experiment / budget
+        report.write_tables(built, out)
+        for path in folder.glob("*.csv"):
+            assert (out / path.name).read_text() == path.read_text(), path
+        for path in folder.glob("*.tex"):
+            assert (out / path.name).read_text() == path.read_text(), path
+
+
+def test_tables_rebuilt_from_scores_alone_equal_those_from_the_runs(runs_root, tmp_path) -> None:
+    from_runs = report.collect(fixture.EXPERIMENT, "smoke", None, None, runs_root, tmp_path / "s")
+    report.write_tables(report.build_tables(from_runs, tasks=fixture.TASKS), tmp_path / "a")
+    # A fresh clone: no runs folder, only the scores.
+    alone = report.collect(
+        fixture.EXPERIMENT, "smoke", None, None, tmp_path / "none", tmp_path / "s"
+    )
+    report.write_tables(report.build_tables(alone, tasks=fixture.TASKS), tmp_path / "b")
+    names = sorted(p.name for p in (tmp_path / "a").iterdir())
+    assert len(names) == 2 * len(report.TABLES)
+    for name in names:
+        assert (tmp_path / "a" / name).read_bytes() == (tmp_path / "b" / name).read_bytes()
+
+
+def test_an_emptier_table_never_replaces_a_fuller_one(scores_root, tmp_path) -> None:
+    chosen = selection.load(scores_root, fixture.EXPERIMENT, "smoke")
+    full = report.build_tables(chosen, ["table1_returns"], fixture.TASKS)
+    report.write_tables(full, tmp_path)
+    before = (tmp_path / "table1_returns.csv").read_bytes()
+    fewer = selection.load(scores_root, fixture.EXPERIMENT, "smoke", seeds=[1])
+    fewer.records = [r for r in fewer.records if r.method != "r2dreamer"]
+    emptier = report.build_tables(fewer, ["table1_returns"], fixture.TASKS)
+    with pytest.raises(report.EmptierTable, match="not replaced"):
+        report.write_tables(emptier, tmp_path)
+    assert (tmp_path / "table1_returns.csv").read_bytes() == before
+    report.write_tables(emptier, tmp_path, force=True)
+    assert (tmp_path / "table1_returns.csv").read_bytes() != before
+
+
+@pytest.mark.parametrize("budget", [None, "paper"])
+def test_report_without_records_exits_nonzero_and_writes_nothing(tmp_path, budget) -> None:
+    """A fresh clone without scores, or the wrong budget: tables stay byte-identical."""
+    tables_dir = tmp_path / "tables" / fixture.EXPERIMENT / "smoke"
+    tables_dir.mkdir(parents=True)
+    (tables_dir / "table1_returns.csv").write_text("committed\n")
+    scores_dir = tmp_path / "scores"
+    if budget == "paper":  # scores exist, but of another budget
+        fixture._write_run(tmp_path / "runs", "r2dreamer", "cheetah_run", 0, "smoke", True)
+        scores.export_runs(tmp_path / "runs" / fixture.EXPERIMENT, scores_dir)
+        shutil.rmtree(tmp_path / "runs")
+    before = {p: p.read_bytes() for p in (tmp_path / "tables").rglob("*") if p.is_file()}
+    args = ["--experiment", fixture.EXPERIMENT, "--runs-root", tmp_path / "runs"]
+    args += ["--scores-dir", scores_dir, "--tables-dir", tmp_path / "tables"]
+    args += ["--figures-dir", tmp_path / "figures"] + (["--budget", budget] if budget else [])
+    done = _script("report", *args)
+    assert done.returncode == 1
+    assert len(done.stderr.strip().splitlines()) == 1 and "nothing written" in done.stderr
+    assert str(scores_dir / fixture.EXPERIMENT) in done.stderr
+    assert {p: p.read_bytes() for p in (tmp_path / "tables").rglob("*") if p.is_file()} == before
+    assert not (tmp_path / "figures").exists()
+
+
+# -- figures ------------------------------------------------------------------------------------
+
+
+def test_phase_space_panels_of_one_task_share_one_basis_and_limits(scores_root) -> None:
+    chosen = selection.load(scores_root, fixture.EXPERIMENT, "smoke")
+    r2 = chosen.cell("r2dreamer", "cheetah_run")[0]
+    ph = chosen.cell("ph_dreamer", "cheetah_run")[0]
+    panels = {"R2": (r2, "deter_phys"), "PH": (ph, "deter_phys"), "PH x": (ph, "ph_x")}
+    projected, bases, limits = figures.project_panels(panels)
+    np.testing.assert_array_equal(bases["R2"][1], bases["PH"][1])  # one projection matrix
+    np.testing.assert_array_equal(limits["R2"][0], limits["PH"][0])
+    np.testing.assert_array_equal(limits["R2"][1], limits["PH"][1])
+    # The basis is the PCA of both clouds together: orthonormal, and the projection of each
+    # cloud is its centred states times that matrix.
+    mean, axes = bases["R2"]
+    np.testing.assert_allclose(axes @ axes.T, np.eye(3), atol=1e-9)
+    states = scores.stored_states(r2.arrays, "deter_phys")
+    np.testing.assert_allclose(projected["R2"], (states - mean) @ axes.T)
+    assert bases["PH x"][1].shape[1] == 32  # x has its own basis (another space)
+    fig = figures.phase_space_figure(panels, "t")
+    drawn = [ax for ax in fig.axes if hasattr(ax, "get_zlim")]
+    assert drawn[0].get_xlim() == drawn[1].get_xlim() and drawn[0].get_zlim() == drawn[1].get_zlim()
+    assert any("LPV = " in t.get_text() for ax in drawn for t in ax.texts)
+    assert any(ax.get_ylabel().startswith("agent step") for ax in fig.axes)  # the colour bar
