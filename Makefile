@@ -1,12 +1,13 @@
-# phbench — every command a user or CI runs. BUDGET picks configs/budget/<BUDGET>.yaml.
+# phbench — every command a user or CI runs. BUDGET picks configs/budget/<BUDGET>.yaml (to
+# train: default the experiment's own budget, else smoke; to report: the one the scores hold).
 SHELL := /bin/bash
 PY ?= python3.11
 VENV := .venv
 BIN := $(VENV)/bin
-BUDGET ?= smoke
+BUDGET ?=
 export MUJOCO_GL ?= egl
 
-.PHONY: install test smoke bench lint table1 table2 table3 ablations figures tables-from-records learning-check clean
+.PHONY: install test smoke bench lint table1 table2 table3 ablations figures tables-from-records scores study learning-check clean
 
 # torch is installed first and pinned, so no multi-GB CUDA build is pulled in as a dependency.
 $(BIN)/.installed: pyproject.toml
@@ -32,7 +33,8 @@ lint: install
 	$(BIN)/ruff format --check src baselines reproduce tests
 
 # Paper artefacts: train the experiment's sweep at BUDGET (complete runs are skipped, preempted
-# ones resume), then write results/tables/*.csv|tex, results/scores/*.csv.gz, results/figures/.
+# ones resume), export the complete runs' compact scores to results/scores/<experiment_name>/
+# <budget>/, and build results/tables|figures/<experiment_name>/<budget>/ from those scores.
 # LAUNCHER=basic|submitit_local|submitit_slurm|slurm; ARGS: more script options or Hydra
 # overrides, e.g. ARGS="--seeds 0,1" or ARGS="hydra.launcher.partition=gpu".
 # THREADS: torch intra-op threads per training job. One smoke run on two busy cores took 2.4 min
@@ -41,7 +43,9 @@ lint: install
 LAUNCHER ?= basic
 ARGS ?=
 THREADS ?= 1
-REPRODUCE = OMP_NUM_THREADS=$(THREADS) $(BIN)/python reproduce/$(1).py --budget $(BUDGET) $(2) $(ARGS)
+EXPERIMENT ?=
+REPRODUCE = OMP_NUM_THREADS=$(THREADS) $(BIN)/python reproduce/$(1).py $(if $(BUDGET),--budget $(BUDGET)) \
+  $(if $(EXPERIMENT),--experiment $(EXPERIMENT)) $(2) $(ARGS)
 
 table1: install
 	$(call REPRODUCE,table1,--launcher $(LAUNCHER))
@@ -58,13 +62,27 @@ ablations: install
 figures: install
 	$(call REPRODUCE,figures,--launcher $(LAUNCHER))
 
-# Every table and figure again from the records already under results/runs (no training).
+# Every table and figure again, no training: complete runs under results/runs/ are exported to
+# compact scores first, then everything is built from results/scores/ (on a fresh clone: from
+# the committed scores alone). EXPERIMENT= limits it to one experiment; without any scores or
+# runs (or of the BUDGET asked for) it fails naming what it looked for and writes nothing.
 tables-from-records: install
-	$(call REPRODUCE,table1,--no-run)
-	$(call REPRODUCE,table2,--no-run)
-	$(call REPRODUCE,table3,--no-run)
-	$(call REPRODUCE,ablations,--no-run)
-	$(call REPRODUCE,figures,--no-run)
+	$(BIN)/python reproduce/report.py $(if $(EXPERIMENT),--experiment $(EXPERIMENT)) \
+	  $(if $(BUDGET),--budget $(BUDGET)) $(ARGS)
+
+# Compact scores of every complete run of results/runs/$(EXPERIMENT) (the files to commit).
+scores: install
+	$(BIN)/python reproduce/scores.py results/runs/$(or $(EXPERIMENT),cpu_study)
+
+# The cpu-budget study (configs/experiment/cpu_study.yaml): trains what is missing, STUDY_JOBS
+# runs at a time with THREADS torch threads each (complete runs skipped, interrupted ones
+# resumed; each run's compact scores go to results/scores/cpu_study/cpu/ as it completes), then
+# writes every table and figure of the study to results/tables|figures/cpu_study/cpu/.
+# Detached: nohup make study > study.log 2>&1 &
+STUDY_JOBS ?= 2
+study: install
+	$(BIN)/python reproduce/study.py --experiment cpu_study --jobs $(STUDY_JOBS) \
+	  --threads $(THREADS) $(ARGS)
 
 # Does each method learn at all on a small budget? Trains every comparison method on
 # cartpole_balance at budget=cpu (complete runs are skipped, interrupted ones resume), measures
