@@ -4,6 +4,7 @@ paper-budget run composes, and every `docs/...` path cited anywhere exists."""
 
 from __future__ import annotations
 
+import os
 import re
 from pathlib import Path
 from typing import Any
@@ -18,7 +19,7 @@ DOCS = REPO / "docs"
 ROW = re.compile(r"^\|\s*`([A-Za-z_][\w.]*)`\s*\|\s*`([^`]*)`\s*\|", re.MULTILINE)
 CITED = re.compile(r"(?<![\w/.-])docs/[\w./-]*\w")
 LINK = re.compile(r"\]\(([^)#\s]+)(?:#[^)]*)?\)")
-SKIPPED_DIRS = {".git", ".venv", "results", "__pycache__", ".pytest_cache", ".benchmarks"}
+SKIPPED_DIRS = {".git", ".venv", "__pycache__", ".pytest_cache", ".benchmarks", ".ruff_cache"}
 TEXT_SUFFIXES = {".py", ".md", ".yaml", ".yml", ".toml", ".cfg", ".txt", ".tex", ""}
 
 
@@ -91,13 +92,19 @@ def test_backbone_page_states_the_paper_budget_values() -> None:
 
 
 def repository_text_files() -> list[Path]:
+    """Source, config and document files of the checkout (run folders, caches, the venv and
+    git's own files left out)."""
     files = []
-    for path in REPO.rglob("*"):
-        parts = set(path.relative_to(REPO).parts)
-        if parts & SKIPPED_DIRS or any(p.endswith(".egg-info") for p in parts):
-            continue
-        if path.is_file() and (path.suffix in TEXT_SUFFIXES):
-            files.append(path)
+    for folder, subfolders, names in os.walk(REPO):
+        here = Path(folder)
+        subfolders[:] = [
+            name
+            for name in subfolders
+            if name not in SKIPPED_DIRS
+            and not name.endswith(".egg-info")
+            and here / name != REPO / "results" / "runs"
+        ]
+        files += [here / name for name in names if Path(name).suffix in TEXT_SUFFIXES]
     return files
 
 
