@@ -12,7 +12,7 @@ import importlib
 import os
 import sys
 from pathlib import Path
-from typing import Literal
+from typing import Literal, NoReturn
 
 os.environ.setdefault("MUJOCO_GL", "egl")  # before anything imports mujoco's GL backends
 
@@ -21,9 +21,11 @@ import lightning as L
 import torch
 from hydra.core.hydra_config import HydraConfig
 from hydra.utils import instantiate
-from omegaconf import DictConfig, OmegaConf
+from omegaconf import DictConfig, OmegaConf, open_dict
 
 from phbench.agent import NonFiniteLossError
+from phbench.config_schema import config_problems, problem_line
+from phbench.console import quiet_third_party_output
 from phbench.data.datamodule import ReplayDataModule, ReplayStream
 from phbench.data.replay import Replay
 from phbench.envs import VectorEnv
@@ -31,6 +33,8 @@ from phbench.envs.dmc import resolve_task
 from phbench.loggers import TrainCSVLogger
 from phbench.loop import CheckpointError, LoopSettings, OnlineLoop
 from phbench.nets.layers import compile_channel_norms
+from phbench.results.lock import RunLocked, describe_holder
+from phbench.results.lock import acquire as lock_run_dir
 from phbench.results.records import (
     RecordError,
     config_changes,
@@ -83,6 +87,12 @@ def config_choices(group: str) -> list[str]:
     return sorted(p.stem for p in (CONFIG_DIR / group).glob("*.yaml"))
 
 
+def fail(message: str, code: int = 2) -> NoReturn:
+    """One line on stderr and exit status `code` (2: bad input, as argparse)."""
+    print(f"phbench-train: {message}", file=sys.stderr)
+    sys.exit(code)
+
+
 def check_command_line(args: list[str]) -> None:
     """Fail fast, in one line, on an unknown method, budget, model or task."""
     for arg in args:
@@ -92,16 +102,58 @@ def check_command_line(args: list[str]) -> None:
             choices = config_choices(key)
             for item in value.split(","):  # multirun lists
                 if item not in choices and not item.startswith(("glob(", "range(")):
-                    sys.exit(
-                        f"phbench-train: unknown {key} '{item}'; "
-                        f"valid choices: {', '.join(choices)}"
-                    )
+                    fail(f"unknown {key} '{item}'; valid choices: {', '.join(choices)}")
         if key == "env.task" and value:
             for item in value.split(","):
                 try:
                     resolve_task(item)
                 except ValueError as error:
-                    sys.exit(f"phbench-train: {error}")
+                    fail(str(error))
+
+
+def check_config_before_start(args: list[str]) -> None:
+    """Compose a single run's config as Hydra will and refuse a bad one (`config_schema`)
+    before Hydra creates the run dir. Multiruns (sweep overrides, `-m`, an experiment in
+    MULTIRUN mode) and command lines Hydra itself rejects are left to Hydra and to the check of
+    each job in `train`."""
+    from hydra import compose, initialize_config_dir
+    from hydra.core.override_parser.overrides_parser import OverridesParser
+    from hydra.types import RunMode
+
+    if any(arg.startswith("-") for arg in args):
+        return
+    try:
+        if any(o.is_sweep_override() for o in OverridesParser.create().parse_overrides(args)):
+            return
+        with initialize_config_dir(config_dir=str(CONFIG_DIR), version_base="1.3"):
+            cfg = compose("train", overrides=args, return_hydra_config=True)
+    except Exception:  # noqa: BLE001 - Hydra reports a malformed command line in its own words
+        return
+    if OmegaConf.select(cfg, "hydra.mode") == RunMode.MULTIRUN:
+        return
+    with open_dict(cfg):
+        cfg.pop("hydra")
+    if problems := config_problems(cfg):
+        fail(problem_line(problems))
+
+
+def refuse_bad_config(cfg: DictConfig, run_dir: Path) -> None:
+    """Exit 2 naming every bad value (`config_schema`). Hydra has made the run dir of a
+    multirun job by now: it is removed again if it holds nothing but Hydra's job log."""
+    problems = config_problems(cfg)
+    if not problems:
+        return
+    hydra_cfg = HydraConfig.get()
+    job_log = f"{hydra_cfg.job.name}.log"
+    if run_dir.is_dir() and {p.name for p in run_dir.iterdir()} <= {job_log}:
+        (run_dir / job_log).unlink(missing_ok=True)
+        run_dir.rmdir()
+        sweep_dir = Path(hydra_cfg.sweep.dir).resolve()
+        folder = run_dir.resolve().parent  # the folders between a job and its sweep dir
+        while sweep_dir in folder.parents and not any(folder.iterdir()):
+            folder.rmdir()
+            folder = folder.parent
+    fail(problem_line(problems))
 
 
 def device_of(cfg: DictConfig) -> str:
@@ -236,8 +288,26 @@ def check_same_run(run_dir: Path, config: dict) -> None:
 
 
 def train(cfg: DictConfig) -> Path:
-    """Train and evaluate one run; return its run dir."""
+    """Train and evaluate one run; return its run dir. The config is checked first, and the
+    run dir is locked for this process while it trains (`phbench.results.lock`)."""
+    quiet_third_party_output()
     run_dir = Path(HydraConfig.get().runtime.output_dir)
+    refuse_bad_config(cfg, run_dir)
+    try:
+        lock = lock_run_dir(run_dir)
+    except RunLocked as error:
+        fail(str(error), code=1)
+    if lock.previous is not None:
+        print(
+            f"phbench-train: took over the lock of {describe_holder(lock.previous)}, "
+            "which is no longer running"
+        )
+    with lock:
+        return train_locked(cfg, run_dir)
+
+
+def train_locked(cfg: DictConfig, run_dir: Path) -> Path:
+    """`train` once the config is checked and the run dir is this process's."""
     config = OmegaConf.to_container(cfg, resolve=True)
     check_same_run(run_dir, config)
     if is_complete(run_dir):
@@ -339,6 +409,7 @@ def hydra_main(cfg: DictConfig) -> None:
 
 def main() -> None:
     check_command_line(sys.argv[1:])
+    check_config_before_start(sys.argv[1:])
     hydra_main()
 
 

@@ -34,7 +34,8 @@ class TwoHot(nn.Module):
     def encode(self, target: Tensor) -> Tensor:
         """Two-hot weights (..., bins) of raw targets (...)."""
         bins = self.bins
-        target = target.float()
+        # bucketize needs contiguous values (it would copy a strided view itself, with a warning)
+        target = target.float().contiguous()
         above = torch.bucketize(target, bins, right=True).clamp(1, len(bins) - 1)  # first bin > y
         below = above - 1
         lo, hi = bins[below], bins[above]
