@@ -339,7 +339,7 @@ class OnlineLoop(L.Callback):
         self.replay_file = f"replay-{self.checkpoint_saves}.npz"
         self.replay.save(folder / self.replay_file)
         tmp = folder / "last.ckpt.tmp"
-        self.trainer.save_checkpoint(tmp)
+        self.trainer.save_checkpoint(tmp, weights_only=False)  # callbacks and optimizer too
         os.replace(tmp, folder / "last.ckpt")
         for stale in folder.glob("replay*.npz"):
             if stale.name != self.replay_file:
