@@ -85,7 +85,7 @@ study: install
 	  --threads $(THREADS) $(ARGS)
 
 # Does each method learn at all on a small budget? Trains every comparison method on
-# cartpole_balance at budget=cpu (complete runs are skipped, interrupted ones resume), measures
+# LEARNING_TASK (walker_stand) at budget=cpu (complete runs are skipped, interrupted ones resume), measures
 # whether each world model knows what actions do (reproduce/action_effects.py) and prints final
 # returns beside those of a random and a zero-action policy.
 LEARNING_METHODS ?= r2dreamer dreamerv3 dreamer_infonce dreamer_pro hrssm ph_dreamer

@@ -1,14 +1,14 @@
 # @package _global_
 # Whether a method learns at all, on one CPU core in about 1.5 h: R2-Dreamer on walker_stand
-# goes from 132 (untrained) to ~440 at 16k frames against 140 for a random policy (issue 2's
-# learning check, `make learning-check`). Returns are far below the paper's 500k-frame protocol
-# and every record says `cpu`: not a reproduction.
+# goes from 132 (untrained) to ~440 at 16k frames against 140 for a random policy (the learning
+# check, `make learning-check`). Returns are far below the paper's 500k-frame protocol and every
+# record says `cpu`: not a reproduction.
 #
 # What limits learning here is the number of updates: 16x16 batches at train ratio 128 give one
 # update per 2 agent steps, 5k updates in 20k frames at ~0.8 s of wall time each, env steps
-# included (bf16, fused norms, one thread). Until session 4 this budget was 10k frames (eval/checkpoint every 2.5k) and was
-# checked on cartpole_balance, where no method beat random at 2.5k-6k updates (the pole's
-# response to an action is sub-pixel for several steps at 64x64, and doing nothing scores 744).
+# included (bf16, fused norms, one thread). The check task is walker_stand, not cartpole_balance:
+# at 10k frames (2.5k-6k updates) no method beat random on cartpole_balance, where the pole's
+# response to an action is sub-pixel for several steps at 64x64 and doing nothing scores 744.
 defaults:
   - override /model: cpu
 budget:
