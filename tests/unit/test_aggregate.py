@@ -315,3 +315,64 @@ def test_phase_space_panels_of_one_task_share_one_basis_and_limits(scores_root) 
     assert drawn[0].get_xlim() == drawn[1].get_xlim() and drawn[0].get_zlim() == drawn[1].get_zlim()
     assert any("LPV = " in t.get_text() for ax in drawn for t in ax.texts)
     assert any(ax.get_ylabel().startswith("agent step") for ax in fig.axes)  # the colour bar
+
+
+# -- the study ----------------------------------------------------------------------------------
+
+
+def _study():
+    spec = importlib.util.spec_from_file_location("study", REPO / "reproduce" / "study.py")
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+def test_study_trains_only_what_is_not_complete(tmp_path) -> None:
+    study = _study()
+    experiment = catalog.experiment("cpu_study")
+    runs_dir = tmp_path / experiment.experiment_name
+    fixture._write_run(tmp_path, "r2dreamer", "walker_stand", 0, "cpu", complete=True)
+    fixture._write_run(tmp_path, "r2dreamer", "walker_stand", 1, "cpu", complete=False)
+    shutil.move(tmp_path / fixture.EXPERIMENT, runs_dir)
+    todo = study.todo(experiment, runs_dir)
+    assert ("r2dreamer", "walker_stand", 0) not in todo  # complete: skipped
+    assert ("r2dreamer", "walker_stand", 1) in todo  # interrupted: resumed by its command
+    grid = len(experiment.methods) * len(experiment.tasks) * len(experiment.seeds)
+    assert len(todo) == grid - 1
+    args = study.parser().parse_args(["--runs-root", str(tmp_path), "--threads", "1"])
+    command = study.command(args, experiment, ("ph_dreamer", "walker_stand", 2))
+    assert command[1:6] == [
+        "experiment=cpu_study",
+        "method=ph_dreamer",
+        "env.task=walker_stand",
+        "seed=2",
+        "torch_threads=1",
+    ]
+    assert command[6] == f"hydra.sweep.dir={runs_dir.resolve()}"
+
+
+def test_study_no_run_writes_every_table_and_figure_of_the_study(tmp_path) -> None:
+    runs = tmp_path / "runs"
+    for method in ("r2dreamer", "ph_dreamer"):
+        for seed in range(3):
+            fixture._write_run(runs, method, "walker_stand", seed, "cpu", complete=True)
+    shutil.move(runs / fixture.EXPERIMENT, runs / "cpu_study")
+    roots = {name: tmp_path / name for name in ("scores", "tables", "figures")}
+    argv = ["--no-run", "--runs-root", str(runs)]
+    argv += ["--scores-dir", str(roots["scores"]), "--tables-dir", str(roots["tables"])]
+    argv += ["--figures-dir", str(roots["figures"])]
+    _study().main(argv)
+    out = roots["tables"] / "cpu_study" / "cpu"
+    assert sorted(p.stem for p in out.glob("*.csv")) == sorted(report.TABLES)
+    returns = (out / "table1_returns.csv").read_text()
+    # Every method of the study is a row (from its config); those without runs show --.
+    for method in catalog.experiment("cpu_study").methods:
+        assert f"\n{method},{catalog.display_name(method)}," in returns
+    assert "3 seed(s) per cell (budget 'cpu')" in returns and "NOT the paper's protocol" in returns
+    assert "paper: best of seeds,972.2" in returns  # the paper's R2-Dreamer Walker-S beside ours
+    figures_out = roots["figures"] / "cpu_study" / "cpu"
+    assert {p.name for p in figures_out.glob("*.png")} == {
+        "learning_curves.png",
+        "phase_space_walker_stand.png",
+        "energy_alignment.png",
+    }

@@ -371,7 +371,12 @@ def table2_phase_volume(
         title="Log phase volume (lower is better) and its relative reduction",
         protocol=selection.protocol([baseline, method]),
         rows=list(groups),
-        row_labels=dict(phase_volume.GROUP_LABELS),
+        row_labels={
+            g: phase_volume.GROUP_LABELS[g].split(" (")[0] + f" ({', '.join(partial[g])}, ours)"
+            if g in partial
+            else phase_volume.GROUP_LABELS[g]
+            for g in groups
+        },
         columns=["r2dreamer", "ph_dreamer", "delta_s", "nats", "ph_x"],
         column_labels={
             "r2dreamer": names[baseline],

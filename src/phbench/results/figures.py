@@ -51,22 +51,20 @@ def save_figure(fig: Figure, out_dir: Path | str, name: str) -> list[Path]:
 
 def learning_curves_figure(
     eval_rows: pd.DataFrame,
-    methods: Sequence[str],
-    tasks: Sequence[str],
+    panels: Sequence[tuple[str, str, Sequence[str]]],
     title: str,
     grid_points: int = 101,
     seed: int = 0,
 ) -> Figure:
-    """Evaluation return vs env frames per task: mean over seeds with a 95% bootstrap CI band.
+    """Evaluation return vs env frames: mean over seeds with a 95% bootstrap CI band.
 
     Each run's curve is interpolated onto a common grid from 0 to the largest env frame reached
     (`returns.learning_curves`); the band resamples whole seeds (`returns.curve_bands`). The
-    legend gives each method's seed count.
+    legend gives each method's seed count and says what the line and the band are.
 
     Args:
         eval_rows: Evaluation rows of the runs to plot.
-        methods: Methods in legend order.
-        tasks: One panel per task, in order.
+        panels: (panel title, task, methods in legend order) per panel.
         title: Figure title (says what was run).
         grid_points: Points of the common env-frame grid.
         seed: Seed of the bootstrap, for reproducible bands.
@@ -74,14 +72,14 @@ def learning_curves_figure(
     max_frames = int(eval_rows["env_frames"].max()) if len(eval_rows) else 0
     curves = returns.learning_curves(eval_rows, returns.frame_grid(max_frames, grid_points))
     bands = returns.curve_bands(curves, reps=CI_BOOTSTRAP, random_state=seed)
-    columns = min(3, max(1, len(tasks)))
-    rows = -(-len(tasks) // columns)
-    width = 7.5 if len(tasks) == 1 else 4.4 * columns
-    fig = Figure(figsize=(width, 3.6 * rows + 1.0), layout="constrained")
-    axes = fig.subplots(rows, columns, squeeze=False).ravel()
+    columns = min(3, max(1, len(panels)))
+    rows = -(-len(panels) // columns)
+    fig = Figure(figsize=(max(4.6 * columns, 7.5), 3.6 * rows + 1.2), layout="constrained")
+    axes = fig.subplots(rows, columns, squeeze=False, sharey=True).ravel()
+    tasks = {task for _, task, _ in panels}
     counts = eval_rows[eval_rows["task"].isin(tasks)].groupby(["method", "task"])["seed"].nunique()
     handles: dict[str, object] = {}
-    for ax, task in zip(axes, tasks, strict=False):
+    for ax, (name, task, methods) in zip(axes, panels, strict=False):
         part = bands[bands["task"] == task]
         if part.empty:
             ax.text(0.5, 0.5, "no runs", ha="center", va="center", transform=ax.transAxes)
@@ -98,24 +96,43 @@ def learning_curves_figure(
                 band["env_frames"], band["low"], band["high"], color=colour, alpha=0.15, lw=0
             )
             handles.setdefault(label, line)
-        ax.set_title(catalog.task_label(task))
+        ax.set_title(name)
         ax.set_xlabel("env frames")
         ax.set_ylabel("evaluation return")
         ax.grid(alpha=0.3)
-    for ax in axes[len(tasks) :]:
+    for ax in axes[len(panels) :]:
         ax.set_visible(False)
     if handles:
         fig.legend(
             list(handles.values()),
             list(handles),
             loc="outside lower center",
-            ncols=min(len(handles), 3 if len(tasks) == 1 else 4),
+            ncols=min(len(handles), 3),
             fontsize=8,
             title="line: mean over seeds; band: 95% bootstrap CI of the mean (seeds resampled)",
             title_fontsize=8,
         )
     fig.suptitle(title, fontsize=10)
     return fig
+
+
+def curve_panels(methods: Sequence[str], tasks: Sequence[str]) -> list[tuple[str, str, list[str]]]:
+    """One panel per task; with a single task and PH-Dreamer variants among the methods, two:
+    the comparison methods, and PH-Dreamer's variants (both with R2-Dreamer and PH-Dreamer)."""
+    anchors = [m for m in (control.REFERENCE_METHOD, PH_METHOD) if m in methods]
+    variants = [m for m in methods if m != PH_METHOD and catalog.is_variant_of(m, PH_METHOD)]
+    if len(tasks) != 1 or not variants:
+        return [(catalog.task_label(t), t, list(methods)) for t in tasks]
+    task = tasks[0]
+    others = [m for m in methods if m not in variants]
+    return [
+        (f"{catalog.task_label(task)}: comparison methods", task, others),
+        (
+            f"{catalog.task_label(task)}: PH-Dreamer variants",
+            task,
+            anchors[:1] + variants + anchors[1:],
+        ),
+    ]
 
 
 # -- Figure 2 -----------------------------------------------------------------------------------
@@ -208,8 +225,9 @@ def phase_space_figure(panels: Mapping[str, tuple[ScoreRecord, str]], title: str
         ax.set_ylabel("PC2", fontsize=8)
         ax.set_zlabel("PC3", fontsize=8)
         ax.tick_params(labelsize=6)
+        ax.set_box_aspect(None, zoom=0.85)  # room for the z label inside the panel
     bar = fig.colorbar(
-        ScalarMappable(norm=norm, cmap=cmap), ax=fig.axes, shrink=0.6, pad=0.08, location="right"
+        ScalarMappable(norm=norm, cmap=cmap), ax=fig.axes, shrink=0.6, pad=0.02, location="right"
     )
     bar.set_label("agent step along the probe trajectories")
     fig.suptitle(title, fontsize=10)
@@ -336,7 +354,9 @@ def figures_from_selection(
     rows = selection.eval_rows(methods)
     rows = rows[rows["task"].isin(tasks)]
     if len(rows):
-        fig = learning_curves_figure(rows, methods, tasks, f"Evaluation return; {tag}")
+        fig = learning_curves_figure(
+            rows, curve_panels(methods, tasks), f"Evaluation return; {tag}"
+        )
         paths += save_figure(fig, out_dir, "learning_curves")
     alignment: dict[str, ScoreRecord] = {}
     for task in tasks:
