@@ -8,10 +8,12 @@ by the ratio of medians within one run (e.g. ph_dreamer / r2dreamer), not by bar
 
 from __future__ import annotations
 
+import math
 import time
 
 import lightning as L
 import pytest
+import torch
 
 from phbench.nets.layers import compile_channel_norms
 from tests.helpers import METHODS, fit_on_batch, make_agent, random_batch
@@ -34,8 +36,22 @@ class BenchmarkInsideFit(L.Callback):
 
 
 def fit_and_benchmark(benchmark, agent, batch, precision: str, rounds: int, callbacks=()) -> None:
+    """Time the update inside a real fit, and check that what was timed is a real update:
+    finite losses, and every trainable parameter group moved (also under --benchmark-disable,
+    where this is a test of each method, size and precision)."""
     callbacks = [BenchmarkInsideFit(benchmark, rounds), *callbacks]
-    fit_on_batch(agent, batch, steps=3, callbacks=callbacks, precision=precision)
+    before = {n: p.detach().clone() for n, p in agent.named_parameters() if p.requires_grad}
+    trainer = fit_on_batch(agent, batch, steps=3, callbacks=callbacks, precision=precision)
+    losses = {k: float(v) for k, v in trainer.callback_metrics.items() if "/loss/" in k}
+    assert losses and all(math.isfinite(v) for v in losses.values()), losses
+    moved = {
+        n.split(".")[0]
+        for n, p in agent.named_parameters()
+        if n in before and not torch.equal(p, before[n])
+    }
+    # PH-Dreamer's stage 2 trains the actor-critic only.
+    trained = {"behavior"} if agent.world_model_frozen() else {"encoder", "dynamics", "behavior"}
+    assert trained <= moved, sorted(moved)
 
 
 def stage_setup(agent, stage: int) -> None:
