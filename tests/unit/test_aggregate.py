@@ -376,3 +376,21 @@ def test_study_no_run_writes_every_table_and_figure_of_the_study(tmp_path) -> No
         "phase_space_walker_stand.png",
         "energy_alignment.png",
     }
+
+
+def test_energy_alignment_table_holds_each_runs_r_and_nrmse(runs_root, scores_root) -> None:
+    from phbench.metrics import alignment
+
+    chosen = selection.load(scores_root, fixture.EXPERIMENT, "smoke")
+    data = aggregate.energy_alignment(chosen, ["r2dreamer", "ph_dreamer"], list(fixture.TASKS))
+    assert data.rows == ["ph_dreamer"]  # R2-Dreamer has no energy model
+    expected = []
+    for task in fixture.TASKS:
+        for seed in fixture.SEEDS:
+            run = _run(runs_root, "ph_dreamer", task, seed)
+            if (run / "summary.json").exists():
+                with np.load(run / "probes.npz") as probes:
+                    expected.append(alignment.alignment_metrics(probes)["r_next"])
+    got = data.cell("ph_dreamer", "ours", "r_next")
+    assert got["n"] == len(expected) == 3
+    assert got["value"] == pytest.approx(np.mean(expected))

@@ -554,3 +554,55 @@ def ablations(
             + (", averaged over tasks." if len(tasks) > 1 else "."),
         ],
     )
+
+
+_ALIGNMENT_COLUMNS = ["r_current", "nrmse_current", "r_next", "nrmse_next"]
+
+
+def energy_alignment(
+    selection: Selection, methods: Sequence[str], tasks: Sequence[str]
+) -> TableData:
+    """Figure 3's numbers per method (methods.md §4.7): Pearson r and NRMSE of the current-state
+    and post-action energy predictions against MuJoCo's energy along each run's final
+    evaluation episode; mean ± std over seeds (pooled over tasks). Rows: the methods with an
+    energy model. The paper reports no numbers (its Figure 3 is qualitative)."""
+    rows = [m for m in methods if any(r.score.get("alignment") for r in selection.of([m]))]
+    cells: list[dict[str, Any]] = []
+    for method in rows:
+        runs = [r for r in selection.of([method]) if r.task in tasks and r.score.get("alignment")]
+        for column in _ALIGNMENT_COLUMNS:
+            values = np.array(
+                [
+                    r.score["alignment"][column]
+                    for r in runs
+                    if r.score["alignment"][column] is not None
+                ],
+                dtype=np.float64,
+            )
+            spread = float(values.std(ddof=1)) if values.size > 1 else np.nan
+            mean = float(values.mean()) if values.size else np.nan
+            cells.append(cell(method, "ours", column, mean, std=spread, n=int(values.size)))
+            cells.append(cell(method, "paper", column, status="n/r"))
+    return TableData(
+        name="energy_alignment",
+        title="Energy alignment of the final evaluation episode: Pearson r (higher is better) "
+        "and NRMSE (lower is better) of the predicted against MuJoCo's energy",
+        protocol=selection.protocol(rows),
+        rows=rows,
+        row_labels=_labels(rows),
+        columns=list(_ALIGNMENT_COLUMNS),
+        column_labels={
+            "r_current": "r (current)",
+            "nrmse_current": "NRMSE (current)",
+            "r_next": "r (post-action)",
+            "nrmse_next": "NRMSE (post-action)",
+        },
+        cells=cells,
+        higher_is_better={"r_current": True, "r_next": True},
+        decimals=dict.fromkeys(_ALIGNMENT_COLUMNS, 3),
+        stat_labels={"ours": "ours: mean ± std over seeds", "paper": "paper"},
+        notes=[
+            "Current: H_t against E_t; post-action: the prediction made at t against E_{t+1}. "
+            "NRMSE = RMSE / std(E). Steps without a full q-history are left out."
+        ],
+    )

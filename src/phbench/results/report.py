@@ -31,7 +31,14 @@ SCORES_ROOT = Path("results/scores")
 TABLES_ROOT = Path("results/tables")
 FIGURES_ROOT = Path("results/figures")
 REFERENCE_DIR = Path("results/reference")
-TABLES = ("table1_returns", "table1_imagined", "table2_phase_volume", "table3_energy", "ablations")
+TABLES = (
+    "table1_returns",
+    "table1_imagined",
+    "table2_phase_volume",
+    "table3_energy",
+    "ablations",
+    "energy_alignment",
+)
 # The paper experiment whose grid gives a table's rows, where it files runs in the folder.
 TABLE_EXPERIMENT = {
     "table1_returns": "table1",
@@ -97,7 +104,8 @@ def build_tables(
     methods: Sequence[str] | None = None,
     reference_dir: Path | str | None = REFERENCE_DIR,
 ) -> list[TableData]:
-    """The named tables of a selection; `methods` replaces every table's rows when given."""
+    """The named tables of a selection; `methods` replaces every table's rows when given. A table
+    without rows (energy alignment when no method has an energy model) is left out."""
     reference = aggregate.load_reference(reference_dir)
     tasks = tuple(tasks or columns(chosen.experiment, chosen))
     built = []
@@ -113,9 +121,11 @@ def build_tables(
             built.append(aggregate.table3_energy(chosen, picked, tasks, reference))
         elif name == "ablations":
             built.append(aggregate.ablations(chosen, picked, tasks, reference))
+        elif name == "energy_alignment":
+            built.append(aggregate.energy_alignment(chosen, picked, tasks))
         else:
             raise ValueError(f"unknown table '{name}'; valid: {', '.join(TABLES)}")
-    return built
+    return [data for data in built if data.rows]  # e.g. no method with an energy model
 
 
 def filled_cells(csv_text: str) -> int:
