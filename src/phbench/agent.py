@@ -239,19 +239,55 @@ class WorldModelAgent(L.LightningModule, abc.ABC):
             )
         return sum(self.loss_scales[k] * v.float() for k, v in losses.items())
 
+    # Under fp16 AMP (precision=16-mixed) this many updates in a row with a non-finite loss or
+    # gradients stop the run; fewer are skipped, as the loss scaler skips them.
+    MAX_FP16_SKIPS_IN_A_ROW = 20
+
     def optimize(self, losses: dict[str, Tensor]) -> dict[str, Tensor]:
-        """Scaled sum -> one backward -> (unscale) -> adjust_gradients, AGC -> LaProp step."""
+        """Scaled sum -> one backward -> (unscale) -> adjust_gradients, AGC -> LaProp step.
+
+        A non-finite loss raises `NonFiniteLossError`, except under fp16 AMP: there, an overflow
+        is expected now and then, so the update is skipped (no backward; and when the gradients
+        overflow, the loss scaler skips the step and lowers its scale), counted as
+        `opt/fp16_skipped` in train.csv and in LaProp's warm-up, and only
+        `MAX_FP16_SKIPS_IN_A_ROW` skips in a row raise."""
         total = self.scaled_total(losses)
-        if not torch.isfinite(total):
+        scaler = self.fp16_scaler()
+        finite = bool(torch.isfinite(total))
+        if not finite and scaler is None:
             bad = sorted(k for k, v in losses.items() if not torch.isfinite(v))
             raise NonFiniteLossError(
                 f"{self.name}: non-finite loss {bad} at env frame {int(self.env_frames)}"
             )
         optimizer = self.optimizers()
-        optimizer.zero_grad(set_to_none=True)
-        self.manual_backward(total)
-        optimizer.step()  # Lightning unscales, calls on_before_optimizer_step, steps, counts
-        return {"opt/grad_norm": self._grad_norm, "opt/loss_total": total.detach()}
+        metrics = {"opt/loss_total": total.detach()}
+        if finite:
+            optimizer.zero_grad(set_to_none=True)
+            self.manual_backward(total)
+            scale = scaler.get_scale() if scaler is not None else None
+            optimizer.step()  # Lightning unscales, calls on_before_optimizer_step, steps, counts
+            metrics["opt/grad_norm"] = self._grad_norm
+        if scaler is not None:
+            skipped = not finite or scaler.get_scale() < scale  # the scaler backs off on a skip
+            metrics |= self.count_fp16_step(optimizer, skipped)
+        return metrics
+
+    def fp16_scaler(self) -> torch.amp.GradScaler | None:
+        """The loss scaler of Lightning's fp16 precision plugin; None under fp32/bf16."""
+        plugin = getattr(self._trainer, "precision_plugin", None)
+        return getattr(plugin, "scaler", None)
+
+    def count_fp16_step(self, optimizer, skipped: bool) -> dict[str, Tensor]:
+        """Count an fp16 update (see `optimize`); raise after too many skips in a row."""
+        self._fp16_skips_in_a_row = (getattr(self, "_fp16_skips_in_a_row", 0) + 1) * skipped
+        if skipped:
+            optimizer.optimizer.count_skipped_step()
+        if self._fp16_skips_in_a_row >= self.MAX_FP16_SKIPS_IN_A_ROW:
+            raise NonFiniteLossError(
+                f"{self.name}: {self._fp16_skips_in_a_row} fp16 updates in a row with a "
+                f"non-finite loss or gradients at env frame {int(self.env_frames)}"
+            )
+        return {"opt/fp16_skipped": torch.tensor(float(skipped))}
 
     def on_before_optimizer_step(self, optimizer: torch.optim.Optimizer) -> None:
         """Gradients are final and unscaled here: method adjustments, then per-tensor AGC."""

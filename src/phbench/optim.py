@@ -51,8 +51,17 @@ class LaProp(torch.optim.Optimizer):
 
     @staticmethod
     def scheduled_lr(group: dict) -> float:
-        """lr_n = lr * min(1, (n + 1) / warmup) for the group's next step n."""
-        return group["lr"] * min(1.0, (group["step"] + 1) / group["warmup"])
+        """lr_n = lr * min(1, (n + 1) / warmup) for the group's next update n: the steps taken
+        plus those the fp16 loss scaler skipped (`count_skipped_step`), as a scheduler stepped
+        every update counts them."""
+        n = group["step"] + group.get("skipped", 0)
+        return group["lr"] * min(1.0, (n + 1) / group["warmup"])
+
+    def count_skipped_step(self) -> None:
+        """An update whose step the fp16 loss scaler skipped (non-finite gradients): the warm-up
+        advances; the moments, the step count n of the bias correction and lr_ema do not."""
+        for group in self.param_groups:
+            group["skipped"] = group.get("skipped", 0) + 1
 
     @torch.no_grad()
     def step(self, closure=None):  # noqa: D102

@@ -62,8 +62,6 @@ BACKBONE_DEVIATIONS: tuple[str, ...] = (
     "one more evaluation after the last update, at exactly the budget: docs/backbone.md §14",
     "replay latents are stored as float16 deter and the class index of each stochastic group: "
     "docs/backbone.md §14",
-    "under fp16 AMP a step skipped by the loss scaler does not advance LaProp's step count or "
-    "its warm-up: docs/backbone.md §14",
     "imagination weights w_tau include j = 0 (the R2 code), where the paper writes "
     "prod_{1..t}: docs/backbone.md §14",
 )
