@@ -394,3 +394,26 @@ def test_energy_alignment_table_holds_each_runs_r_and_nrmse(runs_root, scores_ro
     got = data.cell("ph_dreamer", "ours", "r_next")
     assert got["n"] == len(expected) == 3
     assert got["value"] == pytest.approx(np.mean(expected))
+
+
+def test_differences_to_r2dreamer_with_bootstrap_cis(tmp_path) -> None:
+    runs = tmp_path / "runs"
+    for method in ("r2dreamer", "ph_dreamer"):
+        for seed in range(3):
+            fixture._write_run(runs, method, "cheetah_run", seed, "smoke", complete=True)
+    fixture._write_run(runs, "dreamerv3", "cheetah_run", 0, "smoke", complete=True)
+    chosen = report.collect(fixture.EXPERIMENT, None, None, None, runs, tmp_path / "scores")
+    data = aggregate.differences(chosen, ["r2dreamer", "ph_dreamer", "dreamerv3"], ["cheetah_run"])
+    assert data.rows == ["ph_dreamer", "dreamerv3"]
+    ph = data.cell("ph_dreamer", "ours", "return")
+    gap = fixture.final_return("ph_dreamer", "cheetah_run", 0) - fixture.final_return(
+        "r2dreamer", "cheetah_run", 0
+    )
+    assert ph["value"] == pytest.approx(gap) and ph["low"] < gap < ph["high"]
+    assert data.cell("ph_dreamer", "ours", "tec_work")["value"] < 0  # 0.9 x R2's energy
+    one = data.cell("dreamerv3", "ours", "return")  # one seed: no interval, its count instead
+    assert one["n"] == 1 and np.isnan(one["low"])
+    assert "(n=1)" in tables.to_csv(data)
+    # Identical seeds on both sides: the interval collapses onto the difference.
+    point, low, high = aggregate.difference_ci([np.full(4, 3.0)], [np.full(5, 1.0)])
+    assert point == low == high == 2.0

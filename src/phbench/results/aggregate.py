@@ -606,3 +606,102 @@ def energy_alignment(
             "NRMSE = RMSE / std(E). Steps without a full q-history are left out."
         ],
     )
+
+
+_DIFFERENCE_COLUMNS = ["return", "tec_work", "tec_heat", "msj"]
+
+
+def _run_quantities(selection: Selection, method: str, task: str) -> dict[str, np.ndarray]:
+    """Per run of one cell: final return, and TEC work, TEC heat, MSJ of its final evaluation
+    (mean over episodes), as arrays over seeds."""
+    runs = selection.cell(method, task)
+    out: dict[str, list[float]] = {c: [] for c in _DIFFERENCE_COLUMNS}
+    for record in runs:
+        rows = record.eval[record.eval["env_frames"] == record.eval["env_frames"].max()]
+        out["return"].append(float(rows["return"].mean()))
+        for column in ("tec_work", "tec_heat", "msj"):
+            out[column].append(float(rows[column].mean()))
+    return {c: np.asarray(v, dtype=np.float64) for c, v in out.items()}
+
+
+def difference_ci(
+    ours: Sequence[np.ndarray],
+    base: Sequence[np.ndarray],
+    reps: int = stats.BOOTSTRAP_REPS,
+    confidence: float = stats.CONFIDENCE,
+    random_state: int = 0,
+) -> tuple[float, float, float]:
+    """Mean over tasks of (mean over seeds of `ours` - of `base`), and its percentile bootstrap
+    CI: each replicate resamples the seeds of each method and task independently.
+
+    Args:
+        ours, base: One array of per-seed values per task (same task order).
+    """
+    rng = np.random.default_rng(random_state)
+    point = float(np.mean([a.mean() - b.mean() for a, b in zip(ours, base, strict=True)]))
+    replicates = np.zeros(reps)
+    for a, b in zip(ours, base, strict=True):
+        draw_a = a[rng.integers(0, a.size, size=(reps, a.size))].mean(axis=1)
+        draw_b = b[rng.integers(0, b.size, size=(reps, b.size))].mean(axis=1)
+        replicates += (draw_a - draw_b) / len(ours)
+    alpha = 100 * (1 - confidence) / 2
+    low, high = np.percentile(replicates, [alpha, 100 - alpha])
+    return point, float(low), float(high)
+
+
+def differences(
+    selection: Selection,
+    methods: Sequence[str],
+    tasks: Sequence[str],
+    bootstrap_reps: int = stats.BOOTSTRAP_REPS,
+) -> TableData:
+    """Each method against R2-Dreamer: the difference in final return, TEC work, TEC heat and
+    MSJ (mean over seeds, then over tasks), with a 95% bootstrap CI over seeds; with fewer than
+    3 seeds on either side the seed count instead of the CI."""
+    base = control.REFERENCE_METHOD
+    rows = [m for m in methods if m != base]
+    cells: list[dict[str, Any]] = []
+    reference = {t: _run_quantities(selection, base, t) for t in tasks}
+    for method in rows:
+        quantities = {t: _run_quantities(selection, method, t) for t in tasks}
+        for column in _DIFFERENCE_COLUMNS:
+            ours = [quantities[t][column] for t in tasks]
+            theirs = [reference[t][column] for t in tasks]
+            usable = all(a.size and np.isfinite(a).all() for a in ours + theirs)
+            if not usable:
+                cells.append(cell(method, "ours", column))
+                continue
+            n = min(a.size for a in ours + theirs)
+            point, low, high = difference_ci(ours, theirs, bootstrap_reps)
+            if n < MIN_CI_SEEDS:
+                low = high = np.nan
+            cells.append(cell(method, "ours", column, point, low=low, high=high, n=n))
+    base_name = catalog.display_name(base)
+    return TableData(
+        name="differences",
+        title=f"Difference to {base_name}: final return (higher is better), TEC work, TEC heat "
+        "and MSJ (lower is better), with 95% bootstrap CIs over seeds",
+        protocol=selection.protocol([base, *rows]),
+        rows=rows,
+        row_labels=_labels(rows),
+        columns=list(_DIFFERENCE_COLUMNS),
+        column_labels={
+            "return": "Return",
+            "tec_work": "TEC work",
+            "tec_heat": "TEC heat",
+            "msj": "MSJ",
+        },
+        cells=cells,
+        higher_is_better={},
+        decimals={"return": 1, "tec_work": 2, "tec_heat": 2, "msj": 3},
+        stats=["ours"],
+        stat_labels={"ours": f"minus {base_name} [95% CI]"},
+        ci_stats=("ours",),
+        notes=[
+            "Per run: the final evaluation's mean over episodes; per method and task: the mean "
+            "over seeds; difference = method - R2-Dreamer, averaged over tasks. CI: percentile "
+            "bootstrap, seeds of each method and task resampled independently. A CI that "
+            "excludes 0 is a difference beyond the seed spread. The paper reports no such "
+            "differences."
+        ],
+    )

@@ -38,6 +38,7 @@ TABLES = (
     "table3_energy",
     "ablations",
     "energy_alignment",
+    "differences",
 )
 # The paper experiment whose grid gives a table's rows, where it files runs in the folder.
 TABLE_EXPERIMENT = {
@@ -123,6 +124,8 @@ def build_tables(
             built.append(aggregate.ablations(chosen, picked, tasks, reference))
         elif name == "energy_alignment":
             built.append(aggregate.energy_alignment(chosen, picked, tasks))
+        elif name == "differences":
+            built.append(aggregate.differences(chosen, picked, tasks))
         else:
             raise ValueError(f"unknown table '{name}'; valid: {', '.join(TABLES)}")
     return [data for data in built if data.rows]  # e.g. no method with an energy model
@@ -166,6 +169,8 @@ def write_figures(
     tasks = tuple(tasks or columns(chosen.experiment, chosen))
     methods = rows("table1_returns", chosen.experiment)
     present = [m for m in methods if any(chosen.cell(m, t) for t in tasks)]
+    order = catalog.method_order()  # figures list methods in the paper's order
+    present.sort(key=lambda m: order.index(m) if m in order else len(order))
     return figures.figures_from_selection(chosen, out, present, tasks)
 
 
