@@ -1,4 +1,5 @@
-"""train.csv: a Lightning logger that appends rows and survives resumes (design.md run records).
+"""train.csv: a Lightning logger that appends rows and survives resumes (design.md run records);
+the optional W&B logger; episode animations in TensorBoard and W&B.
 
 Lightning's CSVLogger deletes an existing metrics file when it starts, which would erase the
 history of a resumed run; this one keeps it and drops only rows past the resumed frame.
@@ -7,11 +8,13 @@ history of a resumed run; this one keeps it and drops only rows past the resumed
 from __future__ import annotations
 
 import csv
+import hashlib
 import io
+from collections.abc import Iterable
 from pathlib import Path
 from typing import Any
 
-from lightning.pytorch.loggers import Logger
+from lightning.pytorch.loggers import Logger, TensorBoardLogger, WandbLogger
 from lightning.pytorch.utilities import rank_zero_only
 
 from phbench.results.records import atomic_write_text
@@ -95,3 +98,52 @@ class TrainCSVLogger(Logger):
         writer.writeheader()
         writer.writerows(rows)
         atomic_write_text(self.path, buffer.getvalue())
+
+
+def wandb_logger(run_dir: Path, project: str, mode: str, name: str) -> WandbLogger:
+    """Weights & Biases run files in `<run_dir>/wandb` (mode "offline": nothing is sent; `wandb
+    sync` uploads them later). The W&B run id is derived from the run folder, so a resumed run
+    continues the same W&B run.
+
+    Raises:
+        ModuleNotFoundError: If the `wandb` package (extra `.[wandb]`) is not installed.
+    """
+    import wandb  # noqa: F401 - fail here, by name, rather than inside the Trainer
+
+    run_id = hashlib.sha256(str(Path(run_dir).resolve()).encode()).hexdigest()[:16]
+    return WandbLogger(
+        save_dir=str(run_dir),
+        project=project,
+        name=name,
+        id=run_id,
+        offline=mode == "offline",
+        resume="allow",
+        log_model=False,
+    )
+
+
+def show_animation(
+    loggers: Iterable[Logger],
+    tag: str,
+    path: Path,
+    gif: bytes,
+    size: tuple[int, int],
+    step: int,
+) -> None:
+    """Show an episode GIF (bytes `gif`, file `path`, frames of `size` = (H, W)) in the loggers
+    that display images: TensorBoard plays a GIF held in an image summary (Images tab), W&B as
+    a video. Other loggers (train.csv) are skipped."""
+    for logger in loggers:
+        if isinstance(logger, TensorBoardLogger):
+            from tensorboard.compat.proto.summary_pb2 import Summary
+
+            height, width = size
+            image = Summary.Image(
+                height=height, width=width, colorspace=3, encoded_image_string=gif
+            )
+            summary = Summary(value=[Summary.Value(tag=tag, image=image)])
+            # The writer's own add_video would encode the GIF again (through moviepy).
+            logger.experiment._get_file_writer().add_summary(summary, step)
+            logger.experiment.flush()
+        elif isinstance(logger, WandbLogger):
+            logger.log_video(tag, [str(path)], step=step, format=["gif"])

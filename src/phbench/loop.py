@@ -35,6 +35,7 @@ import torch
 from tqdm.auto import tqdm
 
 from phbench.agent import WorldModelAgent
+from phbench.animation import write_episode_animation
 from phbench.data.replay import Replay
 from phbench.envs import VectorEnv
 from phbench.metrics.energy import EpisodePhysics
@@ -269,7 +270,12 @@ class OnlineLoop(L.Callback):
         self.last_eval_return = float(np.mean([r["return"] for r in rows]))
         self.log_row({"eval/return": self.last_eval_return})
         if final:
-            self.write_probes({k: np.stack(v) for k, v in trace.items()})
+            trace = {k: np.stack(v) for k, v in trace.items()}
+            loggers = self.trainer.loggers if self.trainer is not None else ()
+            write_episode_animation(
+                self.run_dir, trace["image"], self.eval_env.agent_dt, loggers, self.updates
+            )
+            self.write_probes(trace)
         return rows
 
     @staticmethod

@@ -9,6 +9,7 @@ Rerunning the same command resumes from `<run dir>/checkpoints/last.ckpt`; a run
 from __future__ import annotations
 
 import importlib
+import importlib.util
 import os
 import sys
 from pathlib import Path
@@ -30,7 +31,7 @@ from phbench.data.datamodule import ReplayDataModule, ReplayStream
 from phbench.data.replay import Replay
 from phbench.envs import VectorEnv
 from phbench.envs.dmc import resolve_task
-from phbench.loggers import TrainCSVLogger
+from phbench.loggers import TrainCSVLogger, wandb_logger
 from phbench.loop import CheckpointError, LoopSettings, OnlineLoop
 from phbench.nets.layers import compile_channel_norms
 from phbench.results.lock import RunLocked, describe_holder
@@ -235,20 +236,22 @@ def build_agent(cfg: DictConfig, env: VectorEnv) -> L.LightningModule:
 
 
 def loggers(cfg: DictConfig, run_dir: Path, train_csv: TrainCSVLogger) -> list:
-    """train.csv always (it feeds the records); TensorBoard event files in addition if asked."""
-    if cfg.logger.kind == "csv":
-        return [train_csv]
+    """train.csv always (it feeds the records); TensorBoard event files (`<run dir>/tensorboard`)
+    or W&B run files (`<run dir>/wandb`) in addition if asked."""
     if cfg.logger.kind == "tensorboard":
-        try:
-            from lightning.pytorch.loggers import TensorBoardLogger
+        from lightning.pytorch.loggers import TensorBoardLogger
 
-            return [train_csv, TensorBoardLogger(str(run_dir), name="tensorboard", version="")]
-        except ModuleNotFoundError as error:
-            sys.exit(
-                f"phbench-train: logger=tensorboard needs {error.name}: "
-                "pip install -e '.[tensorboard]'"
-            )
-    sys.exit(f"phbench-train: unknown logger kind '{cfg.logger.kind}'; valid: csv, tensorboard")
+        return [train_csv, TensorBoardLogger(str(run_dir), name="tensorboard", version="")]
+    if cfg.logger.kind == "wandb":
+        return [train_csv, wandb_logger(run_dir, cfg.logger.project, cfg.logger.mode, cfg.run_name)]
+    return [train_csv]
+
+
+def require_logger_package(cfg: DictConfig) -> None:
+    """Exit 2, before anything is written, if the logger's optional package is missing."""
+    kind = cfg.logger.kind
+    if kind in ("tensorboard", "wandb") and importlib.util.find_spec(kind) is None:
+        fail(f"logger={kind} needs the {kind} package: pip install -e '.[{kind}]'")
 
 
 def checkpoint_to_resume(run_dir: Path, resume: bool) -> Path | None:
@@ -291,6 +294,7 @@ def train(cfg: DictConfig) -> Path:
     quiet_third_party_output()
     run_dir = Path(HydraConfig.get().runtime.output_dir)
     refuse_bad_config(cfg, run_dir)
+    require_logger_package(cfg)
     try:
         lock = lock_run_dir(run_dir)
     except RunLocked as error:
@@ -370,7 +374,7 @@ def train_locked(cfg: DictConfig, run_dir: Path) -> Path:
             devices=1,
             max_epochs=-1,
             max_steps=-1,
-            logger=logger,
+            logger=loggers(cfg, run_dir, logger),
             callbacks=[loop],
             enable_checkpointing=False,
             enable_progress_bar=False,
@@ -381,7 +385,12 @@ def train_locked(cfg: DictConfig, run_dir: Path) -> Path:
             precision=trainer_precision(cfg, device),
         )
         try:
-            trainer.fit(agent, datamodule=ReplayDataModule(stream), ckpt_path=checkpoint)
+            trainer.fit(
+                agent,
+                datamodule=ReplayDataModule(stream),
+                ckpt_path=checkpoint,
+                weights_only=False,  # our own checkpoint: callbacks' and optimizer's state too
+            )
         except NonFiniteLossError as error:
             sys.exit(
                 f"phbench-train: {error}; the last finite state is in {run_dir / 'checkpoints'}"

@@ -79,9 +79,50 @@ def smoke_runs(tmp_path_factory) -> dict[str, Path]:
     runs = {}
     for method in METHODS:
         run_dir = root / method
-        run_train(run_dir, f"method={method}", "env.task=walker_walk")
+        # R2-Dreamer's run also writes TensorBoard events (a logger is not part of the run's
+        # identity: the other tests rerun it without one). stderr is kept for the console test.
+        logger = ["logger=tensorboard"] if method == "r2dreamer" else []
+        proc = run_train(run_dir, f"method={method}", "env.task=walker_walk", *logger)
+        (root / f"{method}.stderr").write_text(proc.stderr)
         runs[method] = run_dir
     return runs
+
+
+# What Lightning and torch used to print on every run (the tip, the LeafSpec deprecation, the
+# two-hot encoder's strided bucketize input, checkpoint saves without weights_only).
+THIRD_PARTY_NOISE = ("litlogger", "LeafSpec", "searchsorted", "weights_only")
+
+
+@pytest.mark.parametrize("method", METHODS)
+def test_a_run_prints_no_third_party_notices(method: str, smoke_runs) -> None:
+    stderr = (smoke_runs[method].parent / f"{method}.stderr").read_text()
+    assert [noise for noise in THIRD_PARTY_NOISE if noise in stderr] == [], stderr[-3000:]
+
+
+def test_final_evaluation_animation_in_run_folder_and_tensorboard(smoke_runs) -> None:
+    """eval_episode.gif: one frame per observation of the final evaluation's first episode
+    (probes.npz rows: the reset and each of its 100 agent steps) at 50 ms each, a few hundred
+    KB at most; TensorBoard holds the same GIF."""
+    from PIL import Image
+    from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
+
+    run_dir = smoke_runs["r2dreamer"]
+    gif = run_dir / "eval_episode.gif"
+    frames = len(np.load(run_dir / "probes.npz")["reward"])
+    final = pd.read_csv(run_dir / "eval.csv").query("env_frames == 600 and episode == 0")
+    assert frames == int(final["length"].iloc[0]) + 1 == 101
+    with Image.open(gif) as animation:
+        assert animation.size == (64, 64) and animation.n_frames <= frames
+        durations = []
+        for index in range(animation.n_frames):
+            animation.seek(index)
+            durations.append(animation.info["duration"])
+    assert sum(durations) == 50 * frames  # identical consecutive frames are merged, not lost
+    assert gif.stat().st_size < 400_000
+    events = EventAccumulator(str(run_dir / "tensorboard"), size_guidance={"images": 0})
+    events.Reload()
+    (image,) = events.Images("eval/episode")
+    assert image.encoded_image_string == gif.read_bytes()
 
 
 @pytest.mark.parametrize("method", METHODS)
@@ -204,7 +245,11 @@ def test_resume_continues_frame_count(tmp_path: Path) -> None:
     frames_at_checkpoint = saved["callbacks"]["OnlineLoop"]["env_frames"]
     updates_at_checkpoint = saved["callbacks"]["OnlineLoop"]["updates"]
     assert 300 <= frames_at_checkpoint < 600
-    run_train(run_dir, *overrides)
+    killed = json.loads((run_dir / "run.lock").read_text())["pid"]  # SIGKILL left its lock file
+    rerun = run_train(run_dir, *overrides)
+    assert f"took over the lock of process {killed} on " in rerun.stdout
+    assert not (run_dir / "run.lock").exists()  # released at the end
+    assert "weights_only" not in rerun.stderr  # resumed from our checkpoint, loaded explicitly
     evals = assert_complete_records(run_dir, "r2dreamer")
     summary = json.loads((run_dir / "summary.json").read_text())
     assert summary["updates"] > updates_at_checkpoint

@@ -7,6 +7,7 @@ A run folder is ``results/runs/<experiment>/<method>/<task>/seed<k>/`` with::
     eval.csv             one row per evaluation episode (`EvalLog`, columns `EVAL_COLUMNS`)
     train.csv            the logger's metrics (read only)
     probes.npz           arrays of the final evaluation (path only; see the metrics modules)
+    eval_episode.gif     the final evaluation's first episode as an animation (path only)
     phase_probes.npz     states along the experiment's shared probe trajectories, added after
                          training by phbench.probes (path only; Table 2 prefers it)
     action_effects.csv   counterfactual action probe, added after training (path only)
@@ -81,6 +82,7 @@ MANIFEST_FILE = "manifest.json"
 PROBES_FILE = "probes.npz"
 PHASE_PROBES_FILE = "phase_probes.npz"
 ACTION_EFFECTS_FILE = "action_effects.csv"  # added after training by reproduce/action_effects.py
+EVAL_ANIMATION_FILE = "eval_episode.gif"  # phbench.animation
 HYDRA_CONFIG = Path(".hydra") / "config.yaml"
 
 
@@ -413,8 +415,10 @@ ATTEMPT_RECORDS = (
     PROBES_FILE,
     PHASE_PROBES_FILE,
     ACTION_EFFECTS_FILE,
+    EVAL_ANIMATION_FILE,
     "checkpoints",
     "tensorboard",
+    "wandb",
 )
 DISCARDED_DIR = "discarded"
 
