@@ -269,6 +269,10 @@ class OnlineLoop(L.Callback):
         self.eval_log.append(rows)
         self.last_eval_return = float(np.mean([r["return"] for r in rows]))
         self.log_row({"eval/return": self.last_eval_return})
+        tqdm.write(  # one console line per evaluation, above the progress bar when there is one
+            f"phbench-train: evaluation at {self.env_frames} env frames: return "
+            f"{self.last_eval_return:.1f} (mean of {len(rows)}), {self.updates} updates"
+        )
         if final:
             trace = {k: np.stack(v) for k, v in trace.items()}
             loggers = self.trainer.loggers if self.trainer is not None else ()

@@ -80,10 +80,11 @@ def smoke_runs(tmp_path_factory) -> dict[str, Path]:
     for method in METHODS:
         run_dir = root / method
         # R2-Dreamer's run also writes TensorBoard events (a logger is not part of the run's
-        # identity: the other tests rerun it without one). stderr is kept for the console test.
+        # identity: the other tests rerun it without one). The console is kept for its tests.
         logger = ["logger=tensorboard"] if method == "r2dreamer" else []
         proc = run_train(run_dir, f"method={method}", "env.task=walker_walk", *logger)
         (root / f"{method}.stderr").write_text(proc.stderr)
+        (root / f"{method}.stdout").write_text(proc.stdout)
         runs[method] = run_dir
     return runs
 
@@ -97,6 +98,21 @@ THIRD_PARTY_NOISE = ("litlogger", "LeafSpec", "searchsorted", "weights_only")
 def test_a_run_prints_no_third_party_notices(method: str, smoke_runs) -> None:
     stderr = (smoke_runs[method].parent / f"{method}.stderr").read_text()
     assert [noise for noise in THIRD_PARTY_NOISE if noise in stderr] == [], stderr[-3000:]
+
+
+def test_a_run_prints_one_line_per_evaluation(smoke_runs) -> None:
+    run_dir = smoke_runs["r2dreamer"]
+    lines = [
+        line
+        for line in (run_dir.parent / "r2dreamer.stdout").read_text().splitlines()
+        if "evaluation at" in line
+    ]
+    evals = pd.read_csv(run_dir / "eval.csv").groupby("env_frames")["return"].mean()
+    assert [line.split(" env frames")[0].split()[-1] for line in lines] == [
+        str(frames) for frames in evals.index
+    ]
+    for line, mean in zip(lines, evals, strict=True):
+        assert f"return {mean:.1f} (mean of 1)" in line
 
 
 def test_final_evaluation_animation_in_run_folder_and_tensorboard(smoke_runs) -> None:
