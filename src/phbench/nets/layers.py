@@ -123,6 +123,16 @@ class BlockLinear(nn.Module):
         if self.bias is not None:
             nn.init.zeros_(self.bias)
 
+    def block_major(self, x: Tensor) -> Tensor:
+        """(N, I) -> (G, N, O/G): block g's outputs with the bias (added inside the matmul),
+        in the layout the matmul makes them (`forward` adds the bias after the matmul)."""
+        x = x.reshape(-1, self.blocks, self.in_features // self.blocks).transpose(0, 1)
+        weight = self.weight.to(x.dtype)
+        if self.bias is None:
+            return torch.bmm(x, weight)
+        bias = self.bias.to(x.dtype).reshape(self.blocks, 1, -1)
+        return torch.baddbmm(bias, x, weight)
+
     def forward(self, x: Tensor) -> Tensor:
         lead = x.shape[:-1]
         x = x.reshape(-1, self.blocks, self.in_features // self.blocks).transpose(

@@ -93,15 +93,31 @@ class RSSM(nn.Module):
         return torch.cat([state.stoch.flatten(-2).to(state.deter.dtype), state.deter], -1)
 
     def sample(self, logits: Tensor) -> Tensor:
-        """Straight-through Gumbel-softmax sample of unimix probabilities. (..., S, K)."""
+        """Straight-through Gumbel-softmax sample of unimix probabilities. (..., S, K).
+
+        `F.gumbel_softmax(log p, tau=1, hard=True)` written out: the same exponential draw (so
+        the same random numbers), `log p - log E` for its `(log p + (-log E)) / 1` (equal in
+        IEEE arithmetic), then the straight-through one-hot `y_hard - sg(y_soft) + y_soft`.
+        """
         probs = F.softmax(logits.float(), -1)
         probs = (1 - self.unimix) * probs + self.unimix / self.classes
-        return F.gumbel_softmax(torch.log(probs), tau=1.0, hard=True)
+        noise = torch.empty_like(probs).exponential_()
+        y_soft = (torch.log(probs) - torch.log(noise)).softmax(-1)
+        index = y_soft.argmax(-1, keepdim=True)  # the first maximum, as max(dim) picks
+        y_hard = torch.zeros_like(y_soft).scatter_(-1, index, 1.0)
+        return y_hard - y_soft.detach() + y_soft
 
     # -- transitions ---------------------------------------------------------------------------
     def core(self, deter: Tensor, stoch: Tensor, action: Tensor) -> Tensor:
-        """h_t = f(h_{t-1}, z_{t-1}, a_{t-1}). Shapes: (N, D), (N, S, K), (N, A) -> (N, D)."""
-        N = deter.shape[0]
+        """h_t = f(h_{t-1}, z_{t-1}, a_{t-1}). Shapes: (N, D), (N, S, K), (N, A) -> (N, D).
+
+        Block g of the GRU's hidden layer sees [h_g, shared] with shared = the three input
+        projections, the same for every block. Its weight rows split accordingly: the h_g rows
+        act per block (a batched matmul over blocks), the shared rows of all blocks form one
+        (3*hidden, D) matrix, so the shared input is multiplied once instead of being copied
+        next to every block. The gates stay in block-major (G, N, .) layout until the output.
+        """
+        N, G = deter.shape[0], self.blocks
         shared = torch.cat(
             [
                 self.in_deter(deter),
@@ -110,17 +126,24 @@ class RSSM(nn.Module):
             ],
             -1,
         )  # (N, 3*hidden)
-        G = self.blocks
-        per_block = torch.cat(
-            [deter.reshape(N, G, -1), shared[:, None].expand(N, G, shared.shape[-1])], -1
-        )  # (N, G, D/G + 3*hidden)
-        x = F.silu(self.gru_norm(self.gru_hidden(per_block.reshape(N, -1))))
-        gates = self.gru_gates(x).reshape(N, G, 3, -1)  # block g's outputs: reset, cand, update
-        reset, cand, update = (gates[:, :, i].reshape(N, -1) for i in range(3))
-        reset = torch.sigmoid(reset)
-        cand = torch.tanh(reset * cand)
+        weight, bias = self.gru_hidden.weight, self.gru_hidden.bias  # (G, D/G + 3*hidden, D/G)
+        own = deter.shape[-1] // G
+        deter_blocks = deter.reshape(N, G, own).transpose(0, 1)  # (G, N, D/G)
+        if not torch.is_autocast_enabled(deter.device.type):  # autocast casts the matmuls
+            dtype = torch.promote_types(deter.dtype, shared.dtype)  # as [h_g, shared] would be
+            weight, bias, shared = weight.to(dtype), bias.to(dtype), shared.to(dtype)
+            deter_blocks = deter_blocks.to(dtype)
+        shared_weight = weight[:, own:].transpose(0, 1).reshape(shared.shape[-1], -1)
+        hidden = torch.addmm(bias, shared, shared_weight)  # (N, D)
+        own_part = torch.bmm(deter_blocks, weight[:, :own]).transpose(0, 1)  # (N, G, D/G)
+        hidden = hidden.reshape(N, G, -1) + own_part  # (N, G, D/G)
+        x = F.silu(self.gru_norm(hidden.reshape(N, -1)))  # (N, D)
+        gates = self.gru_gates.block_major(x)  # (G, N, 3*D/G): reset, cand, update of block g
+        reset, cand, update = gates.chunk(3, -1)
+        cand = torch.tanh(torch.sigmoid(reset) * cand)
         update = torch.sigmoid(update - 1.0)
-        return update * cand + (1 - update) * deter
+        new = update * cand + (1 - update) * deter_blocks  # (G, N, D/G)
+        return new.transpose(0, 1).reshape(N, -1)
 
     def prior_logits(self, deter: Tensor) -> Tensor:
         """(..., D) -> (..., S, K)."""
