@@ -238,20 +238,18 @@ def phase_space_figure(panels: Mapping[str, tuple[ScoreRecord, str]], title: str
 
 
 def energy_alignment_figure(panels: Mapping[str, ScoreRecord], title: str) -> Figure:
-    """MuJoCo energy vs PH-Dreamer's predictions, one panel per run, with a zoomed inset.
+    """MuJoCo energy vs PH-Dreamer's predictions: per run, the whole final evaluation episode
+    and, beside it, a zoom on `INSET_STEPS` steps from the middle with its own y-range.
 
     The post-action prediction made at step t is drawn at t + 1, where its target lies. Each
-    panel prints Pearson r and NRMSE of both predictions (methods.md §4.7); the inset has its own
-    y-range over `INSET_STEPS` steps from the middle of the episode.
+    run's panel prints Pearson r and NRMSE of both predictions (methods.md §4.7).
 
     Args:
         panels: Panel title -> run with energy arrays in its compact probes.
         title: Figure title.
     """
-    columns = min(3, max(1, len(panels)))
-    rows = -(-len(panels) // columns)
-    fig = Figure(figsize=(5.2 * columns, 3.9 * rows), layout="constrained")
-    axes = fig.subplots(rows, columns, squeeze=False).ravel()
+    fig = Figure(figsize=(10.0, 3.2 * len(panels) + 0.9), layout="constrained")
+    grid = fig.add_gridspec(len(panels), 2, width_ratios=[3.0, 1.4])
     styles = {
         "true": dict(color="#000000", linestyle="-", linewidth=1.2, label="MuJoCo energy E_t"),
         "current": dict(
@@ -265,7 +263,10 @@ def energy_alignment_figure(panels: Mapping[str, ScoreRecord], title: str) -> Fi
             label="predicted, post-action (drawn at t+1)",
         ),
     }
-    for ax, (label, record) in zip(axes, panels.items(), strict=False):
+    first = None
+    for row, (label, record) in enumerate(panels.items()):
+        ax, zoom = fig.add_subplot(grid[row, 0]), fig.add_subplot(grid[row, 1])
+        first = first or ax
         arrays = record.arrays
         true = np.asarray(arrays["energy_true"], dtype=np.float64)
         steps = np.arange(len(true))
@@ -276,42 +277,32 @@ def energy_alignment_figure(panels: Mapping[str, ScoreRecord], title: str) -> Fi
         }
         start = max(0, len(true) // 2 - INSET_STEPS // 2)
         window = (start, start + INSET_STEPS)
-        inset = ax.inset_axes([0.57, 0.50, 0.41, 0.38])
-        inset_values = []
+        shown = []
         for name, (x, y) in series.items():
             ax.plot(x, y, **styles[name])
             keep = (x >= window[0]) & (x <= window[1])
-            inset.plot(x[keep], y[keep], **{k: v for k, v in styles[name].items() if k != "label"})
-            inset_values.append(y[keep][np.isfinite(y[keep])])
-        values = np.concatenate(inset_values)
+            zoom.plot(x[keep], y[keep], **{k: v for k, v in styles[name].items() if k != "label"})
+            shown.append(y[keep][np.isfinite(y[keep])])
+        values = np.concatenate(shown)
         if values.size:
             pad = 0.08 * max(values.max() - values.min(), 1e-9)
-            inset.set_ylim(values.min() - pad, values.max() + pad)
-        inset.set_xlim(*window)
-        inset.set_title(f"steps {window[0]}-{window[1]}", fontsize=7)
-        inset.tick_params(labelsize=6)
-        ax.indicate_inset_zoom(inset, edgecolor="0.5")
+            zoom.set_ylim(values.min() - pad, values.max() + pad)
+        zoom.set_xlim(*window)
+        ax.axvspan(*window, color="0.85", zorder=0)
+        zoom.set_title(f"zoom: steps {window[0]}-{window[1]} (grey band)", fontsize=8)
+        zoom.set_xlabel("agent step")
+        zoom.tick_params(labelsize=7)
         metrics = record.score.get("alignment") or {}
         text = (
             f"current: r = {_num(metrics.get('r_current'))}, NRMSE = "
-            f"{_num(metrics.get('nrmse_current'))}\npost-action: r = "
+            f"{_num(metrics.get('nrmse_current'))}; post-action: r = "
             f"{_num(metrics.get('r_next'))}, NRMSE = {_num(metrics.get('nrmse_next'))}"
         )
-        ax.text(
-            0.02,
-            0.03,
-            text,
-            transform=ax.transAxes,
-            fontsize=7,
-            va="bottom",
-            bbox=dict(facecolor="white", alpha=0.8, edgecolor="0.8"),
-        )
-        ax.set_title(f"{label} ({record.name.split('/')[-1]})", fontsize=9)
+        # In the title, not over the curves: the numbers must not hide the data.
+        ax.set_title(f"{label} ({record.name.split('/')[-1]})\n{text}", fontsize=9)
         ax.set_xlabel("agent step (final evaluation episode)")
         ax.set_ylabel("energy (J)")
-    for ax in axes[len(panels) :]:
-        ax.set_visible(False)
-    handles, names = axes[0].get_legend_handles_labels()
+    handles, names = first.get_legend_handles_labels()
     fig.legend(handles, names, loc="outside lower center", ncols=3, fontsize=8, markerscale=4)
     fig.suptitle(title, fontsize=10)
     return fig
