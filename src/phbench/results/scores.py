@@ -43,7 +43,7 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
-from phbench.metrics import alignment, imagination, phase_volume
+from phbench.metrics import alignment, imagination, phase_volume, returns
 from phbench.results import records
 from phbench.results.records import EVAL_COLUMNS, RecordError
 
@@ -184,7 +184,7 @@ def extract(run_dir: Path | str) -> CompactScore:
         (method, task, seed)
     }:
         raise RecordError(run.path, f"eval.csv rows are not all of {method}/{task}/seed{seed}")
-    final = rows[rows["env_frames"] == rows["env_frames"].max()] if len(rows) else rows
+    final = returns.final_returns(rows) if len(rows) else None
     frames, repeat = protocol["budget_env_frames"], protocol["action_repeat"]
     train = run.train if run.train is not None else pd.DataFrame({"env_frames": []})
     score: dict[str, Any] = {
@@ -200,8 +200,8 @@ def extract(run_dir: Path | str) -> CompactScore:
         "protocol": protocol,
         "config_sha256": records.config_hash(config),
         "config": config,
-        "final_return": float(final["return"].mean()) if len(final) else None,
-        "final_episodes": int(len(final)),
+        "final_return": float(final["final_return"].iloc[0]) if final is not None else None,
+        "final_episodes": int(final["episodes"].iloc[0]) if final is not None else 0,
         "imagined": _window_stats(imagination.imagined_episode_rewards(train, frames, repeat)),
         "training_returns": _window_stats(imagination.training_episode_returns(train, frames)),
         "lpv": {},
