@@ -1,5 +1,6 @@
-"""Checkpoint and replay snapshot form one pair, also when a run is killed between the writes,
-and a resumed run closes the interrupted episodes (small real runs of `phbench-train`)."""
+"""Small real runs of `phbench-train` (160 env frames): checkpoint and replay snapshot form one
+pair, also when a run is killed between the writes; a resumed run closes the interrupted
+episodes, keeps the train ratio and ends where an uninterrupted run ends."""
 
 from __future__ import annotations
 
@@ -131,3 +132,32 @@ def test_resume_closes_the_interrupted_episode_as_a_truncation(killed_then_resum
     assert is_first[boundary]
     # Only the closing step changed before the boundary: no other episode end was invented.
     np.testing.assert_array_equal(is_last[: boundary - 1], left["is_last"][:-1])
+
+
+@pytest.fixture(scope="module")
+def uninterrupted(tmp_path_factory) -> Path:
+    """The killed run's command, run once without interruption in a fresh folder."""
+    run_dir = tmp_path_factory.mktemp("uninterrupted") / "run"
+    proc = run([sys.executable, "-m", "phbench.train"], run_dir)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    return run_dir
+
+
+def achieved_ratio_gap(state: dict) -> float:
+    """Updates short of (or beyond) B*T/train_ratio per agent step since updates began."""
+    per_update = 4 * 16 / 16  # smoke: batch 4 x 16 at train ratio 16
+    return state["updates"] - (state["agent_steps"] - state["train_start_steps"]) / per_update
+
+
+def test_resumed_run_matches_the_uninterrupted_one(killed_then_resumed, uninterrupted) -> None:
+    """Same frames, and updates and replay steps within one: an auto-reset after an episode's
+    last step is an agent step without env frames, and a resume, which cuts the interrupted
+    episode short and starts a new one, shifts where those steps fall. The train ratio holds
+    within one update in both."""
+    resumed = killed_then_resumed["final"]
+    reference = loop_state(uninterrupted / "checkpoints" / "last.ckpt")
+    assert resumed["env_frames"] == reference["env_frames"] == 160
+    assert abs(resumed["updates"] - reference["updates"]) <= 1
+    assert abs(resumed["agent_steps"] - reference["agent_steps"]) <= 1
+    for state in (resumed, reference):
+        assert abs(achieved_ratio_gap(state)) <= 1, state
