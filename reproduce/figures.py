@@ -13,7 +13,8 @@ from phbench.results import report
 
 def build(chosen, args, plan: _sweep.Plan) -> list:
     out = args.out or report.out_dir(report.FIGURES_ROOT, plan.experiment_name, chosen.budget)
-    paths = report.write_figures(chosen, out, plan.tasks)
+    methods = plan.methods if args.methods else None
+    paths = report.write_figures(chosen, out, plan.tasks, methods)
     for path in paths:
         print(f"wrote {path}")
     return paths

@@ -163,11 +163,15 @@ def write_tables(built: Sequence[TableData], out: Path | str, force: bool = Fals
 
 
 def write_figures(
-    chosen: Selection, out: Path | str, tasks: Sequence[str] | None = None
+    chosen: Selection,
+    out: Path | str,
+    tasks: Sequence[str] | None = None,
+    methods: Sequence[str] | None = None,
 ) -> list[Path]:
-    """Learning curves, Figure 2 per task and Figure 3 of a selection, into `out`."""
+    """Learning curves, Figure 2 per task and Figure 3 of a selection, into `out`; `methods`
+    (default: Table 1's rows) are the learning curves' methods."""
     tasks = tuple(tasks or columns(chosen.experiment, chosen))
-    methods = rows("table1_returns", chosen.experiment)
+    methods = tuple(methods or rows("table1_returns", chosen.experiment))
     present = [m for m in methods if any(chosen.cell(m, t) for t in tasks)]
     order = catalog.method_order()  # figures list methods in the paper's order
     present.sort(key=lambda m: order.index(m) if m in order else len(order))
