@@ -19,8 +19,9 @@ import torch
 
 from phbench.data.datamodule import ReplayDataModule, ReplayStream
 from phbench.data.replay import Replay
+from phbench.envs import VectorEnv
 from phbench.loop import LoopSettings, OnlineLoop
-from phbench.train import build_agent, build_envs
+from phbench.train import build_agent, env_seed
 from tests.helpers import compose_config
 
 # 1 env, episodes of 40 frames (20 agent steps, then a reset step), windows of 8+1 steps,
@@ -128,13 +129,30 @@ def _record_agent(agent, loop: OnlineLoop, recorder: Recorder) -> None:
     agent.training_step, agent.act = recorded_training_step, recorded_act
 
 
+def in_process_envs(cfg) -> tuple[VectorEnv, VectorEnv]:
+    """phbench-train's envs (same tasks, seeds and settings), all stepped in this process: with
+    several envs the results are those of the worker processes (test_envs checks parallel ==
+    serial) without their start-up cost."""
+    kwargs = dict(
+        image_size=cfg.env.image_size,
+        action_repeat=cfg.env.action_repeat,
+        time_limit=cfg.env.time_limit,
+        camera=cfg.env.camera,
+    )
+    envs = []
+    for split, count in (("train", cfg.train.env_num), ("eval", cfg.train.eval_env_num)):
+        seeds = [env_seed(cfg.seed, i, split) for i in range(count)]
+        envs.append(VectorEnv(cfg.env.task, seeds, parallel=False, **kwargs))
+    return envs[0], envs[1]
+
+
 def recorded_run(run_dir: Path, *overrides: str, method: str = "r2dreamer") -> dict[str, Any]:
     """Train `method` (model=tiny) for the SMALL_RUN budget plus `overrides`; return the
     recorder, the loop, the agent and the replay after the run."""
     cfg = compose_config(f"method={method}", *SMALL_RUN, *overrides)
     L.seed_everything(cfg.seed, verbose=False)
     recorder = Recorder()
-    train_env, eval_env = build_envs(cfg)
+    train_env, eval_env = in_process_envs(cfg)
     try:
         _record_env(train_env, recorder)
         _record_eval_env(eval_env, recorder)
