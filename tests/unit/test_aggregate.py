@@ -417,3 +417,11 @@ def test_differences_to_r2dreamer_with_bootstrap_cis(tmp_path) -> None:
     # Identical seeds on both sides: the interval collapses onto the difference.
     point, low, high = aggregate.difference_ci([np.full(4, 3.0)], [np.full(5, 1.0)])
     assert point == low == high == 2.0
+
+
+def test_figure3_zoom_is_where_the_energy_moves() -> None:
+    energy = np.full(500, 30.0)
+    energy[300:320] = np.linspace(30.0, 90.0, 20)  # the only motion of the episode
+    first, last = figures.zoom_window(energy)
+    assert last - first == figures.INSET_STEPS and first <= 300 and 319 <= last
+    assert figures.zoom_window(np.arange(10.0)) == (0, 9)  # shorter than a window: all of it

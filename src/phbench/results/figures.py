@@ -26,7 +26,7 @@ from phbench.metrics import control, returns
 from phbench.results import catalog, records, scores
 from phbench.results.selection import ScoreRecord, Selection
 
-INSET_STEPS = 60  # Figure 3's zoom: this many agent steps from the middle of the episode
+INSET_STEPS = 60  # Figure 3's zoom: agent steps where the true energy varies most
 CI_BOOTSTRAP = 2000
 PH_METHOD = "ph_dreamer"
 PHASE_MODELS = (control.REFERENCE_METHOD, PH_METHOD)
@@ -237,9 +237,21 @@ def phase_space_figure(panels: Mapping[str, tuple[ScoreRecord, str]], title: str
 # -- Figure 3 -----------------------------------------------------------------------------------
 
 
+def zoom_window(energy: np.ndarray, steps: int = INSET_STEPS) -> tuple[int, int]:
+    """The `steps`-long window (first, last step) where the true energy varies most (largest
+    range; the earliest on ties), so the zoom shows dynamics rather than a resting body."""
+    values = np.asarray(energy, dtype=np.float64)
+    if len(values) <= steps:
+        return 0, max(len(values) - 1, 1)
+    windows = np.lib.stride_tricks.sliding_window_view(np.nan_to_num(values), steps + 1)
+    start = int(np.argmax(windows.max(axis=1) - windows.min(axis=1)))
+    return start, start + steps
+
+
 def energy_alignment_figure(panels: Mapping[str, ScoreRecord], title: str) -> Figure:
     """MuJoCo energy vs PH-Dreamer's predictions: per run, the whole final evaluation episode
-    and, beside it, a zoom on `INSET_STEPS` steps from the middle with its own y-range.
+    and, beside it, a zoom on the `INSET_STEPS` steps where the energy varies most, with its
+    own y-range.
 
     The post-action prediction made at step t is drawn at t + 1, where its target lies. Each
     run's panel prints Pearson r and NRMSE of both predictions (methods.md §4.7).
@@ -253,7 +265,11 @@ def energy_alignment_figure(panels: Mapping[str, ScoreRecord], title: str) -> Fi
     styles = {
         "true": dict(color="#000000", linestyle="-", linewidth=1.2, label="MuJoCo energy E_t"),
         "current": dict(
-            color="#0072B2", linestyle="--", linewidth=1.0, label="predicted, current state H_t"
+            color="#0072B2",
+            linestyle="--",
+            linewidth=1.2,
+            zorder=3,  # above the post-action dots, which often lie on it
+            label="predicted, current state H_t",
         ),
         "next": dict(
             color="#D55E00",
@@ -275,8 +291,7 @@ def energy_alignment_figure(panels: Mapping[str, ScoreRecord], title: str) -> Fi
             "current": (steps, np.asarray(arrays["energy_pred_current"], dtype=np.float64)),
             "next": (steps + 1, np.asarray(arrays["energy_pred_next"], dtype=np.float64)),
         }
-        start = max(0, len(true) // 2 - INSET_STEPS // 2)
-        window = (start, start + INSET_STEPS)
+        window = zoom_window(true)
         shown = []
         for name, (x, y) in series.items():
             ax.plot(x, y, **styles[name])
