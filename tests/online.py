@@ -24,12 +24,12 @@ from phbench.loop import LoopSettings, OnlineLoop
 from phbench.train import build_agent, env_seed
 from tests.helpers import compose_config
 
-# 1 env, episodes of 40 frames (20 agent steps, then a reset step), windows of 8+1 steps,
-# one update per 2 agent steps, a 48-step replay that wraps around after 48 agent steps.
+# 120 env frames in episodes of 40 (20 agent steps, then a reset step), windows of 8+1 steps,
+# one update per 2 agent steps, a 48-step replay (over all streams) that wraps around.
 SMALL_RUN = (
     "budget=smoke",
     "env.time_limit=40",
-    "budget.env_frames=160",
+    "budget.env_frames=120",
     "budget.eval_every_frames=1000",
     "budget.checkpoint_every_frames=1000",
     "train.batch_size=2",

@@ -1,14 +1,16 @@
 """What the replay feeds the updates, checked against what the env did, in one real short run.
 
 `tests.online.recorded_run` trains r2dreamer (model=tiny) on walker_walk pixels through the
-real OnlineLoop, ReplayStream and Trainer, with episodes of 20 agent steps and a replay of 48
-steps, so that windows cross episode boundaries and the FIFO wraps around. Every env step, replay
-call and update is recorded in order; the tests compare each batch with the env's own record.
+real OnlineLoop, ReplayStream and Trainer, with two training envs (two replay streams), two
+evaluation envs, episodes of 20 agent steps and 24 steps per stream, so that windows cross
+episode boundaries and the FIFO wraps around. Every env step, replay call and update is
+recorded in order; the tests compare each batch with the env's own record.
 """
 
 from __future__ import annotations
 
 import numpy as np
+import pandas as pd
 import pytest
 import torch
 
@@ -16,13 +18,22 @@ from phbench.data.datamodule import to_batch
 from phbench.data.replay import Replay
 from tests.online import recorded_run
 
-CAPACITY = 48  # train.replay_capacity of tests.online.SMALL_RUN
+ENVS = 2
+CAPACITY = 48 // ENVS  # per stream: train.replay_capacity of tests.online.SMALL_RUN / env_num
 WINDOW = 9  # batch_length 8 + the context step
+B, T, RATIO = 2, 8, 8  # tests.online.SMALL_RUN
 
 
 @pytest.fixture(scope="module")
 def run(tmp_path_factory) -> dict:
-    return recorded_run(tmp_path_factory.mktemp("online"))
+    run_dir = tmp_path_factory.mktemp("online")
+    overrides = (f"train.env_num={ENVS}", f"train.eval_env_num={ENVS}", "budget.eval_episodes=3")
+    return recorded_run(run_dir, *overrides) | {"run_dir": run_dir}
+
+
+def streams(env_index, start) -> list[tuple[int, int]]:
+    """(stream, start position) of each window of a sample or batch."""
+    return list(zip(np.asarray(env_index).tolist(), np.asarray(start).tolist(), strict=True))
 
 
 def compressed(events: list[str]) -> list[str]:
@@ -64,54 +75,55 @@ def test_update_order_is_sample_ahead_then_collect_update_write(run) -> None:
         np.testing.assert_array_equal(update["batch"].start.numpy(), sample["window"]["start"])
     # So batch n (n >= 2) is drawn right after update n-2's write-back: it holds the steps
     # stored up to update n-2 and misses the collections for updates n-1 and n (2 x B*T /
-    # train_ratio = 4 agent steps here) and update n-1's write-back.
+    # train_ratio = 4 agent steps here, 2 lock-step adds of both envs) and update n-1's
+    # write-back.
     sampled = adds_before(recorder.events, "sample")
     started = adds_before(recorder.events, "update")
-    per_update = 2 * 8 // 8  # B*T / train_ratio
+    adds_per_update = B * T // RATIO // ENVS
     for k in range(2, n):
         assert sampled[k] == started[k - 2]
         if k < n - 1:  # the last update collects only what is left of the budget
-            assert started[k] - sampled[k] == 2 * per_update
+            assert started[k] - sampled[k] == 2 * adds_per_update
 
 
 def test_windows_hold_the_steps_stored_at_their_positions_across_the_wrap(run) -> None:
     recorder = run["recorder"]
     wrapped = crossing = 0
     for sample in recorder.samples:
-        window, total = sample["window"], int(sample["total"][0])
-        for b, start in enumerate(window["start"]):
+        window = sample["window"]
+        for b, (i, start) in enumerate(streams(window["env_index"], window["start"])):
+            total = int(sample["total"][i])
             assert max(0, total - CAPACITY) <= start and start + WINDOW <= total  # live steps
             wrapped += total > CAPACITY
             crossing += start % CAPACITY + WINDOW > CAPACITY  # physically split window
             for w in range(WINDOW):
                 stored = recorder.added[start + w]
                 for key in ("image", "action", "reward", "is_first", "is_last", "qpos"):
-                    np.testing.assert_array_equal(window[key][b, w], stored[key][0], err_msg=key)
+                    np.testing.assert_array_equal(window[key][b, w], stored[key][i], err_msg=key)
     assert wrapped and crossing  # sampling happened after the wrap, also across it
 
 
 def test_batch_pairs_each_image_with_the_action_that_led_to_it(run) -> None:
-    """Against the env's record: obs k came from env.step(action k-1), or from a reset after an
-    `is_last` (then the stored action is zero); reward and flags are those of image[t]."""
+    """Against the env's record: obs k of env i came from env.step(action k-1), or from a reset
+    after an `is_last` (then the stored action is zero); reward and flags are those of image[t].
+    Stream i's position p holds env i's p-th observation (one lock-step add per agent step)."""
     recorder = run["recorder"]
     obs, actions = recorder.train_obs, recorder.train_actions
     boundaries = 0
     for update in recorder.updates:
         batch = update["batch"]
-        for b, start in enumerate(batch.start.tolist()):
+        for b, (i, start) in enumerate(streams(batch.env_index, batch.start)):
             for t in range(batch.shape[1]):
                 now, before = obs[start + t + 1], obs[start + t]
-                led_to = (
-                    np.zeros_like(actions[0][0]) if before["is_last"][0] else actions[start + t][0]
-                )
-                np.testing.assert_array_equal(batch.image[b, t].numpy(), now["image"][0])
+                led_to = actions[start + t][i] * (not before["is_last"][i])
+                np.testing.assert_array_equal(batch.image[b, t].numpy(), now["image"][i])
                 np.testing.assert_array_equal(batch.action[b, t].numpy(), led_to)
-                assert float(batch.reward[b, t]) == np.float32(now["reward"][0])
+                assert float(batch.reward[b, t]) == np.float32(now["reward"][i])
                 for key in ("is_first", "is_last", "is_terminal"):
-                    assert bool(getattr(batch, key)[b, t]) == bool(now[key][0]), key
-                boundaries += t > 0 and bool(now["is_first"][0])
+                    assert bool(getattr(batch, key)[b, t]) == bool(now[key][i]), key
+                boundaries += t > 0 and bool(now["is_first"][i])
             for w in range(batch.shape[1] + 1):  # physics arrays cover the context step too
-                qpos = obs[start + w]["qpos"][0].astype(np.float32)  # stored as float32
+                qpos = obs[start + w]["qpos"][i].astype(np.float32)  # stored as float32
                 np.testing.assert_array_equal(batch.qpos[b, w].numpy(), qpos)
     assert boundaries > 0  # some windows cross into a new episode
 
@@ -121,19 +133,20 @@ def test_initial_latent_is_the_latest_written_for_the_step_before_the_window(run
     posterior at a step's position, update n's output for batch step t goes to position
     start + 1 + t. Every sampled window (init included) must read that model's values."""
     recorder = run["recorder"]
-    latest: dict[int, tuple[np.ndarray, np.ndarray]] = {}
+    latest: dict[tuple[int, int], tuple[np.ndarray, np.ndarray]] = {}
     adds = samples = updates = 0
     rewritten = 0
     for event in recorder.events:
         if event == "add":
             step = recorder.added[adds]
-            latest[adds] = (step["deter"][0], step["stoch"][0])
+            for i in range(ENVS):
+                latest[i, adds] = (step["deter"][i], step["stoch"][i])
             adds += 1
         elif event == "sample":
             window = recorder.samples[samples]["window"]
-            for b, start in enumerate(window["start"]):
+            for b, (i, start) in enumerate(streams(window["env_index"], window["start"])):
                 for w in range(WINDOW):
-                    deter, stoch = latest[start + w]
+                    deter, stoch = latest[i, start + w]
                     np.testing.assert_array_equal(window["deter"][b, w], deter)
                     np.testing.assert_array_equal(window["stoch"][b, w], stoch)
             batch = to_batch(window, run["cfg"].model.rssm.classes)
@@ -147,9 +160,10 @@ def test_initial_latent_is_the_latest_written_for_the_step_before_the_window(run
         elif event == "write":
             update = recorder.updates[updates]
             latent = update["latent"]
-            for b, start in enumerate(update["batch"].start.tolist()):
+            batch = update["batch"]
+            for b, (i, start) in enumerate(streams(batch.env_index, batch.start)):
                 for t in range(latent.deter.shape[1]):
-                    latest[start + 1 + t] = (
+                    latest[i, start + 1 + t] = (
                         latent.deter[b, t].to(torch.float16).numpy(),
                         latent.stoch[b, t].argmax(-1).to(torch.uint8).numpy(),
                     )
@@ -184,7 +198,8 @@ def test_rssm_state_resets_at_an_episode_start_inside_a_real_batch(run) -> None:
 
 def test_evaluation_executes_the_policy_mean(run) -> None:
     recorder = run["recorder"]
-    assert len(recorder.eval_actions) == len(recorder.eval_acts) == 2 * 20  # frame 0 and final
+    # Frame 0 and final, each 3 episodes on 2 envs: 2 rounds of 20 steps.
+    assert len(recorder.eval_actions) == len(recorder.eval_acts) == 2 * 2 * 20
     for executed, act in zip(recorder.eval_actions, recorder.eval_acts, strict=True):
         np.testing.assert_allclose(executed, act["mean"], rtol=0, atol=1e-6)
 
@@ -218,3 +233,28 @@ def test_replay_grows_by_doubling_then_wraps_and_samples_live_steps() -> None:
         assert (window["start"] >= max(0, total - 2500)).all()
         assert (window["start"] + 30 <= total).all()
     assert (after["start"] % 2500 + 30 > 2500).any()  # windows across the physical wrap
+
+
+def test_train_ratio_counts_the_agent_steps_of_every_env(run) -> None:
+    """updates x B x T = train_ratio x agent steps since updates began, within one update."""
+    loop = run["loop"]
+    collected = loop.agent_steps - loop.train_start_steps
+    assert loop.agent_steps == ENVS * int(run["replay"].total[0])  # lock-step: both streams
+    assert abs(loop.updates - collected * RATIO / (B * T)) <= 1
+
+
+def test_batches_come_from_every_stream(run) -> None:
+    streams = {int(i) for u in run["recorder"].updates for i in u["batch"].env_index}
+    assert streams == set(range(ENVS))
+
+
+def test_each_evaluation_episode_is_counted_once(run) -> None:
+    """3 episodes on 2 envs: two rounds, the second round's extra episode is not recorded."""
+    evals = pd.read_csv(run["run_dir"] / "eval.csv")
+    assert evals["env_frames"].tolist() == [0] * 3 + [120] * 3
+    assert evals["episode"].tolist() == [0, 1, 2] * 2
+    assert (evals["length"] == 20).all()  # 40 frames at action repeat 2
+    # Episodes 0 and 1 ran side by side on the two eval envs (different seeds), episode 2 on env
+    # 0 again after a reset: their returns differ.
+    for _, rows in evals.groupby("env_frames"):
+        assert rows["return"].nunique() == 3
