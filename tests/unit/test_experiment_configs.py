@@ -22,6 +22,8 @@ METHOD_IDS = {
     "hrssm",
     "ph_dreamer_wo_implicit",
     "ph_dreamer_wo_explicit",
+    "ph_dreamer_no_freeze",
+    "ph_dreamer_coupled",
 }
 PAPER_TASKS = [
     "cheetah_run",
