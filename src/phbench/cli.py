@@ -4,21 +4,25 @@
     phbench-report cpu_study                                           # every run of an experiment
     phbench-report results/runs/cpu_study                              # the same, by path
 
-For each run: its status (complete; incomplete with a checkpoint to resume from; incomplete
-without one), env frames reached out of the budget, updates, the last evaluation (frame, mean
-return over its episodes) and where the experiment's tables are. Reads the records only (no
-torch, nothing is written), so it is safe beside runs in progress.
+For each run: its status (complete; running, naming the process that holds its run.lock;
+incomplete with a checkpoint to resume from; incomplete without one), env frames reached out of
+the budget, updates, the last evaluation (frame, mean return over its episodes) and where the
+experiment's tables are. Reads the records only (no torch, no lock taken, nothing written), so
+it is safe beside runs in progress.
 """
 
 from __future__ import annotations
 
 import argparse
+import json
+import os
 import sys
 from dataclasses import dataclass
 from pathlib import Path
 
 import pandas as pd
 
+from phbench.results.lock import LOCK_FILE
 from phbench.results.records import (
     EVAL_FILE,
     HYDRA_CONFIG,
@@ -65,8 +69,6 @@ def _config(run_dir: Path) -> dict:
 
 
 def _summary(run_dir: Path) -> dict:
-    import json
-
     try:
         return json.loads((run_dir / SUMMARY_FILE).read_text())
     except (OSError, ValueError):
@@ -87,6 +89,29 @@ def _train_progress(run_dir: Path) -> tuple[int | None, int | None]:
     return (int(frames.iloc[-1]) if len(frames) else None), (
         int(updates) if updates is not None else None
     )
+
+
+def lock_holder(run_dir: Path) -> dict | None:
+    """The lock file's contents (pid, host, start) if a live process holds the run's
+    `run.lock` (phbench.results.lock), else None. Read from /proc/locks, so the report takes no
+    lock itself and cannot make a starting phbench-train find the folder busy; elsewhere than
+    Linux a run always reads as not running."""
+    path = run_dir / LOCK_FILE
+    try:
+        stat = os.stat(path)
+        locks = Path("/proc/locks").read_text()
+    except OSError:
+        return None
+    key = f"{os.major(stat.st_dev):02x}:{os.minor(stat.st_dev):02x}:{stat.st_ino}"
+    if not any(
+        line.split()[1:2] == ["FLOCK"] and key in line.split() for line in locks.splitlines()
+    ):
+        return None
+    try:
+        info = json.loads(path.read_text())
+    except (OSError, ValueError):
+        info = None
+    return info if isinstance(info, dict) else {}
 
 
 def run_status(run_dir: Path) -> RunStatus:
@@ -113,6 +138,8 @@ def run_status(run_dir: Path) -> RunStatus:
         summary = _summary(run_dir)
         status = status or "complete"
         frames, updates = summary.get("env_frames", frames), summary.get("updates", updates)
+    elif status is None and (holder := lock_holder(run_dir)) is not None:
+        status = f"running (pid {holder.get('pid', '?')} on {holder.get('host', '?')})"
     elif status is None:
         resumable = (run_dir / "checkpoints" / "last.ckpt").exists()
         status = "incomplete, resumable" if resumable else "incomplete, no checkpoint"
@@ -190,7 +217,7 @@ def format_experiment(root: Path, runs: list[RunStatus]) -> str:
             "eval_return": ["?" if r.eval_return is None else f"{r.eval_return:.1f}" for r in runs],
         }
     )
-    counts = rows["status"].value_counts()
+    counts = rows["status"].str.split(" (", regex=False).str[0].value_counts()
     head = f"experiment {root}: {len(runs)} runs (" + ", ".join(
         f"{n} {status}" for status, n in counts.items()
     )

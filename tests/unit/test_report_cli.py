@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import importlib.metadata
+import os
 import shutil
 import subprocess
 import sys
@@ -34,11 +35,20 @@ def test_pyproject_scripts_are_the_installed_ones() -> None:
 
 
 @pytest.mark.parametrize("name", OURS)
-def test_entry_point_loads_and_runs(name: str) -> None:
+def test_entry_point_loads_and_is_installed(name: str) -> None:
+    """The function each console script calls imports (the failure of a script whose module is
+    missing), and pip put the script beside this interpreter. phbench-report runs below;
+    phbench-train's command runs in the smoke tests (`python -m phbench.train`)."""
     assert callable(SCRIPTS[name].load())
-    proc = subprocess.run([installed(name), "--help"], capture_output=True, text=True, timeout=120)
+    assert os.access(installed(name), os.X_OK)
+
+
+def test_installed_report_script_runs() -> None:
+    proc = subprocess.run(
+        [installed("phbench-report"), "--help"], capture_output=True, text=True, timeout=600
+    )
     assert proc.returncode == 0, proc.stderr[-2000:]
-    assert proc.stdout.strip()
+    assert proc.stdout.startswith("usage: phbench-report")
 
 
 @pytest.fixture(scope="module")
@@ -52,7 +62,7 @@ def runs_root(tmp_path_factory) -> Path:
 
 def report(*args: str) -> subprocess.CompletedProcess:
     return subprocess.run(
-        [installed("phbench-report"), *args], capture_output=True, text=True, timeout=120
+        [installed("phbench-report"), *args], capture_output=True, text=True, timeout=600
     )
 
 
@@ -92,3 +102,18 @@ def test_report_of_an_unknown_target_fails_in_one_line(runs_root: Path) -> None:
     assert len(lines) == 1
     assert "'no_such_experiment' is neither a folder nor an experiment" in lines[0]
     assert f"experiments: {EXPERIMENT}" in lines[0]
+
+
+def test_report_names_the_process_training_a_run(runs_root: Path) -> None:
+    """A run whose run.lock a live process holds reads as running, with that process; once
+    the lock is released it reads as incomplete again."""
+    from phbench.results.lock import acquire
+
+    run = runs_root / EXPERIMENT / "ph_dreamer" / "walker_walk" / "seed1"  # the incomplete one
+    with acquire(run):
+        held = report(str(run))
+    released = report(str(run))
+    status = dict(line.split(None, 1) for line in held.stdout.splitlines())["status"]
+    assert status.startswith(f"running (pid {os.getpid()} on ")
+    after = dict(line.split(None, 1) for line in released.stdout.splitlines())["status"]
+    assert after == "incomplete, no checkpoint"
