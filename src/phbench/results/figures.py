@@ -75,8 +75,9 @@ def learning_curves_figure(
     columns = min(3, max(1, len(panels)))
     rows = -(-len(panels) // columns)
     fig = Figure(figsize=(max(4.6 * columns, 7.5), 3.6 * rows + 1.2), layout="constrained")
-    axes = fig.subplots(rows, columns, squeeze=False, sharey=True).ravel()
     tasks = {task for _, task, _ in panels}
+    # One y axis only for panels of one task (returns of different tasks differ in scale).
+    axes = fig.subplots(rows, columns, squeeze=False, sharey=len(tasks) == 1).ravel()
     counts = eval_rows[eval_rows["task"].isin(tasks)].groupby(["method", "task"])["seed"].nunique()
     handles: dict[str, object] = {}
     for ax, (name, task, methods) in zip(axes, panels, strict=False):
@@ -229,7 +230,12 @@ def phase_space_figure(panels: Mapping[str, tuple[ScoreRecord, str]], title: str
     bar = fig.colorbar(
         ScalarMappable(norm=norm, cmap=cmap), ax=fig.axes, shrink=0.6, pad=0.02, location="right"
     )
-    bar.set_label("agent step along the probe trajectories")
+    sources = {record.score.get("phase_source", "own") for record, _ in panels.values()}
+    bar.set_label(
+        "agent step along the shared probe trajectories"
+        if sources == {"shared"}
+        else "agent step along the final evaluation episode"
+    )
     fig.suptitle(title, fontsize=10)
     return fig
 
