@@ -11,6 +11,7 @@ import copy
 from dataclasses import dataclass
 
 import torch
+import torch.nn.functional as F
 from torch import Tensor, nn
 
 from phbench.nets.dists import BoundedNormal, TwoHot
@@ -104,6 +105,12 @@ class ActorCritic(nn.Module):
     def policy(self, feat: Tensor) -> BoundedNormal:
         return BoundedNormal(self.actor(feat), self.min_std, self.max_std)
 
+    def critic_log_probs(self, feat: Tensor) -> Tensor:
+        """The critic's log bin probabilities (..., 255) in fp32: `TwoHot.log_prob(logits, y)`
+        is `(encode(y) * critic_log_probs).sum(-1)`; both critic losses score two targets
+        against one log-softmax."""
+        return F.log_softmax(self.critic(feat).float(), -1)
+
     @torch.no_grad()
     def update_slow_critic(self) -> None:
         """theta_slow <- f theta + (1 - f) theta_slow, once per update (at its start)."""
@@ -148,12 +155,12 @@ class ActorCritic(nn.Module):
         log_prob = policy.log_prob(imag.action[:, :-1])
         entropy = policy.entropy()
         policy_loss = -(imag.weight * (log_prob * advantage + self.entropy_scale * entropy)).mean()
-        logits = self.critic(feat)
+        log_probs = self.critic_log_probs(feat)
         value_loss = -(
             imag.weight
             * (
-                self.twohot.log_prob(logits, imag.returns)
-                + self.twohot.log_prob(logits, imag.slow_value[:, :-1])
+                (self.twohot.encode(imag.returns) * log_probs).sum(-1)
+                + (self.twohot.encode(imag.slow_value[:, :-1]) * log_probs).sum(-1)
             )
         ).mean()
         metrics = {
@@ -186,7 +193,10 @@ class ActorCritic(nn.Module):
                 targets.append(target)
             targets = torch.stack(targets[::-1], 1)  # (B, T-1)
             slow = self.twohot.mean(self.slow_critic(feat[:, :-1].detach()))
-        logits = self.critic(feat[:, :-1])
+        log_probs = self.critic_log_probs(feat[:, :-1])
         mask = 1.0 - is_last[:, :-1].float()
-        loss = -(self.twohot.log_prob(logits, targets) + self.twohot.log_prob(logits, slow))
+        loss = -(
+            (self.twohot.encode(targets) * log_probs).sum(-1)
+            + (self.twohot.encode(slow) * log_probs).sum(-1)
+        )
         return (mask * loss).mean()

@@ -32,6 +32,39 @@ class State:
         )
 
 
+def _vectorised_exponential_is_exact() -> bool:
+    """Whether `-log1p(-U)` of float64 uniforms U reproduces CPU `exponential_` bit for bit.
+
+    PyTorch's CPU `exponential_` draws one float64 uniform per element, in order, from the
+    generator and returns `-log1p(-u)`, computed serially; the same numbers come out of one
+    vectorised `uniform_` and `log1p` ~4x faster (6.4 -> 1.5 ms for the imagination's 256 x 32
+    x 16 draw). Checked once, at import, on a private generator (no global draws), so another
+    PyTorch version that draws differently falls back to `exponential_`."""
+    draws = []
+    for vectorised in (False, True):
+        generator = torch.Generator().manual_seed(20_240_611)
+        if vectorised:
+            uniform = torch.empty(65_536, dtype=torch.float64).uniform_(generator=generator)
+            draws.append(uniform.neg_().log1p_().neg_().float())
+        else:
+            draws.append(torch.empty(65_536).exponential_(generator=generator))
+    return torch.equal(*draws)
+
+
+VECTORISED_EXPONENTIAL = _vectorised_exponential_is_exact()
+
+
+def exponential_noise(like: Tensor) -> Tensor:
+    """Standard exponential numbers shaped like `like` (contiguous): the numbers
+    `torch.empty_like(like).exponential_()` draws, from the same generator state, and leaving it
+    in the same state; for float32 on CPU computed by the vectorised equivalent when exact (in
+    float64 the vectorised log1p can differ from the serial one in the last bit)."""
+    if like.device.type == "cpu" and like.dtype == torch.float32 and VECTORISED_EXPONENTIAL:
+        uniform = torch.empty(like.shape, dtype=torch.float64).uniform_()
+        return uniform.neg_().log1p_().neg_().float()
+    return torch.empty_like(like, memory_format=torch.contiguous_format).exponential_()
+
+
 def scale_action(action: Tensor) -> Tensor:
     """a / max(|a|, 1) with the divisor under stop-gradient (methods.md §1.3)."""
     return action / action.abs().clamp(min=1.0).detach()
@@ -95,13 +128,13 @@ class RSSM(nn.Module):
     def sample(self, logits: Tensor) -> Tensor:
         """Straight-through Gumbel-softmax sample of unimix probabilities. (..., S, K).
 
-        `F.gumbel_softmax(log p, tau=1, hard=True)` written out: the same exponential draw (so
-        the same random numbers), `log p - log E` for its `(log p + (-log E)) / 1` (equal in
-        IEEE arithmetic), then the straight-through one-hot `y_hard - sg(y_soft) + y_soft`.
+        `F.gumbel_softmax(log p, tau=1, hard=True)` written out: the same exponential numbers E
+        (`exponential_noise`), `log p - log E` for its `(log p + (-log E)) / 1` (equal in IEEE
+        arithmetic), then the straight-through one-hot `y_hard - sg(y_soft) + y_soft`.
         """
         probs = F.softmax(logits.float(), -1)
         probs = (1 - self.unimix) * probs + self.unimix / self.classes
-        noise = torch.empty_like(probs).exponential_()
+        noise = exponential_noise(probs)
         y_soft = (torch.log(probs) - torch.log(noise)).softmax(-1)
         index = y_soft.argmax(-1, keepdim=True)  # the first maximum, as max(dim) picks
         y_hard = torch.zeros_like(y_soft).scatter_(-1, index, 1.0)
