@@ -404,7 +404,13 @@ def train_locked(cfg: DictConfig, run_dir: Path) -> Path:
         train_env.close()
         eval_env.close()
     if is_complete(run_dir):  # compact scores for the tables, once train.csv has its last rows
-        write_in_run(run_dir)
+        try:
+            write_in_run(run_dir)
+        except (RecordError, ValueError, OSError) as error:  # the run is complete either way
+            print(
+                f"phbench-train: no compact scores ({error}); make them with reproduce/scores.py",
+                file=sys.stderr,
+            )
     print(f"phbench-train: records in {run_dir} (eval.csv, train.csv, summary.json)")
     return run_dir
 
