@@ -46,6 +46,7 @@ from phbench.results.records import (
     write_run_config,
 )
 from phbench.results.scores import write_in_run
+from phbench.runtime import retain_freed_memory
 
 CONFIG_DIR = Path(__file__).resolve().parents[2] / "configs"
 
@@ -318,6 +319,7 @@ def train_locked(cfg: DictConfig, run_dir: Path) -> Path:
     write_run_config(run_dir, config)  # not for a complete run: it keeps the config it ran with
     if cfg.torch_threads:
         torch.set_num_threads(cfg.torch_threads)
+    retain_freed_memory()  # no page faults on every update's large tensors (phbench.runtime)
     L.seed_everything(cfg.seed, workers=True, verbose=False)
     torch.use_deterministic_algorithms(cfg.deterministic, warn_only=True)
     device = device_of(cfg)

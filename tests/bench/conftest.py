@@ -1,5 +1,6 @@
 """Benchmarks run with torch's default thread count (the root conftest pins tests to one),
-or PHBENCH_BENCH_THREADS threads when set (e.g. 1 on a machine shared with a training run)."""
+or PHBENCH_BENCH_THREADS threads when set (e.g. 1 on a machine shared with a training run), and
+with freed memory kept in the heap as phbench-train keeps it (`phbench.runtime`)."""
 
 from __future__ import annotations
 
@@ -8,11 +9,13 @@ import os
 import pytest
 import torch
 
+from phbench.runtime import retain_freed_memory
 from tests.conftest import DEFAULT_THREADS
 
 
 @pytest.fixture(autouse=True)
 def default_threads():
+    retain_freed_memory()
     torch.set_num_threads(int(os.environ.get("PHBENCH_BENCH_THREADS") or DEFAULT_THREADS))
     yield
     torch.set_num_threads(1)

@@ -1,7 +1,8 @@
 """Update-step time per method (pytest-benchmark): `make bench`.
 
-Sizes: `tiny` (batch 4x16) and `small` (deter 512, hidden 128, units 128, CNN depth 8, batch
-16x64); fp32 and CPU bf16 autocast. PH-Dreamer is timed in stage 1 and stage 2. Compare methods
+Sizes: `tiny` (batch 4x16), `cpu` (the cpu budget's model: deter 256, hidden 64, units 64, CNN
+depth 8, batch 16x16) and `small` (deter 512, hidden 128, units 128, CNN depth 8, batch 16x64);
+fp32 and CPU bf16 autocast. PH-Dreamer is timed in stage 1 and stage 2. Compare methods
 by the ratio of medians within one run (e.g. ph_dreamer / r2dreamer), not by bare seconds.
 `test_lightning_overhead` times the same update through a real Trainer loop.
 """
@@ -18,7 +19,7 @@ import torch
 from phbench.nets.layers import compile_channel_norms
 from tests.helpers import METHODS, fit_on_batch, make_agent, random_batch
 
-SIZES = {"tiny": (4, 16), "small": (16, 64)}
+SIZES = {"tiny": (4, 16), "cpu": (16, 16), "small": (16, 64)}
 PRECISIONS = {"fp32": "32", "bf16": "bf16-mixed"}
 
 
@@ -74,7 +75,8 @@ def case(method: str, size: str, precision: str, stage: int, compiled_norms: boo
 
 
 # `compile_norms=true` (the cpu budget's setting) beside the eager rows of the same group, e.g.
-# r2dreamer bf16 compiled / fp32 eager; small size only (compiling takes ~20 s per dtype).
+# r2dreamer bf16 compiled / fp32 eager; cpu and small sizes only (compiling takes ~20 s per
+# dtype). cpu-bf16-compiled-norms is the cpu budget's update exactly.
 CASES = [
     case(method, size, precision, stage)
     for size in SIZES
@@ -82,7 +84,8 @@ CASES = [
     for method in METHODS
     for stage in ((1, 2) if method.startswith("ph_dreamer") else (1,))
 ] + [
-    case(method, "small", precision, 1, compiled_norms=True)
+    case(method, size, precision, 1, compiled_norms=True)
+    for size in ("cpu", "small")
     for precision in PRECISIONS
     for method in ("r2dreamer", "dreamerv3")
 ]
@@ -92,8 +95,8 @@ CASES = [
 def test_update_speed(
     benchmark, walker_info, method, size, precision, stage, compiled_norms
 ) -> None:
-    if size == "small" and benchmark.disabled:
-        pytest.skip("small size only when benchmarking (make bench); tiny covers the code path")
+    if size != "tiny" and benchmark.disabled:
+        pytest.skip(f"{size} size only when benchmarking (make bench); tiny covers the code path")
     agent = make_agent(method, walker_info, f"model={size}")
     if compiled_norms:
         compile_channel_norms(agent)
@@ -101,7 +104,7 @@ def test_update_speed(
     B, T = SIZES[size]
     batch = random_batch(agent, walker_info, B, T)
     fit_and_benchmark(
-        benchmark, agent, batch, PRECISIONS[precision], rounds=5 if size == "small" else 10
+        benchmark, agent, batch, PRECISIONS[precision], rounds=10 if size == "tiny" else 5
     )
     benchmark.extra_info.update(
         method=method, size=size, precision=precision, stage=stage, compiled_norms=compiled_norms
