@@ -7,7 +7,7 @@ BIN := $(VENV)/bin
 BUDGET ?=
 export MUJOCO_GL ?= egl
 
-.PHONY: install test smoke bench lint table1 table2 table3 ablations figures tables-from-records scores study learning-check clean
+.PHONY: install test smoke bench gpu-check lint table1 table2 table3 ablations figures tables-from-records scores study learning-check clean
 
 # torch is installed first and pinned, so no multi-GB CUDA build is pulled in as a dependency.
 $(BIN)/.installed: pyproject.toml
@@ -27,6 +27,14 @@ smoke: install
 
 bench: install
 	$(BIN)/pytest tests/bench --benchmark-only --benchmark-autosave --benchmark-columns=min,median,mean,rounds
+
+# The GPU path (reproduce/gpu_check.py): per method, eager vs compiled (phbench.compiled) update
+# time, peak memory and compile time at size12m, 16x64, 16-mixed, then a short real run with
+# records. Fails at once, in one line, on a host without CUDA; DEVICE=cpu runs the same code on
+# CPU at the tiny size. ARGS: more options, e.g. ARGS="--methods r2dreamer --updates 50".
+DEVICE ?= cuda
+gpu-check: install
+	$(BIN)/python reproduce/gpu_check.py --device $(DEVICE) $(ARGS)
 
 lint: install
 	$(BIN)/ruff check src baselines reproduce tests

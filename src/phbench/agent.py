@@ -203,6 +203,16 @@ class WorldModelAgent(L.LightningModule, abc.ABC):
     def update_step(self, batch: Batch) -> dict[str, Tensor]:
         """The body of `training_step` (which restores the state if it raises)."""
         self.behavior.update_slow_critic()
+        losses, metrics, start = self.update_losses(batch)
+        metrics |= self.optimize(losses)
+        self.on_update_end(metrics)
+        self.log_metrics(losses, metrics)
+        return {"latent": start.detach()}
+
+    def update_losses(self, batch: Batch) -> tuple[dict[str, Tensor], dict[str, Tensor], State]:
+        """Every loss of one update, from the pre-update parameters, with the actor-critic's
+        metrics and the imagination start states: the part `phbench.compiled` compiles, its
+        backward included."""
         frozen = self.world_model_frozen()
         losses: dict[str, Tensor] = {}
         # Mixed precision (precision=bf16-mixed | 16-mixed) is applied around this method by
@@ -225,10 +235,7 @@ class WorldModelAgent(L.LightningModule, abc.ABC):
             feat, batch.reward, batch.is_last, batch.is_terminal, bootstrap
         )
         losses |= self.actor_losses(batch, wm, imag)
-        metrics |= self.optimize(losses)
-        self.on_update_end(metrics)
-        self.log_metrics(losses, metrics)
-        return {"latent": start.detach()}
+        return losses, metrics, start
 
     def scaled_total(self, losses: dict[str, Tensor]) -> Tensor:
         missing = sorted(set(losses) - set(self.loss_scales))
