@@ -33,6 +33,7 @@ RUN_FILES = {
     ".hydra",
     "checkpoints",
     "eval.csv",
+    "eval_episode.gif",  # the final evaluation's first episode
     "manifest.json",
     "probes.npz",
     "scores",  # the compact scores the run writes when it completes
