@@ -22,11 +22,11 @@ and `export_runs` writes every complete run of a runs folder into the committed 
 own records, so a run that completed before this module existed converts the same way.
 
 Every file is written deterministically (sorted JSON, fixed zip timestamps), so re-exporting
-unchanged runs leaves the committed bytes unchanged. Sizes at budget=cpu (h^phys of 64 units,
-x of 32, 500-step walker episodes): score.json about 2.5 KB, evaluations.csv 0.3-2 KB, probes.npz
-68 KB (R2-Dreamer, measured) to 103 KB (PH-Dreamer) from a run's own final-evaluation episode, 126 KB to
-193 KB once shared probe trajectories (1000 states kept) exist; reproduce/scores.py prints each
-folder's size.
+unchanged runs leaves the committed bytes unchanged. Sizes at budget=cpu (h^phys of 64 units, x
+of 32, 500-step walker episodes), measured on short cpu-model runs: score.json 2.3 KB (R2-Dreamer)
+to 3.3 KB (PH-Dreamer), evaluations.csv 0.3-2 KB, probes.npz 68 KB (R2-Dreamer) to 104 KB
+(PH-Dreamer) from a run's own final-evaluation episode; about 126 KB to 193 KB once shared probe
+trajectories (1000 states kept) exist. reproduce/scores.py prints each folder's size.
 """
 
 from __future__ import annotations
