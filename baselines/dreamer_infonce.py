@@ -5,8 +5,8 @@ The contrastive baseline as reproduced in the R2-Dreamer code base (Morihira et 
 reference code NM512/r2dreamer, `rep_loss: infonce`), i.e. the InfoNCE objective of
 van den Oord et al., "Representation Learning with Contrastive Predictive Coding" (2018), Eq. 4,
 between the projected posterior feature of a step and the detached embedding of the same step.
-Values from methods.md §2.3: logits are raw dot products (no L2 normalisation, no temperature),
-negatives are all other B*T steps of the batch, scale 1.0.
+Values (docs/methods/dreamer_infonce.md): logits are raw dot products (no L2 normalisation, no
+temperature), negatives are all other B*T steps of the batch, scale 1.0.
 """
 
 from __future__ import annotations
@@ -43,7 +43,7 @@ class DreamerInfoNCE(WorldModelAgent):
 
     def __init__(self, **base) -> None:
         super().__init__(**base)
-        # Same projector as R2-Dreamer: Linear F -> E without bias (methods.md §2.3).
+        # Same projector as R2-Dreamer: Linear F -> E, no bias (docs/methods/dreamer_infonce.md).
         self.projector = nn.Linear(self.feat_dim, self.encoder.out_dim, bias=False)
         init_backbone_(self.projector)
 

@@ -2,17 +2,17 @@
 
 Paper: Deng, Jang, Ahn, "DreamerPro: Reconstruction-Free Model-Based Reinforcement Learning with
 Prototypical Representations" (ICML 2022), as reproduced in the R2-Dreamer code base
-(NM512/r2dreamer, `rep_loss: dreamerpro`); values from methods.md §2.4. Implemented:
+(NM512/r2dreamer, `rep_loss: dreamerpro`); values from docs/methods/dreamer_pro.md. Implemented:
 
 - SwAV swapped-prediction loss between two random-shift views (paper Eq. 3-4, `swav`);
 - temporal loss, the latent feature of a view predicting that view's EMA assignment (Eq. 5, `temp`);
 - unit-norm penalties on both projections (`norm`);
 - Sinkhorn-Knopp targets (eps 0.05, 3 iterations) from an EMA encoder and EMA projection.
 
-KL, reward, continue, actor-critic and repval losses use the unaugmented batch (§2.4); the
+KL, reward, continue, actor-critic and repval losses use the unaugmented batch (the card); the
 augmented 2B pass runs inside `representation_losses` through the shared encoder and RSSM. The
 original TF agent differs (whole world model on the augmented batch, DreamerV2 backbone, Sinkhorn
-eps 0.0125 on DMC); methods.md §2.4 lists those and they are deliberately not used.
+eps 0.0125 on DMC); docs/methods/dreamer_pro.md lists those and they are deliberately not used.
 """
 
 from __future__ import annotations
@@ -109,7 +109,7 @@ class DreamerPro(WorldModelAgent):
         # Prototypes ~ N(0, 1), unit rows from the start so that re-normalising at the end of
         # each update equals the reference's re-normalisation at the start of the next.
         self.prototypes = nn.Parameter(F.normalize(torch.randn(num_prototypes, proto_dim), dim=-1))
-        # PyTorch default init for both projections, not the backbone init (methods.md §2.4).
+        # PyTorch default init for both projections, not the backbone's (see the card).
         self.obs_proj = nn.Linear(self.encoder.out_dim, proto_dim)
         self.feat_proj = nn.Linear(self.feat_dim, proto_dim)
         # The copies made here are the reference's hard copy at its first update (both copy the
@@ -175,7 +175,7 @@ class DreamerPro(WorldModelAgent):
 
     def adjust_gradients(self) -> None:
         # Zeroed, not removed: the prototypes stay in the optimiser so LaProp's step count and
-        # moments evolve as in the reference (methods.md §2).
+        # moments evolve as in the reference (docs/methods/dreamer_pro.md).
         if self.prototypes_frozen() and self.prototypes.grad is not None:
             self.prototypes.grad.zero_()
 

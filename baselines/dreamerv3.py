@@ -1,7 +1,7 @@
 """DreamerV3: pixel reconstruction through a conv decoder (the R2-Dreamer reproduction).
 
 Paper: Hafner et al., "Mastering Diverse Domains through World Models" (2023); decoder and
-loss as reproduced in the R2-Dreamer code base, methods.md §2.1.
+loss as reproduced in the R2-Dreamer code base, docs/methods/dreamerv3.md.
 """
 
 from __future__ import annotations

@@ -2,7 +2,7 @@
 
 Paper: Sun et al., "Learning Latent Dynamic Robust Representations for World Models" (ICML 2024,
 "Hybrid RSSM"; code bit1029public/HRSSM). The paper's text was not available beyond its
-abstract, so what is implemented is the code's behaviour as specified in methods.md §2.5:
+abstract, so what is implemented is the code's behaviour as specified in docs/methods/hrssm.md:
 
 - cube masking of the online input: 6x6 cells, blocks of 4 time steps, half of the cells per
   block, one mask for the whole batch (item 2);
@@ -12,7 +12,7 @@ abstract, so what is implemented is the code's behaviour as specified in methods
   `T_ij = |r_i - r_j| + gamma (1 - p_i . pbar_j)` (item 6, `simsr`);
 - imagination (and the replay write-back) from the target posteriors (item 9).
 
-As methods.md §2.5 prescribes, only HRSSM's representation learning is ported; the backbone
+As docs/methods/hrssm.md prescribes, only HRSSM's representation learning is ported; the backbone
 (size, LaProp, REINFORCE actor, repval, KL scales 1.0/0.1) is the shared one. HRSSM's own
 backbone values (`dyn_scale 0.5`, deter 512, Adam, dynamics-backprop actor, ...) are listed there
 and deliberately not used.

@@ -1,7 +1,7 @@
 """R2-Dreamer: Barlow-Twins redundancy reduction between latent features and image embeddings.
 
 Paper: Morihira et al., "R2-Dreamer: Redundancy-Reduced World Models without Decoders or
-Augmentation" (2025); reference code NM512/r2dreamer. Loss as methods.md §2.2.
+Augmentation" (2025); reference code NM512/r2dreamer. Loss as docs/methods/r2dreamer.md.
 """
 
 from __future__ import annotations
@@ -28,5 +28,5 @@ class R2Dreamer(WorldModelAgent):
 
     def representation_losses(self, batch: Batch, wm: WorldModelPass) -> dict[str, Tensor]:
         projected = self.projector(wm.feat).flatten(0, 1)  # (B*T, E)
-        target = wm.embed.detach().flatten(0, 1)  # the detach is essential (methods.md §2.2)
+        target = wm.embed.detach().flatten(0, 1)  # detach essential: docs/methods/r2dreamer.md
         return {"barlow": barlow_twins_loss(projected, target, self.barlow_lambda)}

@@ -21,13 +21,13 @@ resume: true                      # rerunning the same command resumes from chec
 
 train:
   batch_size: ???                 # sequences per update (budget sets it)
-  batch_length: 64                # T: steps per sequence (+1 context step, methods.md §1.2)
+  batch_length: 64                # T: steps per sequence (+1 context step, docs/backbone.md §2)
   train_ratio: ???                # replayed steps per agent step (R2-Dreamer's convention)
   replay_capacity: 500_000        # transitions, FIFO
   env_num: 1                      # parallel training envs (subprocess workers when > 1)
   eval_env_num: 1                 # parallel evaluation envs
 
-optim:                            # LaProp + AGC, methods.md §1.9
+optim:                            # LaProp + AGC, docs/backbone.md §9
   lr: 4.0e-5
   betas: [0.9, 0.999]
   eps: 1.0e-20
@@ -36,7 +36,7 @@ optim:                            # LaProp + AGC, methods.md §1.9
   agc_pmin: 1.0e-3
 
 kl_free: 1.0                      # free bits of both KL terms (nats)
-loss_scales:                      # backbone scales (methods.md §1.6-1.8); methods add theirs
+loss_scales:                      # backbone scales (docs/backbone.md §6-§8); methods add theirs
   dyn: 1.0
   rep: 0.1
   reward: 1.0

@@ -1,4 +1,4 @@
-"""Shared probe trajectories of Table 2 (methods.md §4.3): record them, feed every model.
+"""Shared probe trajectories of Table 2 (docs/metrics.md §3): record them, feed every model.
 
 Per task: 10 evaluation-mode episodes of the final R2-Dreamer seed-0 policy are stored in
 ``<runs>/probe_trajectories/<task>.npz``; every complete run of the task is then fed those

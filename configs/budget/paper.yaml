@@ -1,5 +1,5 @@
 # @package _global_
-# The paper's protocol (methods.md §1.2, §1.12): 500k env frames, size12M, train ratio 512,
+# The paper's protocol (docs/backbone.md §2, §12): 500k env frames, size12M, train ratio 512,
 # 16 training envs, 10 evaluation episodes every 10k frames. GPU hosts only.
 defaults:
   - override /model: size12m

@@ -1,4 +1,4 @@
-# DeepMind Control from 64x64 pixels (methods.md §1.1).
+# DeepMind Control from 64x64 pixels (docs/backbone.md §1).
 task: walker_walk                 # any dm_control suite task: cheetah_run, walker_stand, ...
 image_size: 64
 action_repeat: 2                  # env frames per agent step

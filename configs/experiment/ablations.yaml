@@ -1,5 +1,5 @@
 # @package _global_
-# Ablations (methods.md §2.6.7): PH-Dreamer without its implicit or its explicit branch, against
+# Ablations (docs/methods/ph_dreamer.md §7): PH-Dreamer without its implicit or its explicit branch, against
 # the full model and R2-Dreamer, on the six tasks. Every run is also a Table 3 run.
 #   make ablations BUDGET=smoke|cpu|paper
 experiment_name: dmc_vision       # runs folder shared by table1/2/3/ablations: a run trains once

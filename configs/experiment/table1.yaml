@@ -1,5 +1,5 @@
 # @package _global_
-# Table 1 of the paper (methods.md §4.1-§4.2): six methods x the six DMC-vision tasks x five seeds.
+# Table 1 of the paper (docs/metrics.md §1-§2): six methods x the six DMC-vision tasks x five seeds.
 # The budget is chosen separately, and also sets the model size:
 #   make table1 BUDGET=smoke|cpu|paper
 #   phbench-train experiment=table1 budget=paper [hydra/launcher=slurm]

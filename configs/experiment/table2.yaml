@@ -1,5 +1,5 @@
 # @package _global_
-# Table 2 (methods.md §4.3): log phase volume of R2-Dreamer and PH-Dreamer on the shared probe
+# Table 2 (docs/metrics.md §3): log phase volume of R2-Dreamer and PH-Dreamer on the shared probe
 # trajectories. The runs are those of Table 1 (same folder), so after `make table1` this
 # sweep trains nothing; then reproduce/phase_trajectories.py feeds every model the same
 # episodes of the R2-Dreamer seed-0 policy.

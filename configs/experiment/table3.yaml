@@ -1,5 +1,5 @@
 # @package _global_
-# Table 3 (methods.md §4.4-§4.6): TEC and MSJ of the final evaluation, normalised per task by
+# Table 3 (docs/metrics.md §4-§6): TEC and MSJ of the final evaluation, normalised per task by
 # R2-Dreamer. Five of its methods are Table 1 runs (same folder, trained once); the two
 # ablations are added. Dreamer-InfoNCE has no Table 3 row.
 #   make table3 BUDGET=smoke|cpu|paper

@@ -1,4 +1,4 @@
-# Dreamer-InfoNCE as reproduced in R2-Dreamer (methods.md §2.3; NM512/r2dreamer `rep_loss: infonce`).
+# Dreamer-InfoNCE as reproduced in R2-Dreamer (docs/methods/dreamer_infonce.md; NM512/r2dreamer `rep_loss: infonce`).
 _target_: baselines.dreamer_infonce.DreamerInfoNCE
 name: dreamer_infonce            # id: run dirs, score files, test ids
 display_name: Dreamer-InfoNCE    # the only spelling that reaches a table

@@ -1,4 +1,4 @@
-# DreamerPro as reproduced in R2-Dreamer (methods.md §2.4; NM512/r2dreamer config `dreamer_pro`).
+# DreamerPro as reproduced in R2-Dreamer (docs/methods/dreamer_pro.md; NM512/r2dreamer config `dreamer_pro`).
 _target_: baselines.dreamer_pro.DreamerPro
 name: dreamer_pro                 # id: run dirs, score files, test ids
 display_name: DreamerPro          # the only spelling that reaches a table

@@ -1,4 +1,4 @@
-# DreamerV3 as reproduced in the R2-Dreamer code base (methods.md §2.1): pixel decoder, MSE.
+# DreamerV3 as reproduced in the R2-Dreamer code base (docs/methods/dreamerv3.md): pixel decoder, MSE.
 _target_: baselines.dreamerv3.DreamerV3
 name: dreamerv3
 display_name: DreamerV3

@@ -1,4 +1,4 @@
-# HRSSM's representation learning on the shared backbone (methods.md §2.5; bit1029public/HRSSM).
+# HRSSM's representation learning on the shared backbone (docs/methods/hrssm.md; bit1029public/HRSSM).
 _target_: baselines.hrssm.HRSSM
 name: hrssm                       # id: run dirs, score files, test ids
 display_name: HRSSM               # the only spelling that reaches a table

@@ -1,11 +1,11 @@
-# PH-Dreamer (methods.md §2.6): R2-Dreamer + implicit PH shadow transition + explicit energy
-# model + stage-2 Lagrangian constraints. [ours] values are listed in methods.md §3 (G1-G26).
+# PH-Dreamer (docs/methods/ph_dreamer.md): R2-Dreamer + implicit PH shadow transition + explicit energy
+# model + stage-2 Lagrangian constraints. [ours] values are listed in docs/methods/ph_dreamer.md (G1-G26).
 _target_: phbench.ph_dreamer.PHDreamer
 name: ph_dreamer                 # id: run dirs, score files, test ids
 display_name: PH-Dreamer         # the only spelling that reaches a table
 barlow_lambda: 5.0e-4            # off-diagonal weight of the Barlow-Twins loss, as r2dreamer
-implicit: true                   # §2.6.1 shadow transition on h^phys (false: w/o Implicit)
-explicit: true                   # §2.6.2-4 energy model + constraints (false: w/o Explicit)
+implicit: true                   # card §1: shadow transition on h^phys (false: w/o Implicit)
+explicit: true                   # card §2-§4: energy model + constraints (false: w/o Explicit)
 stage2_fraction: 0.8             # budget fraction where stage 2 begins (G16; 400k of 500k)
 freeze_world_model: true         # stage 2 freezes world model + energy model (the paper's fine-tuning)
 ph:

@@ -1,4 +1,4 @@
-# PH-Dreamer whose world model keeps training in stage 2 (methods.md §2.6.7): stage 2's
+# PH-Dreamer whose world model keeps training in stage 2 (docs/methods/ph_dreamer.md §7): stage 2's
 # constraints and dual ascent exactly as ph_dreamer, but the world model, PH module and energy
 # model train throughout, so a comparison separates the constraints' effect from the freeze's.
 defaults:

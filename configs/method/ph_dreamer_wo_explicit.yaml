@@ -1,4 +1,4 @@
-# PH-Dreamer without the explicit branch (methods.md §2.6.7, G26): no energy model and no
+# PH-Dreamer without the explicit branch (docs/methods/ph_dreamer.md §7, G26): no energy model and no
 # constraints (lambda_e = lambda_s = 0); the implicit branch and the two-stage freeze stay.
 defaults:
   - ph_dreamer

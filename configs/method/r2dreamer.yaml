@@ -1,4 +1,4 @@
-# R2-Dreamer (methods.md §2.2); values from the official config (NM512/r2dreamer).
+# R2-Dreamer (docs/methods/r2dreamer.md); values from the official config (NM512/r2dreamer).
 _target_: baselines.r2dreamer.R2Dreamer
 name: r2dreamer                  # id: run dirs, score files, test ids
 display_name: R2-Dreamer         # the only spelling that reaches a table

@@ -1,4 +1,4 @@
-# R2-Dreamer's 100M size (methods.md §1.13).
+# R2-Dreamer's 100M size (docs/backbone.md §13).
 name: size100m
 units: 768                       # MLP width of heads, actor, critic
 encoder: {depth: 48, mults: [2, 3, 4, 4], kernel: 5}   # E = 64 * depth = 3072 at 64x64

@@ -1,4 +1,4 @@
-# R2-Dreamer's default size (methods.md §1.13); the paper's protocol uses it for every method.
+# R2-Dreamer's default size (docs/backbone.md §13); the paper's protocol uses it for every method.
 name: size12m
 units: 256                       # MLP width of heads, actor, critic
 encoder: {depth: 16, mults: [2, 3, 4, 4], kernel: 5}   # E = 64 * depth = 1024 at 64x64

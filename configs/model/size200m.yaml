@@ -1,4 +1,4 @@
-# R2-Dreamer's 200M size (methods.md §1.13).
+# R2-Dreamer's 200M size (docs/backbone.md §13).
 name: size200m
 units: 1024                       # MLP width of heads, actor, critic
 encoder: {depth: 64, mults: [2, 3, 4, 4], kernel: 5}   # E = 64 * depth = 4096 at 64x64

@@ -1,4 +1,4 @@
-# R2-Dreamer's 25M size (methods.md §1.13).
+# R2-Dreamer's 25M size (docs/backbone.md §13).
 name: size25m
 units: 384                       # MLP width of heads, actor, critic
 encoder: {depth: 24, mults: [2, 3, 4, 4], kernel: 5}   # E = 64 * depth = 1536 at 64x64

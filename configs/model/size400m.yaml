@@ -1,4 +1,4 @@
-# R2-Dreamer's 400M size (methods.md §1.13).
+# R2-Dreamer's 400M size (docs/backbone.md §13).
 name: size400m
 units: 1536                       # MLP width of heads, actor, critic
 encoder: {depth: 96, mults: [2, 3, 4, 4], kernel: 5}   # E = 64 * depth = 6144 at 64x64

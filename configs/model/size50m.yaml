@@ -1,4 +1,4 @@
-# R2-Dreamer's 50M size (methods.md §1.13).
+# R2-Dreamer's 50M size (docs/backbone.md §13).
 name: size50m
 units: 512                       # MLP width of heads, actor, critic
 encoder: {depth: 32, mults: [2, 3, 4, 4], kernel: 5}   # E = 64 * depth = 2048 at 64x64

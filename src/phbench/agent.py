@@ -1,7 +1,7 @@
 """WorldModelAgent: the one training step and acting policy that every method shares.
 
 Read this file top-down: the hooks a method may override come first, the shared machinery
-(world-model pass, losses, imagination, optimisation, acting) after. Spec: methods.md §1.
+(world-model pass, losses, imagination, optimisation, acting) after. Spec: docs/backbone.md.
 """
 
 from __future__ import annotations
@@ -165,7 +165,7 @@ class WorldModelAgent(L.LightningModule, abc.ABC):
         return WorldModelPass(embed, post, post_logits, prior_logits, self.dynamics.feat(post))
 
     def world_model_losses(self, batch: Batch, wm: WorldModelPass) -> dict[str, Tensor]:
-        """KL dyn/rep with free bits, reward and continue likelihoods (methods.md §1.6)."""
+        """KL dyn/rep with free bits, reward and continue likelihoods (docs/backbone.md §6)."""
         kl_dyn = categorical_kl(wm.post_logits.detach(), wm.prior_logits)  # (B, T)
         kl_rep = categorical_kl(wm.post_logits, wm.prior_logits.detach())
         reward_logits = self.reward_head(wm.feat)

@@ -1,4 +1,4 @@
-"""The replay batch every method trains on (methods.md §1.2 alignment)."""
+"""The replay batch every method trains on (docs/backbone.md §2 alignment)."""
 
 from __future__ import annotations
 

@@ -1,4 +1,4 @@
-"""Actor-critic learned in imagination (methods.md §1.7-§1.8).
+"""Actor-critic learned in imagination (docs/backbone.md §7-§8).
 
 Imagination runs entirely without a graph (the reference's "frozen views"): no actor-critic loss
 can push gradient into the world model, and the actor/critic losses re-evaluate their nets on the
@@ -37,7 +37,7 @@ def lambda_returns(reward: Tensor, cont: Tensor, value: Tensor, gamma: float, la
 
 
 class ReturnNormalizer(nn.Module):
-    """EMA of the 5% / 95% return quantiles; scale = max(1, q95 - q05) (methods.md §1.7.6)."""
+    """EMA of the 5% / 95% return quantiles; scale = max(1, q95 - q05) (docs/backbone.md §7.6)."""
 
     def __init__(self, decay: float = 0.99, low: float = 0.05, high: float = 0.95) -> None:
         super().__init__()
@@ -140,7 +140,7 @@ class ActorCritic(nn.Module):
         value = self.twohot.mean(self.critic(feat))
         slow_value = self.twohot.mean(self.slow_critic(feat))
         returns = lambda_returns(reward, cont, value, self.gamma, self.lam)  # (N, L)
-        # w_tau = prod_{j<=tau} gamma c_j (the reference includes j = 0; methods.md §1.7.5).
+        # w_tau = prod_{j<=tau} gamma c_j (the reference includes j = 0; docs/backbone.md §7.5).
         weight = torch.cumprod(self.gamma * cont, 1)[:, :-1]
         return Imagination(
             feat, stacked, torch.stack(actions, 1), reward, cont, value, slow_value, returns, weight
@@ -175,7 +175,7 @@ class ActorCritic(nn.Module):
     def replay_value_loss(
         self, feat: Tensor, reward: Tensor, is_last: Tensor, is_terminal: Tensor, bootstrap: Tensor
     ) -> Tensor:
-        """Critic loss on replay features with lambda-returns over the real sequence (§1.8).
+        """Replay-feature critic loss, lambda-returns over the real sequence (docs/backbone.md §8).
 
         `feat` keeps its graph, so the world model receives this gradient. `bootstrap` is R_0 of
         the imagination started at each batch step. Shapes: feat (B, T, F), reward, is_last,

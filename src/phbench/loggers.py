@@ -1,4 +1,4 @@
-"""train.csv: a Lightning logger that appends rows and survives resumes (design.md run records);
+"""train.csv: a Lightning logger that appends rows and survives resumes (docs/protocol.md §4);
 the optional W&B logger; episode animations in TensorBoard and W&B.
 
 Lightning's CSVLogger deletes an existing metrics file when it starts, which would erase the

@@ -1,4 +1,4 @@
-"""OnlineLoop: environment interaction around Lightning's training loop (design.md data flow).
+"""OnlineLoop: environment interaction around Lightning's training loop (docs/architecture.md §3).
 
 Before each update it steps the training envs with the agent until the replayed-to-collected
 ratio reaches `train_ratio`; it evaluates every `eval_every_frames`, checkpoints every
@@ -137,7 +137,7 @@ class OnlineLoop(L.Callback):
         replayed = (self.updates + 1) * s.batch_size * s.batch_length
         # The ratio counts agent steps since updates began, so the initial collection is not
         # followed by a burst of catch-up updates (the reference trains one update every
-        # B*T / train_ratio agent steps from its first update, methods.md §1.2).
+        # B*T / train_ratio agent steps from its first update, docs/backbone.md §2).
         while (
             self.agent_steps - self.train_start_steps
         ) * s.train_ratio < replayed and self.env_frames < s.budget_frames:

@@ -7,7 +7,7 @@ from torch import Tensor
 
 
 def barlow_twins_loss(x1: Tensor, x2: Tensor, off_diagonal_weight: float) -> Tensor:
-    """Barlow-Twins redundancy reduction between two views (methods.md §2.2).
+    """Barlow-Twins redundancy reduction between two views (docs/methods/r2dreamer.md).
 
     Columns are standardised over the N rows (unbiased std), C = xhat1^T xhat2 / N, and the
     loss is sum_i (C_ii - 1)^2 + w sum_{i != j} C_ij^2. Computed in fp32.

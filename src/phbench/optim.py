@@ -1,4 +1,4 @@
-"""LaProp with linear warm-up and adaptive gradient clipping (methods.md §1.9)."""
+"""LaProp with linear warm-up and adaptive gradient clipping (docs/backbone.md §9)."""
 
 from __future__ import annotations
 

@@ -1,22 +1,23 @@
 """PH-Dreamer: R2-Dreamer plus port-Hamiltonian structure on the latent and on the body's energy.
 
 Paper: PH-Dreamer (port-Hamiltonian world models for Dreamer), §3.1-3.3;
-methods.md §2.6 for every value and §3 (G1-G26) for the gaps the paper leaves and our answers.
+docs/methods/ph_dreamer.md (the card) for every value and for the gaps the paper leaves
+(G1-G27), with our answers.
 
 Stage 1 (env frames < `stage2_fraction` x budget), one backward of
     L_R2 + lambda_PH(s) L_PH + L_energy
 with R2-Dreamer's Barlow-Twins objective (the same `phbench.objectives` function), the implicit
-shadow transition of Eq. 3 on `h^phys` (§2.6.1) and the explicit energy model of Eqs. 4-6 on
-`qpos` (§2.6.2-3). Stage 2: the world model, PH module and energy model are frozen (the shared
+shadow transition of Eq. 3 on `h^phys` (card §1) and the explicit energy model of Eqs. 4-6 on
+`qpos` (card §2-§3). Stage 2: the world model, PH module and energy model are frozen (the shared
 agent skips every world-model loss) and the actor trains on L_AC plus the Lagrangian energy and
-smoothness constraints of Eqs. 7-8, with projected dual ascent after each step (§2.6.4).
+smoothness constraints of Eqs. 7-8, with projected dual ascent after each step (card §4).
 
 The constraints act on what the agent executes at evaluation, the policy mean `tanh(mu)`,
 reparameterised through the actor (G19): on a sample `a = mu + sigma eps`,
 `C_energy = (g.mu)^2 + sum_j g_j^2 sigma_j^2` can be met by shrinking sigma alone, which changes
 nothing that evaluation executes. The sample's values are still logged (`*_sample`).
 
-Variants (§2.6.7): `implicit: false` drops the shadow transition; `explicit: false` drops the
+Variants (card §7): `implicit: false` drops the shadow transition; `explicit: false` drops the
 energy model and the constraints, keeping the two-stage freeze; `freeze_world_model: false`
 keeps stage 2's constraints and dual ascent but trains the world model (and energy model)
 throughout, separating the effect of the constraints from that of the freeze;
@@ -78,8 +79,8 @@ class PHDreamer(WorldModelAgent):
 
     Args:
         barlow_lambda: off-diagonal weight of the Barlow-Twins loss (as R2-Dreamer).
-        implicit: build the shadow transition (§2.6.1).
-        explicit: build the energy model and the stage-2 constraints (§2.6.2-4).
+        implicit: build the shadow transition (card §1).
+        explicit: build the energy model and the stage-2 constraints (card §2-§4).
         stage2_fraction: budget fraction at which stage 2 begins (G16).
         freeze_world_model: freeze the world model, PH module and energy model in stage 2 (the
             paper's fine-tuning phase); false keeps training them beside the constraints.
@@ -172,7 +173,7 @@ class PHDreamer(WorldModelAgent):
     # -- hooks -------------------------------------------------------------------------------
     def representation_losses(self, batch: Batch, wm: WorldModelPass) -> dict[str, Tensor]:
         projected = self.projector(wm.feat).flatten(0, 1)  # (B*T, E)
-        target = wm.embed.detach().flatten(0, 1)  # the detach is essential (methods.md §2.2)
+        target = wm.embed.detach().flatten(0, 1)  # detach essential: docs/methods/r2dreamer.md
         return {"barlow": barlow_twins_loss(projected, target, self.barlow_lambda)}
 
     def auxiliary_losses(self, batch: Batch, wm: WorldModelPass) -> dict[str, Tensor]:
@@ -300,7 +301,7 @@ class PHDreamer(WorldModelAgent):
     def evaluation_probes(
         self, trace: dict[str, np.ndarray], deter: np.ndarray
     ) -> dict[str, np.ndarray]:
-        """`ph_x` (T, N) and the energy alignment arrays (T,) in joules (methods.md §4.7).
+        """`ph_x` (T, N) and the energy alignment arrays (T,) in joules (docs/metrics.md §7).
 
         In the trace, `action[t]` is chosen after observation `t` and executed until `t + 1`;
         `energy_pred_next[t]` is `Hhat_{t+1}` made at `t`, NaN where the history is invalid.

@@ -1,4 +1,4 @@
-"""Shared probe trajectories for the log phase volume (Table 2, methods.md §4.3).
+"""Shared probe trajectories for the log phase volume (Table 2, docs/metrics.md §3).
 
 Per task, the final ``r2dreamer`` seed-0 policy runs a few evaluation-mode episodes once; their
 observations and executed actions are stored as a fixture, and every trained model of the task
@@ -40,7 +40,7 @@ from phbench.envs import VectorEnv
 from phbench.results.records import PHASE_PROBES_FILE, is_complete
 
 TRAJECTORIES_DIR = "probe_trajectories"
-SOURCE_METHOD = "r2dreamer"  # methods.md §4.3: the final R2-Dreamer seed-0 policy drives the probes
+SOURCE_METHOD = "r2dreamer"  # docs/metrics.md §3: the final R2-Dreamer seed-0 policy drives them
 SOURCE_SEED = 0
 EPISODES = 10
 # Outside every run's train/eval env seeds (train.env_seed: run_seed * 10_000 + ...), so the

@@ -1,4 +1,5 @@
-"""The energy model recovers MuJoCo's mechanical energy from `qpos` histories (methods.md §2.6.3).
+"""The energy model recovers MuJoCo's mechanical energy from `qpos` histories
+(docs/methods/ph_dreamer.md §3).
 
 Real dm_control physics, smoothed random actions, action repeat 2, no rendering: fit the
 EnergyModel with Adam on replay-shaped windows of one seed's episodes and measure the Pearson

@@ -128,7 +128,7 @@ def test_reduced_table1_through_submitit_local(swept: dict) -> None:
 
 @pytest.mark.slow
 def test_shared_probe_trajectories_feed_every_model(swept: dict) -> None:
-    """methods.md §4.3 on real checkpoints: one fixture per task, the same inputs to each model."""
+    """docs/metrics.md §3 on real checkpoints: one fixture per task, the same inputs to each."""
     sweep_dir = swept["runs"] / "ci_smoke"
     sys.path.insert(0, str(REPO / "reproduce"))
     try:

@@ -174,7 +174,7 @@ def test_eval_physics_metrics_equal_recomputation_from_traces(smoke_runs) -> Non
     qacc = probes["trace_qacc"][1:].reshape(-1, steps.shape[-1])
     force = probes["trace_actuator_force"][1:].reshape(-1, probes["trace_actuator_force"].shape[-1])
     assert len(qvel) == 200 and np.isfinite(qvel).all()  # time_limit 200 env frames
-    actuated = np.arange(3, 9)  # walker: actuators drive dofs 3..8 (methods.md §4.8)
+    actuated = np.arange(3, 9)  # walker: actuators drive dofs 3..8 (docs/metrics.md §8)
     work, heat = tec_terms(force, qvel[:, actuated], dt=0.025)
     assert row["tec_work"] == pytest.approx(work, rel=1e-9)
     assert row["tec_heat"] == pytest.approx(heat, rel=1e-9)

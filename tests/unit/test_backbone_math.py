@@ -1,4 +1,4 @@
-"""Math properties of the shared backbone (methods.md §1)."""
+"""Math properties of the shared backbone (docs/backbone.md)."""
 
 from __future__ import annotations
 

@@ -1,4 +1,4 @@
-"""Properties of the stage-2 constraints and the dual ascent (methods.md §2.6.4)."""
+"""Properties of the stage-2 constraints and the dual ascent (docs/methods/ph_dreamer.md §4)."""
 
 from __future__ import annotations
 

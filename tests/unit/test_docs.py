@@ -149,3 +149,22 @@ def test_the_worked_example_of_a_new_method_trains(tmp_path: Path, monkeypatch) 
     agent.training_step(sequence_batch(agent), 0)
     assert 0.0 <= float(losses["cosine"]) <= 2.0  # a mean cosine distance
     assert not torch.equal(agent.projector.weight, before)
+
+
+# The design notes the project was specified with are not part of the repository; what they
+# held is in docs/. The pattern is assembled so that this file does not cite them itself.
+NOT_IN_REPOSITORY = re.compile(
+    r"(?<![\w/.-])(?:" + "|".join(("methods", "design", "style")) + r")\.md"
+)
+
+
+def test_nothing_cites_documents_outside_the_repository() -> None:
+    cited = [
+        f"{path.relative_to(REPO)}:{number}"
+        for path in repository_text_files()
+        for number, line in enumerate(
+            path.read_text(encoding="utf-8", errors="replace").splitlines(), 1
+        )
+        if NOT_IN_REPOSITORY.search(line)
+    ]
+    assert not cited, "cites a document users do not have (cite docs/ instead): " + ", ".join(cited)

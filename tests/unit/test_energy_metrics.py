@@ -1,4 +1,4 @@
-"""TEC and MSJ (methods.md §4.4, §4.5) on hand-computed arrays."""
+"""TEC and MSJ (docs/metrics.md §4, §5) on hand-computed arrays."""
 
 from __future__ import annotations
 

@@ -1,4 +1,4 @@
-"""Properties of the explicit energy model (methods.md §2.6.2-§2.6.3)."""
+"""Properties of the explicit energy model (docs/methods/ph_dreamer.md §2-§3)."""
 
 from __future__ import annotations
 

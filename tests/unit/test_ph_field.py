@@ -1,4 +1,4 @@
-"""Properties of the implicit PH branch (methods.md §2.6.1) and the shared RK4 step."""
+"""Properties of the implicit PH branch (docs/methods/ph_dreamer.md §1) and the shared RK4 step."""
 
 from __future__ import annotations
 
@@ -134,7 +134,7 @@ def exact_module(
         module.proj.bias.zero_()
     action = 2 * torch.randn(2, T, A, dtype=torch.float64)
     x = [torch.randn(2, N, dtype=torch.float64)]
-    for t in range(T - 1):  # action[t + 1] drives step t -> t + 1 (methods.md §1.2)
+    for t in range(T - 1):  # action[t + 1] drives step t -> t + 1 (docs/backbone.md §2)
         x.append(module.predict(x[-1], scale_action(action[:, t + 1]), 0.05).detach())
         if t + 1 == restart:
             x[-1] = x[-1] + 3.0 * torch.randn_like(x[-1])

@@ -15,7 +15,8 @@ from phbench.nets.rssm import State
 
 
 def to_batch(window: dict[str, np.ndarray], classes: int) -> Batch:
-    """Split sampled windows of T+1 steps into context (w = 0) and batch steps (methods.md §1.2).
+    """Split sampled windows of T+1 steps into context (w = 0) and batch steps (docs/backbone.md
+    §2).
 
     Shapes: window[key] (B, T+1, ...) -> Batch with (B, T, ...) fields.
     """

@@ -1,4 +1,4 @@
-"""Uint8 sequence replay with one FIFO stream per env (methods.md §1.2).
+"""Uint8 sequence replay with one FIFO stream per env (docs/backbone.md §2).
 
 A stored step of stream i at position t holds: the observation at t (image, reward on arriving,
 flags, physics probes), the action chosen after seeing it (zero after `is_last`), and the

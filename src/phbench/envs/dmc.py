@@ -1,4 +1,5 @@
-"""DeepMind Control Suite task from pixels, with the physics probes of methods.md §1.1, §4.4, §4.5.
+"""DeepMind Control Suite task from pixels, with the physics probes of docs/backbone.md §1 and
+docs/metrics.md §4, §5.
 
 One agent step = `action_repeat` env (control) steps of the same action. Per agent step the env
 returns the rendered frame, the summed reward, the proprioceptive state, MuJoCo's mechanical
@@ -118,7 +119,7 @@ class DMCEnv:
 
     @property
     def actuated_dof(self) -> np.ndarray:
-        """qvel index driven by each actuator, (nu,) int (methods.md §4.4, `M(i)`).
+        """qvel index driven by each actuator, (nu,) int (docs/metrics.md §4, `M(i)`).
 
         Raises:
             ValueError: if an actuator is not a joint transmission (e.g. quadruped's tendons);
@@ -300,7 +301,7 @@ def _actuated_dof(model: Any) -> tuple[np.ndarray, str | None]:
             kind = mujoco.mjtTrn(model.actuator_trntype[i]).name
             return dofs, (
                 f"actuator {i} has transmission {kind}, not a joint: the joint velocity of "
-                "TEC's work term (methods.md §4.4) is undefined for this task"
+                "TEC's work term (docs/metrics.md §4) is undefined for this task"
             )
         dofs[i] = model.jnt_dofadr[model.actuator_trnid[i, 0]]
     return dofs, None

@@ -1,4 +1,4 @@
-"""Energy alignment numbers of Figure 3 (methods.md §4.7): Pearson r and NRMSE.
+"""Energy alignment numbers of Figure 3 (docs/metrics.md §7): Pearson r and NRMSE.
 
 probes.npz of PH-Dreamer holds, along one final-evaluation episode at agent-step rate (joules,
 NaN where the q-history is too short): ``energy_true`` E_t (MuJoCo potential + kinetic),

@@ -1,4 +1,4 @@
-"""Table 3 aggregation of TEC and MSJ (methods.md §4.4-§4.6).
+"""Table 3 aggregation of TEC and MSJ (docs/metrics.md §4-§6).
 
 Per run: mean over the final evaluation's episodes of ``tec = alpha tec_work + beta tec_heat``
 and of ``msj`` (the per-episode values are in eval.csv). Per task: the mean over seeds,
@@ -22,7 +22,7 @@ def final_energy(eval_rows: pd.DataFrame, alpha: float = 1.0, beta: float = 1.0)
 
     Args:
         eval_rows: eval.csv rows with tec_work, tec_heat, msj.
-        alpha: Weight of the work term |tau qdot| dt (methods.md §4.4: 1).
+        alpha: Weight of the work term |tau qdot| dt (docs/metrics.md §4: 1).
         beta: Weight of the heat term tau^2 dt (1).
 
     Returns:

@@ -1,4 +1,4 @@
-"""Control-efficiency and smoothness metrics of Table 3 (methods.md §4.4, §4.5).
+"""Control-efficiency and smoothness metrics of Table 3 (docs/metrics.md §4, §5).
 
 TEC, paper Eq. 9 with alpha = beta = 1, kept as its two terms so other weights can be applied:
     work = sum_t sum_i |tau_{i,t} qdot_{M(i),t}| dt,    heat = sum_t sum_i tau_{i,t}^2 dt,

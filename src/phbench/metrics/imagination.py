@@ -1,4 +1,4 @@
-"""Imagined rewards over the final 10% of training (Table 1 lower half, methods.md §4.2).
+"""Imagined rewards over the final 10% of training (Table 1 lower half, docs/metrics.md §2).
 
 Inputs are train.csv DataFrames (Lightning CSV logger): ``env_frames``,
 ``train/ac/imag_reward`` (mean predicted reward over all imagined states of one update, raw

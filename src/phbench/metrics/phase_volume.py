@@ -1,4 +1,4 @@
-"""Log Phase Volume (Table 2, methods.md §4.3).
+"""Log Phase Volume (Table 2, docs/metrics.md §3).
 
 ``LPV = sum_{i=1..k} log sigma_i`` with ``sigma_i = sqrt(l_i)`` and ``l_1 >= l_2 >= ...`` the
 eigenvalues of the sample covariance (ddof 1) of the collected states: the log volume of the
@@ -16,7 +16,7 @@ from collections.abc import Mapping
 
 import numpy as np
 
-COMPONENTS = 32  # = N, the dimension of PH-Dreamer's projected phase space (methods.md §4.3)
+COMPONENTS = 32  # = N, the dimension of PH-Dreamer's projected phase space (docs/metrics.md §3)
 BURN_IN = 10  # agent steps dropped at the start of every episode, from the zero initial state
 TASK_GROUPS: dict[str, tuple[str, ...]] = {
     "cheetah_run": ("cheetah_run",),  # (A)

@@ -1,4 +1,4 @@
-"""Evaluation returns (Table 1 upper half, methods.md §4.1) and learning curves.
+"""Evaluation returns (Table 1 upper half, docs/metrics.md §1) and learning curves.
 
 Inputs are eval records: DataFrames with the eval.csv columns (method, task, seed, env_frames,
 episode, return, ...), one row per evaluation episode, possibly of many runs.

@@ -1,4 +1,4 @@
-"""Head distributions (methods.md §1.5): symexp two-hot, Bernoulli, bounded normal."""
+"""Head distributions (docs/backbone.md §5): symexp two-hot, Bernoulli, bounded normal."""
 
 from __future__ import annotations
 

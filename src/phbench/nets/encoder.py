@@ -1,4 +1,4 @@
-"""CNN image encoder (methods.md §1.4): stride-1 convs with max-pooling, channel RMSNorm, SiLU."""
+"""CNN image encoder (docs/backbone.md §4): stride-1 convs, max-pooling, channel RMSNorm, SiLU."""
 
 from __future__ import annotations
 

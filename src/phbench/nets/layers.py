@@ -1,4 +1,4 @@
-"""Linear/conv building blocks of the backbone (methods.md §1.4).
+"""Linear/conv building blocks of the backbone (docs/backbone.md §4).
 
 Every weight uses the backbone initialisation: truncated normal with std 1.1368 / sqrt(fan_in),
 truncated at +-2 std (1.1368 undoes the variance lost by truncation), biases zero, norm scales 1.
@@ -117,7 +117,7 @@ class BlockLinear(nn.Module):
         self.reset_parameters()
 
     def reset_parameters(self) -> None:
-        # methods.md §1.4: the reference stores (O/G, I/G, G), whose PyTorch fan-in is
+        # docs/backbone.md §4: the reference stores (O/G, I/G, G), whose PyTorch fan-in is
         # I/G * G = I (not the I/G inputs a unit actually sees); we match that init scale.
         trunc_normal_(self.weight, self.in_features)
         if self.bias is not None:

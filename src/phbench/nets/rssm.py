@@ -1,4 +1,4 @@
-"""Recurrent state-space model with a block GRU and discrete latents (methods.md §1.4).
+"""Recurrent state-space model with a block GRU and discrete latents (docs/backbone.md §4).
 
 State: deter h (B, D) and stoch z (B, S, K) one-hot. feat = [flatten(z), h], F = S*K + D.
 """
@@ -66,7 +66,7 @@ def exponential_noise(like: Tensor) -> Tensor:
 
 
 def scale_action(action: Tensor) -> Tensor:
-    """a / max(|a|, 1) with the divisor under stop-gradient (methods.md §1.3)."""
+    """a / max(|a|, 1) with the divisor under stop-gradient (docs/backbone.md §3)."""
     return action / action.abs().clamp(min=1.0).detach()
 
 
@@ -114,7 +114,7 @@ class RSSM(nn.Module):
 
     # -- state helpers -----------------------------------------------------------------------
     def initial(self, batch: int, device: torch.device | None = None) -> State:
-        """Zero initial state (the reference's effective initial state, methods.md §1.4)."""
+        """Zero initial state (the reference's effective initial state, docs/backbone.md §4)."""
         return State(
             torch.zeros(batch, self.deter_dim, device=device),
             torch.zeros(batch, self.stoch, self.classes, device=device),
@@ -192,8 +192,8 @@ class RSSM(nn.Module):
     ) -> tuple[State, Tensor]:
         """Filter a sequence from `state`.
 
-        `action[:, t]` is the action that led to observation t (replay alignment, methods.md
-        §1.2); at `is_first[:, t]` state and action are reset to zero before the step.
+        `action[:, t]` is the action that led to observation t (replay alignment, docs/backbone.md
+        §2); at `is_first[:, t]` state and action are reset to zero before the step.
         Shapes: embed (B, T, E), action (B, T, A), is_first (B, T), state (B, ...) ->
         posterior State with deter (B, T, D), stoch (B, T, S, K); post logits (B, T, S, K).
         """

@@ -1,8 +1,8 @@
-"""PH-Dreamer's physics modules, pure torch and independent of the agent (methods.md §2.6).
+"""PH-Dreamer's physics modules, pure torch, independent of the agent (docs/methods/ph_dreamer.md).
 
-- `ph_rssm`: the implicit branch, a port-Hamiltonian shadow transition on `h^phys` (§2.6.1);
-- `energy_model`: the explicit branch, a kinematics-aware energy model on `qpos` (§2.6.2-3);
-- `constraints`: the stage-2 energy/smoothness constraints and their dual ascent (§2.6.4);
+- `ph_rssm`: the implicit branch, a port-Hamiltonian shadow transition on `h^phys` (card §1);
+- `energy_model`: the explicit branch, a kinematics-aware energy model on `qpos` (card §2-§3);
+- `constraints`: the stage-2 energy/smoothness constraints and their dual ascent (card §4);
 - `integrators`: the RK4 step both branches share.
 """
 

@@ -1,6 +1,6 @@
 """Stage 2 of PH-Dreamer: energy and smoothness constraints with projected dual ascent.
 
-Paper: PH-Dreamer, §3.3, Eqs. 7-8 and the dual update; methods.md §2.6.4 and G17-G21.
+Paper: PH-Dreamer, §3.3, Eqs. 7-8 and the dual update; docs/methods/ph_dreamer.md §4 and G17-G21.
 
     C_energy = 1/N sum_i (grad_{a_i} Hhat_i^T a_i)^2
     C_smooth = 1/N sum_i a_i^T (grad^2_{a_i} Hhat_i) a_i
@@ -33,7 +33,7 @@ def energy_constraints(
     `g = grad_a sum_i Hhat_i` is the per-sample action gradient because the energy model has no
     batch-coupled op. `u = (grad^2 Hhat) a` is the VJP of `g` with cotangent `a` itself; the
     cotangent stays attached, so differentiating `C_smooth` gives the exact total derivative
-    `(2 grad^2 Hhat a + grad^3 Hhat[a, a]) / N` (methods.md §2.6.4).
+    `(2 grad^2 Hhat a + grad^3 Hhat[a, a]) / N` (docs/methods/ph_dreamer.md §4).
 
     Args:
         energy_model: the (frozen at stage 2) explicit energy model.

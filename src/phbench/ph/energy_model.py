@@ -1,6 +1,6 @@
 """Explicit branch of PH-Dreamer: a kinematics-aware port-Hamiltonian energy model.
 
-Paper: PH-Dreamer, §3.2, Eqs. 4-6; methods.md §2.6.2-§2.6.3 and gaps G9-G15.
+Paper: PH-Dreamer, §3.2, Eqs. 4-6; docs/methods/ph_dreamer.md §2-§3 and gaps G9-G15.
 
 From a history of generalized coordinates `q_{t-k+1..t}` (MuJoCo `qpos`, G9) a temporal conv
 net infers the momentum `p_t`; the energy is `H(q, p) = V(q) + 1/2 p^T M^{-1}(q) p` with
@@ -13,7 +13,7 @@ has `dH/dt = P_work - P_diss` exactly, and one RK4 step of it with `atilde = phi
 `(q_{t+1}, p_{t+1})` and `Hhat_{t+1} = H(q_{t+1}, p_{t+1})` (Eq. 6), differentiable in `a`.
 
 Every op acts on one sample at a time (no batch norm, no batch statistics in the forward
-pass), so `grad_a sum_i Hhat_i` is the per-sample gradient the constraints of §2.6.4 need.
+pass), so `grad_a sum_i Hhat_i` is the per-sample gradient the constraints (card §4) need.
 Energies are in running-normalised units; `denormalise` maps them to joules (G15).
 """
 
@@ -119,7 +119,7 @@ def _mlp(in_dim: int, hidden: tuple[int, ...], out_dim: int) -> nn.Sequential:
 
 
 class EnergyModel(nn.Module):
-    """Energy world model on `(q, p)` with momentum inferred from a `q` history (§2.6.2).
+    """Energy world model on `(q, p)` with momentum inferred from a `q` history (card §2).
 
     Args:
         joints: kinds of the generalized coordinates and the rootx index.
@@ -175,7 +175,7 @@ class EnergyModel(nn.Module):
         self.register_buffer("initialised", torch.zeros((), dtype=torch.bool))
         self.register_buffer("frozen", torch.zeros((), dtype=torch.bool))
 
-    # -- components of §2.6.2 ---------------------------------------------------------------
+    # -- components of the card's §2 ----------------------------------------------------------
     def features(self, q: Tensor) -> Tensor:
         """Configuration features `c(q)`: slides raw (no rootx), hinges as (sin, cos).
 
@@ -337,13 +337,13 @@ class EnergyModel(nn.Module):
         """Stop (or resume) normaliser updates; checkpointed with the buffers."""
         self.frozen.fill_(frozen)
 
-    # -- stage-1 objective of §2.6.3 ------------------------------------------------------------
+    # -- stage-1 objective of the card's §3 -----------------------------------------------------
     def samples(
         self, qpos: Tensor, energy: Tensor, action: Tensor, is_first: Tensor
     ) -> dict[str, Tensor]:
         """Cut a replay window into per-step samples with a valid history and successor.
 
-        Alignment (methods.md §1.2): the window holds the context step plus the T batch steps,
+        Alignment (docs/backbone.md §2): the window holds the context step plus the T batch steps,
         and batch `action[t]` is the action chosen at window step `t` (it led to window `t+1`):
 
             window step w:       0 (context)  1         2      ...   T
@@ -406,7 +406,7 @@ class EnergyModel(nn.Module):
     def loss(
         self, qpos: Tensor, energy: Tensor, action: Tensor, is_first: Tensor, dt: float
     ) -> tuple[Tensor, dict[str, Tensor]]:
-        """`L_energy = L_H + L_q + L_p` on a replay batch (§2.6.3), fp32 outside autocast.
+        """`L_energy = L_H + L_q + L_p` on a replay batch (card §3), fp32 outside autocast.
 
         Updates the running normalisers first (unless frozen), then
         `L_H = mean[(H_t - Etilde_t)^2 + (Hhat_{t+1} - Etilde_{t+1})^2]`,

@@ -1,4 +1,4 @@
-"""Fixed-step integrators shared by both PH-Dreamer branches (methods.md §2.6.1, §2.6.2).
+"""Fixed-step integrators shared by both PH-Dreamer branches (docs/methods/ph_dreamer.md §1, §2).
 
 One explicit step of the classical fourth-order Runge-Kutta scheme (the 1/6, 2/6, 2/6, 1/6
 tableau, not the 3/8 rule). The input of a controlled system is held constant over the step

@@ -1,7 +1,7 @@
 """Implicit branch of PH-Dreamer: a port-Hamiltonian shadow transition on the RSSM state.
 
-Paper: PH-Dreamer (port-Hamiltonian world models for Dreamer), §3.1, Eqs. 2-3; methods.md
-§2.6.1 and gaps G1-G8.
+Paper: PH-Dreamer (port-Hamiltonian world models for Dreamer), §3.1, Eqs. 2-3;
+docs/methods/ph_dreamer.md §1 and gaps G1-G8.
 
 - Eq. 2: `x_t = phi_phys(h^phys_t) = W_proj h^phys_t + b_proj`, `h^phys_t` = the first
   `phys_dim` dims of the deterministic state (the first two GRU blocks at size12M, G4).
@@ -24,7 +24,7 @@ TRUNC_STD_FACTOR = 1.1368  # undoes the variance lost by truncating a normal at 
 
 
 def backbone_init_(module: nn.Module) -> None:
-    """Backbone init (methods.md §1.4) of every Linear/Conv1d below `module`.
+    """Backbone init (docs/backbone.md §4) of every Linear/Conv1d below `module`.
 
     Weights: truncated normal with std `1.1368 / sqrt(fan_in)`, truncated at +-2 std; biases 0.
     """
@@ -39,7 +39,7 @@ def backbone_init_(module: nn.Module) -> None:
 
 
 def scale_action(action: Tensor) -> Tensor:
-    """`a / max(|a|, 1)` with the divisor under stop-gradient (methods.md §1.3)."""
+    """`a / max(|a|, 1)` with the divisor under stop-gradient (docs/backbone.md §3)."""
     return action / torch.clamp(action.abs(), min=1.0).detach()
 
 
@@ -112,7 +112,7 @@ class PHField(nn.Module):
 
 
 class ShadowTransition(nn.Module):
-    """Projection `phi_phys` plus the PH field, trained with `L_PH` (methods.md §2.6.1).
+    """Projection `phi_phys` plus the PH field, trained with `L_PH` (docs/methods/ph_dreamer.md §1).
 
     Args:
         phys_dim: number of leading deter dims forming `h^phys` (D // 4; 512 at size12M).
@@ -149,7 +149,7 @@ class ShadowTransition(nn.Module):
     ) -> tuple[Tensor, dict[str, Tensor]]:
         """`L_PH` on the posterior deter of a replay batch.
 
-        Alignment (methods.md §1.2): batch `action[t]` led to step `t`, so the action applied
+        Alignment (docs/backbone.md §2): batch `action[t]` led to step `t`, so the action applied
         between steps `t` and `t + 1` is `action[t + 1]`:
 
             batch step t:     0        1        2     ...   T-1

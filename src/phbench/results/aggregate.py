@@ -1,4 +1,4 @@
-"""The table builders: from a `Selection` of compact scores to `TableData` (methods.md §4).
+"""The table builders: from a `Selection` of compact scores to `TableData` (docs/metrics.md).
 
 Every builder takes the selection, the rows (methods, in the experiment's order) and the columns
 (tasks), and the paper's numbers; it computes each cell from the runs' compact scores with the
@@ -109,7 +109,7 @@ def table1_returns(
     reference: dict[str, pd.DataFrame] | None = None,
     bootstrap_reps: int = stats.BOOTSTRAP_REPS,
 ) -> TableData:
-    """Table 1, upper half: final evaluation return (methods.md §4.1).
+    """Table 1, upper half: final evaluation return (docs/metrics.md §1).
 
     Sub-rows: best of seeds (the paper's statistic; Avg = mean over tasks), mean ± std over
     seeds (ddof 1), IQM with 95% stratified-bootstrap CI over seeds (Avg: IQM over all runs x
@@ -195,7 +195,7 @@ def table1_imagined(
     tasks: Sequence[str],
     reference: dict[str, pd.DataFrame] | None = None,
 ) -> TableData:
-    """Table 1, lower half: imagined rewards over the final 10% of training (methods.md §4.2).
+    """Table 1, lower half: imagined rewards over the final 10% of training (docs/metrics.md §2).
 
     Sub-rows: imagined reward on the episode scale (pooled over updates and seeds, mean ± std
     ddof 1), training-episode returns in the same window (secondary), the imagination fidelity
@@ -269,7 +269,7 @@ def table2_phase_volume(
     tasks: Sequence[str],
     reference: dict[str, pd.DataFrame] | None = None,
 ) -> TableData:
-    """Table 2: log phase volume of h^phys per task group, R2-Dreamer vs PH-Dreamer (§4.3).
+    """Table 2: LPV of h^phys per task group, R2-Dreamer vs PH-Dreamer (docs/metrics.md §3).
 
     Columns: LPV of each model (mean over seeds, then over the group's requested tasks),
     Delta S (%), the difference in nats, and LPV of PH-Dreamer's projected x (ours only). A run
@@ -277,7 +277,7 @@ def table2_phase_volume(
     """
     baseline, method = control.REFERENCE_METHOD, PH_METHOD
     compared = [r for t in tasks for m in (baseline, method) for r in selection.cell(m, t)]
-    # One source for the whole table: the shared trajectories of methods.md §4.3 once any run
+    # One source for the whole table: the shared trajectories of docs/metrics.md §3 once any run
     # has them (runs without are then missing), else each run's own final-evaluation episode.
     source = "shared" if any("shared" in r.score["lpv"] for r in compared) else "own"
     per_task: dict[str, dict[str, float]] = {baseline: {}, method: {}, "ph_x": {}}
@@ -485,7 +485,7 @@ def table3_energy(
     tasks: Sequence[str],
     reference: dict[str, pd.DataFrame] | None = None,
 ) -> TableData:
-    """Table 3: cross-task normalised TEC and MSJ and their change vs R2-Dreamer (§4.4-§4.6)."""
+    """Table 3: cross-task normalised TEC and MSJ, change vs R2-Dreamer (docs/metrics.md §4-§6)."""
     cells = _energy_cells(
         selection, methods, tasks, (reference or {}).get("table3_energy_smoothness")
     )
@@ -562,7 +562,7 @@ _ALIGNMENT_COLUMNS = ["r_current", "nrmse_current", "r_next", "nrmse_next"]
 def energy_alignment(
     selection: Selection, methods: Sequence[str], tasks: Sequence[str]
 ) -> TableData:
-    """Figure 3's numbers per method (methods.md §4.7): Pearson r and NRMSE of the current-state
+    """Figure 3's numbers per method (docs/metrics.md §7): Pearson r and NRMSE of the current-state
     and post-action energy predictions against MuJoCo's energy along each run's final
     evaluation episode; mean ± std over seeds (pooled over tasks). Rows: the methods with an
     energy model. The paper reports no numbers (its Figure 3 is qualitative)."""

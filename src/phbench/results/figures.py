@@ -260,7 +260,7 @@ def energy_alignment_figure(panels: Mapping[str, ScoreRecord], title: str) -> Fi
     own y-range.
 
     The post-action prediction made at step t is drawn at t + 1, where its target lies. Each
-    run's panel prints Pearson r and NRMSE of both predictions (methods.md §4.7).
+    run's panel prints Pearson r and NRMSE of both predictions (docs/metrics.md §7).
 
     Args:
         panels: Panel title -> run with energy arrays in its compact probes.

@@ -29,7 +29,7 @@ import pandas as pd
 from phbench.results import records, scores
 
 PAPER_PROTOCOL = {"budget_env_frames": 500_000, "model": "size12m", "train_ratio": 512}
-PAPER_SEEDS = 5  # seeds per cell of the paper experiments (methods.md §1.12)
+PAPER_SEEDS = 5  # seeds per cell of the paper experiments (docs/protocol.md §3)
 PAPER_MODEL_LABEL = "size12M"
 
 
