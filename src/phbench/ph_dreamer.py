@@ -43,20 +43,35 @@ from phbench.ph.constraints import DualAscent, energy_constraints
 from phbench.ph.energy_model import EnergyModel, JointSpec, joint_spec_for_task
 from phbench.ph.ph_rssm import ShadowTransition, scale_action
 
-DEVIATIONS: tuple[str, ...] = (
-    "J, R, G of Eq. 3 are constant matrices (J_raw - J_raw^T, R_raw R_raw^T, G), not functions "
-    "of x (G2)",
-    "the energy model is trained on MuJoCo energy[0] + energy[1] plus next-q and next-momentum "
-    "consistency; the paper does not say how it is trained (G11)",
-    "q is physics.data.qpos, rootx handled translation-invariantly (G9)",
-    "constraints are evaluated on replay posterior states with real q histories (G18)",
-    "constraints are normalised by the calibration period's mean |C|, eps = Cbar / mean|C| - "
-    "0.1, multipliers capped at lambda_cap = 10 (G17)",
-    "constraints act on the policy mean (what evaluation executes), not on a policy sample (G19)",
-    "the energy model's momentum sees k = 4 frames of q history (G10)",
-    "stage 2 starts at 0.8 of the env-frame budget; the paper does not say when (G16)",
-    "stage 2 keeps the replay value loss (critic only), as the R2 code base does",
-    "lambda-returns weight every imagined step including j = 0, as the R2 code base does",
+CARD = "docs/methods/ph_dreamer.md"
+DEVIATIONS: tuple[str, ...] = tuple(
+    f"{line}: {CARD} {ref}"
+    for line, ref in (
+        (
+            "J, R, G of Eq. 3 are constant matrices (J_raw - J_raw^T, R_raw R_raw^T, G), not "
+            "functions of x",
+            "G2",
+        ),
+        (
+            "the energy model is trained on MuJoCo energy[0] + energy[1] plus next-q and "
+            "next-momentum consistency; the paper does not say how it is trained",
+            "G11",
+        ),
+        ("q is physics.data.qpos, rootx handled translation-invariantly", "G9"),
+        ("constraints are evaluated on replay posterior states with real q histories", "G18"),
+        (
+            "constraints are normalised by the calibration period's mean |C|, eps = Cbar / mean|C| "
+            "- 0.1, multipliers capped at lambda_cap = 10",
+            "G17",
+        ),
+        (
+            "constraints act on the policy mean (what evaluation executes), not on a policy sample",
+            "G19",
+        ),
+        ("the energy model's momentum sees k = 4 frames of q history", "G10"),
+        ("stage 2 starts at 0.8 of the env-frame budget; the paper does not say when", "G16"),
+        ("stage 2 keeps the replay value loss (critic only), as the R2 code base does", "§4"),
+    )
 )
 
 
