@@ -16,6 +16,7 @@ experiment_name: adhoc
 device: auto                      # auto | cpu | cuda
 precision: "32"                   # 32 | bf16-mixed (CPU or GPU) | 16-mixed (CUDA; the reference's AMP)
 compile_norms: false              # fuse the encoder's channel norms with torch.compile (same math, faster)
+compile: false                    # compile each update's losses and gradients (phbench.compiled; CUDA graphs on CUDA)
 torch_threads: null               # CPU intra-op threads; null = torch's default (all cores)
 resume: true                      # rerunning the same command resumes from checkpoints/last.ckpt
 

@@ -163,6 +163,7 @@ SCHEMA: dict[str, Rule] = {
     "device": one_of("auto", "cpu", "cuda"),
     "precision": one_of("32", "bf16-mixed", "16-mixed"),
     "compile_norms": flag(),
+    "compile": flag(),
     "torch_threads": integer(1, nullable=True),
     "resume": flag(),
     # replay and the update schedule

@@ -25,6 +25,7 @@ from hydra.utils import instantiate
 from omegaconf import DictConfig, OmegaConf, open_dict
 
 from phbench.agent import NonFiniteLossError
+from phbench.compiled import compile_update
 from phbench.config_schema import config_problems, problem_line
 from phbench.console import quiet_third_party_output
 from phbench.data.datamodule import ReplayDataModule, ReplayStream
@@ -338,6 +339,8 @@ def train_locked(cfg: DictConfig, run_dir: Path) -> Path:
         agent = build_agent(cfg, train_env)
         if cfg.compile_norms:
             compile_channel_norms(agent)
+        if cfg.compile:
+            compile_update(agent, device)
         replay = Replay(train_env.num_envs, cfg.train.replay_capacity, seed=cfg.seed)
         settings = LoopSettings(
             budget_frames=cfg.budget.env_frames,

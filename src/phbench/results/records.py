@@ -197,6 +197,7 @@ def package_versions(names: Iterable[str] = VERSIONED_PACKAGES) -> dict[str, str
 RUNTIME_KEYS = (
     "torch_threads",
     "compile_norms",
+    "compile",
     "resume",
     "deterministic",
     "device",
