@@ -2,8 +2,10 @@
 
     python reproduce/stage2_traces.py results/runs/cpu_study/ph_dreamer/walker_stand/seed0 [...]
 
-Reads a PH run's `train.csv` and prints, at the last update before stage 2, the end of the
-calibration period, and every quarter of the constrained phase: the multipliers, the
+Reads a PH run's `train.csv` (or the `train.csv.gz` that its committed scores folder keeps: the
+stage, constraint, actor-critic and episode-return columns) and prints, at the last update
+before stage 2, the end of the calibration period, and every quarter of the constrained phase:
+the multipliers, the
 constraints (`c_*` on the policy mean, which they act on; `c_*_sample` on a policy sample),
 their normalised violations, the policy's mean std, the constraint term's and the policy loss's
 gradient norms on the actor and their cosine, and the imagined beside the real training-episode
@@ -72,14 +74,14 @@ def traces(train: pd.DataFrame, window: int = 50) -> pd.DataFrame:
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("runs", type=Path, nargs="+", help="PH-Dreamer run folders")
+    parser.add_argument("runs", type=Path, nargs="+", help="PH run folders or their scores folders")
     parser.add_argument("--window", type=int, default=50, help="updates averaged per landmark")
     args = parser.parse_args()
     status = 0
     for run in args.runs:
-        path = run / "train.csv"
-        if not path.exists():
-            print(f"{run}: no train.csv", file=sys.stderr)
+        path = next((run / n for n in ("train.csv", "train.csv.gz") if (run / n).exists()), None)
+        if path is None:
+            print(f"{run}: no train.csv or train.csv.gz", file=sys.stderr)
             status = 1
             continue
         try:
