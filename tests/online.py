@@ -159,17 +159,7 @@ def recorded_run(run_dir: Path, *overrides: str, method: str = "r2dreamer") -> d
         agent = build_agent(cfg, train_env)
         replay = RecordingReplay(train_env.num_envs, cfg.train.replay_capacity, seed=cfg.seed)
         replay.recorder = recorder
-        settings = LoopSettings(
-            budget_frames=cfg.budget.env_frames,
-            eval_every_frames=cfg.budget.eval_every_frames,
-            eval_episodes=cfg.budget.eval_episodes,
-            checkpoint_every_frames=cfg.budget.checkpoint_every_frames,
-            batch_size=cfg.train.batch_size,
-            batch_length=cfg.train.batch_length,
-            train_ratio=cfg.train.train_ratio,
-            action_repeat=cfg.env.action_repeat,
-            train_start_frames=cfg.budget.train_start_frames,
-        )
+        settings = LoopSettings.from_config(cfg)
         run_info = dict(method=method, task=cfg.env.task, seed=cfg.seed, budget="smoke")
         loop = OnlineLoop(
             train_env, eval_env, replay, settings, run_dir, run_info | {"experiment": "t"}, False

@@ -63,6 +63,21 @@ class LoopSettings:
     action_repeat: int
     train_start_frames: int  # env frames the initial actor collects before the first update
 
+    @classmethod
+    def from_config(cls, cfg: Any) -> LoopSettings:
+        """The settings of a composed train config (budget, train and env groups)."""
+        return cls(
+            budget_frames=cfg.budget.env_frames,
+            eval_every_frames=cfg.budget.eval_every_frames,
+            eval_episodes=cfg.budget.eval_episodes,
+            checkpoint_every_frames=cfg.budget.checkpoint_every_frames,
+            batch_size=cfg.train.batch_size,
+            batch_length=cfg.train.batch_length,
+            train_ratio=cfg.train.train_ratio,
+            action_repeat=cfg.env.action_repeat,
+            train_start_frames=cfg.budget.train_start_frames,
+        )
+
 
 class OnlineLoop(L.Callback):
     """Collect, evaluate, checkpoint and stop; see the module docstring."""

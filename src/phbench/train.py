@@ -342,17 +342,7 @@ def train_locked(cfg: DictConfig, run_dir: Path) -> Path:
         if cfg.compile:
             compile_update(agent, device)
         replay = Replay(train_env.num_envs, cfg.train.replay_capacity, seed=cfg.seed)
-        settings = LoopSettings(
-            budget_frames=cfg.budget.env_frames,
-            eval_every_frames=cfg.budget.eval_every_frames,
-            eval_episodes=cfg.budget.eval_episodes,
-            checkpoint_every_frames=cfg.budget.checkpoint_every_frames,
-            batch_size=cfg.train.batch_size,
-            batch_length=cfg.train.batch_length,
-            train_ratio=cfg.train.train_ratio,
-            action_repeat=cfg.env.action_repeat,
-            train_start_frames=cfg.budget.train_start_frames,
-        )
+        settings = LoopSettings.from_config(cfg)
         run_info = dict(
             method=cfg.method.name,
             task=cfg.env.task,
