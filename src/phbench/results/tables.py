@@ -100,8 +100,8 @@ def footnote(data: TableData) -> str:
     """Legend of the marks and the list of cells without a complete run."""
     text = "--: no complete run for the cell (for an average: for one of its cells); "
     text += "n/r: not reported in the paper. "
-    text += "Where each method departs from its paper and reference code: its card in docs/methods/ "
-    text += "(also listed in each run's manifest.json)."
+    text += "Where each method departs from its paper and reference code: its card in "
+    text += "docs/methods/ (also listed in each run's manifest.json)."
     if data.missing:
         names = [
             f"{data.row_labels.get(r, r)} / {data.column_labels.get(c, catalog.task_label(c))}"
