@@ -106,6 +106,14 @@ class PHDreamer(WorldModelAgent):
         **base: the shared `WorldModelAgent` arguments (env_spec must hold `task`, `agent_dt`).
     """
 
+    # Logging costs of stage 2, kept small beside the update: the sample's constraint values
+    # (one more Hessian-vector product) on at most this many states, and the split of the
+    # actor's gradient into constraint and policy parts (one more backward through the
+    # constraints) every this many constrained updates.
+    LOGGED_SAMPLES = 64
+    GRADIENT_SPLIT_EVERY = 10
+    GRADIENT_SPLIT = ("grad_norm_constraint", "grad_norm_policy", "grad_cosine")
+
     def __init__(
         self,
         *,
@@ -248,16 +256,20 @@ class PHDreamer(WorldModelAgent):
             c_energy, c_smooth = energy_constraints(self.energy_model, history, action, self.dt)
             penalty, stats = self.dual.penalty(c_energy, c_smooth)
             if self.constraint_cfg["log_sample_action"]:  # what a sample would have scored
-                noise = torch.randn(policy.mean.shape, device=feat.device, generator=generator)
-                sample = scale_action((policy.mean + policy.stddev * noise).detach().float())
-                sample_e, sample_s = energy_constraints(self.energy_model, history, sample, self.dt)
+                few = slice(0, self.LOGGED_SAMPLES)  # a logged estimate: a subset is enough
+                mean, std = policy.mean[few].detach(), policy.stddev[few].detach()
+                noise = torch.randn(mean.shape, device=feat.device, generator=generator)
+                sample = scale_action((mean + std * noise).float())
+                sample_e, sample_s = energy_constraints(
+                    self.energy_model, history[few], sample, self.dt
+                )
                 stats |= {
                     "c_energy_sample": sample_e.detach(),
                     "c_smooth_sample": sample_s.detach(),
                 }
         self._constraint_values = (c_energy.detach(), c_smooth.detach())
         stats |= {"samples": float(len(feat)), "action_std": policy.stddev.mean().detach()}
-        if not self.dual.calibrating:
+        if not self.dual.calibrating and int(self.dual.updates) % self.GRADIENT_SPLIT_EVERY == 0:
             actor = [p for p in self.behavior.actor.parameters() if p.requires_grad]
             scaled = self.loss_scales["constraints"] * penalty
             self._constraint_grads = list(
@@ -282,7 +294,7 @@ class PHDreamer(WorldModelAgent):
             constraint.append(grad.flatten())
             policy.append((total - grad).flatten())
         constraint_flat, policy_flat = torch.cat(constraint).float(), torch.cat(policy).float()
-        self._gradient_stats = {
+        self._gradient_stats = {  # the names of GRADIENT_SPLIT
             "grad_norm_constraint": constraint_flat.norm().detach(),
             "grad_norm_policy": policy_flat.norm().detach(),
             "grad_cosine": torch.nn.functional.cosine_similarity(
@@ -303,9 +315,11 @@ class PHDreamer(WorldModelAgent):
                 self.dual.end_calibration()
             self.dual.step(*self._constraint_values)
             self._constraint_values = None
-        if self._gradient_stats:
+        if not self.dual.calibrating:
+            # NaN on updates without the split: Lightning would repeat the last logged value
+            stats = self._gradient_stats or dict.fromkeys(self.GRADIENT_SPLIT, float("nan"))
             self.log_dict(
-                {f"train/constraints/{k}": v for k, v in self._gradient_stats.items()},
+                {f"train/constraints/{k}": v for k, v in stats.items()},
                 on_step=True,
                 on_epoch=False,
             )

@@ -194,7 +194,8 @@ def test_env_frame_clock_drives_ph_dreamer_schedules(smoke_runs) -> None:
     constrained = stage2[stage2["train/constraints/calibrating"] == 0]
     assert len(constrained) and (constrained["train/constraints/c_energy"].abs() > 0).all()
     assert constrained["train/constraints/mean_abs_energy"].gt(0).all()
-    assert constrained["train/constraints/grad_norm_policy"].notna().all()
+    split = constrained["train/constraints/grad_norm_policy"].notna()  # every 10th update
+    assert split.any() and split.sum() >= len(constrained) // 10
 
 
 def test_rerun_of_complete_run_does_nothing(smoke_runs) -> None:
