@@ -33,6 +33,8 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--jobs", type=int, default=2, help="training jobs at once")
     p.add_argument("--threads", type=int, default=1, help="torch threads per job")
     p.add_argument("--no-run", action="store_true", help="only write tables and figures")
+    p.add_argument("--methods", type=lambda v: v.split(","), help="train only these, e.g. a,b")
+    p.add_argument("--seeds", type=lambda v: [int(x) for x in v.split(",")], help="e.g. 1,2")
     p.add_argument("--runs-root", type=Path, default=report.RUNS_ROOT)
     p.add_argument("--scores-dir", type=Path, default=report.SCORES_ROOT)
     p.add_argument("--tables-dir", type=Path, default=report.TABLES_ROOT)
@@ -41,10 +43,28 @@ def parser() -> argparse.ArgumentParser:
     return p
 
 
-def todo(experiment: catalog.Experiment, runs_dir: Path) -> list[tuple[str, str, int]]:
-    """(method, task, seed) of the grid whose run folder is not complete, in grid order."""
-    grid = itertools.product(experiment.methods, experiment.tasks, experiment.seeds)
-    return [(m, t, s) for m, t, s in grid if not records.is_complete(runs_dir / m / t / f"seed{s}")]
+def todo(
+    experiment: catalog.Experiment,
+    runs_dir: Path,
+    scores_dir: Path | None = None,
+    methods: list[str] | None = None,
+    seeds: list[int] | None = None,
+) -> list[tuple[str, str, int]]:
+    """(method, task, seed) of the grid still to train, in grid order: neither its run folder
+    is complete nor its compact scores are committed (a fresh clone has the scores of the runs
+    finished elsewhere, not their folders); `methods` and `seeds` narrow the grid."""
+    grid = itertools.product(
+        [m for m in experiment.methods if not methods or m in methods],
+        experiment.tasks,
+        [s for s in experiment.seeds if seeds is None or s in seeds],
+    )
+    scored = scores_dir / experiment.experiment_name / experiment.budget if scores_dir else None
+    return [
+        (m, t, s)
+        for m, t, s in grid
+        if not records.is_complete(runs_dir / m / t / f"seed{s}")
+        and not (scored and (scored / m / t / f"seed{s}" / scores.SCORE_FILE).exists())
+    ]
 
 
 def command(args: argparse.Namespace, experiment: catalog.Experiment, job) -> list[str]:
@@ -66,7 +86,10 @@ def command(args: argparse.Namespace, experiment: catalog.Experiment, job) -> li
 def train(args: argparse.Namespace, experiment: catalog.Experiment) -> list[str]:
     """Run the missing jobs, --jobs at a time; returns the jobs that failed."""
     runs_dir = args.runs_root / experiment.experiment_name
-    queue = todo(experiment, runs_dir)
+    unknown = sorted(set(args.methods or ()) - set(experiment.methods))
+    if unknown:
+        raise SystemExit(f"study.py: {unknown} not in {experiment.name}: {experiment.methods}")
+    queue = todo(experiment, runs_dir, args.scores_dir, args.methods, args.seeds)
     total = len(experiment.methods) * len(experiment.tasks) * len(experiment.seeds)
     print(f"{experiment.name}: {len(queue)} of {total} runs to train or resume", flush=True)
     logs = runs_dir / "logs"

@@ -349,6 +349,16 @@ def test_study_trains_only_what_is_not_complete(tmp_path) -> None:
         "torch_threads=1",
     ]
     assert command[6] == f"hydra.sweep.dir={runs_dir.resolve()}"
+    # a fresh clone: no run folders, but the committed scores of a run finished elsewhere
+    scored = tmp_path / "scores" / experiment.experiment_name / experiment.budget
+    (scored / "ph_dreamer" / "walker_stand" / "seed0").mkdir(parents=True)
+    (scored / "ph_dreamer" / "walker_stand" / "seed0" / scores.SCORE_FILE).write_text("{}")
+    fresh = study.todo(experiment, tmp_path / "none", tmp_path / "scores")
+    assert ("ph_dreamer", "walker_stand", 0) not in fresh and len(fresh) == grid - 1
+    narrowed = study.todo(
+        experiment, tmp_path / "none", tmp_path / "scores", ["ph_dreamer"], [0, 1]
+    )
+    assert narrowed == [("ph_dreamer", "walker_stand", 1)]
 
 
 def test_study_no_run_writes_every_table_and_figure_of_the_study(tmp_path) -> None:
