@@ -22,8 +22,16 @@ ENV = {**os.environ, "OMP_NUM_THREADS": "1", "MUJOCO_GL": "egl"}
 
 def make_command(*args: str) -> list[str]:
     """The command `make gpu-check <args>` runs (its last line under `make -n`)."""
+    # Under `make test` the parent make's flags (e.g. -w, "Entering directory" lines) would
+    # reach this make through the environment.
+    env = {k: v for k, v in os.environ.items() if k not in ("MAKEFLAGS", "MFLAGS", "MAKELEVEL")}
     shown = subprocess.run(
-        ["make", "-n", "gpu-check", *args], cwd=REPO, capture_output=True, text=True, check=True
+        ["make", "--no-print-directory", "-n", "gpu-check", *args],
+        cwd=REPO,
+        capture_output=True,
+        text=True,
+        check=True,
+        env=env,
     )
     command = shlex.split(shown.stdout.strip().splitlines()[-1])
     assert command[:2] == [".venv/bin/python", "reproduce/gpu_check.py"], command
