@@ -19,17 +19,10 @@ import pytest
 from phbench.metrics import imagination, phase_volume
 from phbench.results import aggregate, catalog, figures, report, scores, selection, tables
 from phbench.results.selection import SelectionError
+from tests.fixtures import runs as fixture
 
 REPO = Path(__file__).resolve().parents[2]
 REFERENCE = REPO / "results" / "reference"
-_spec = importlib.util.spec_from_file_location("fixture_runs", REPO / "tests/fixtures/runs.py")
-fixture = importlib.util.module_from_spec(_spec)
-_spec.loader.exec_module(fixture)
-
-
-@pytest.fixture(scope="module")
-def runs_root(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    return fixture.make_runs(tmp_path_factory.mktemp("runs"))
 
 
 @pytest.fixture(scope="module")

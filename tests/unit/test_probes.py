@@ -1,6 +1,5 @@
 """Shared probe trajectories: time alignment of the rollout, and Table 2 reading them."""
 
-import importlib.util
 from pathlib import Path
 
 import numpy as np
@@ -9,11 +8,9 @@ import torch
 from phbench import probes
 from phbench.nets.rssm import State
 from phbench.results import aggregate
+from tests.fixtures import runs as fixture
 
 REPO = Path(__file__).resolve().parents[2]
-_spec = importlib.util.spec_from_file_location("fixture_runs", REPO / "tests/fixtures/runs.py")
-fixture = importlib.util.module_from_spec(_spec)
-_spec.loader.exec_module(fixture)
 
 
 class _Recorder(torch.nn.Module):

@@ -9,18 +9,11 @@ import pandas as pd
 import pytest
 
 from phbench.results import catalog, records, report, tables
+from tests.fixtures import runs as fixture
 
 REPO = Path(__file__).resolve().parents[2]
 GOLDEN = REPO / "tests" / "golden"
 REFERENCE = REPO / "results" / "reference"
-_spec = importlib.util.spec_from_file_location("fixture_runs", REPO / "tests/fixtures/runs.py")
-fixture = importlib.util.module_from_spec(_spec)
-_spec.loader.exec_module(fixture)
-
-
-@pytest.fixture(scope="module")
-def runs_root(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    return fixture.make_runs(tmp_path_factory.mktemp("runs"))
 
 
 @pytest.fixture(scope="module")

@@ -31,15 +31,22 @@ SCORES_ROOT = Path("results/scores")
 TABLES_ROOT = Path("results/tables")
 FIGURES_ROOT = Path("results/figures")
 REFERENCE_DIR = Path("results/reference")
-TABLES = (
-    "table1_returns",
-    "table1_imagined",
-    "table2_phase_volume",
-    "table3_energy",
-    "ablations",
-    "energy_alignment",
-    "differences",
-)
+# Each table's builder, called as (selection, rows, tasks, reference); the order is the order
+# they are written in.
+BUILDERS = {
+    "table1_returns": aggregate.table1_returns,
+    "table1_imagined": aggregate.table1_imagined,
+    "table2_phase_volume": lambda chosen, _, tasks, ref: aggregate.table2_phase_volume(
+        chosen, tasks, ref
+    ),
+    "table3_energy": aggregate.table3_energy,
+    "ablations": aggregate.ablations,
+    "energy_alignment": lambda chosen, rows, tasks, _: aggregate.energy_alignment(
+        chosen, rows, tasks
+    ),
+    "differences": lambda chosen, rows, tasks, _: aggregate.differences(chosen, rows, tasks),
+}
+TABLES = tuple(BUILDERS)
 # The paper experiment whose grid gives a table's rows, where it files runs in the folder.
 TABLE_EXPERIMENT = {
     "table1_returns": "table1",
@@ -109,25 +116,15 @@ def build_tables(
     without rows (energy alignment when no method has an energy model) is left out."""
     reference = aggregate.load_reference(reference_dir)
     tasks = tuple(tasks or columns(chosen.experiment, chosen))
-    built = []
-    for name in names:
-        picked = tuple(methods) if methods else rows(name, chosen.experiment)
-        if name == "table1_returns":
-            built.append(aggregate.table1_returns(chosen, picked, tasks, reference))
-        elif name == "table1_imagined":
-            built.append(aggregate.table1_imagined(chosen, picked, tasks, reference))
-        elif name == "table2_phase_volume":
-            built.append(aggregate.table2_phase_volume(chosen, tasks, reference))
-        elif name == "table3_energy":
-            built.append(aggregate.table3_energy(chosen, picked, tasks, reference))
-        elif name == "ablations":
-            built.append(aggregate.ablations(chosen, picked, tasks, reference))
-        elif name == "energy_alignment":
-            built.append(aggregate.energy_alignment(chosen, picked, tasks))
-        elif name == "differences":
-            built.append(aggregate.differences(chosen, picked, tasks))
-        else:
-            raise ValueError(f"unknown table '{name}'; valid: {', '.join(TABLES)}")
+    unknown = [name for name in names if name not in BUILDERS]
+    if unknown:
+        raise ValueError(f"unknown table '{unknown[0]}'; valid: {', '.join(TABLES)}")
+    built = [
+        BUILDERS[name](
+            chosen, tuple(methods) if methods else rows(name, chosen.experiment), tasks, reference
+        )
+        for name in names
+    ]
     return [data for data in built if data.rows]  # e.g. no method with an energy model
 
 
