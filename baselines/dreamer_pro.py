@@ -118,7 +118,7 @@ class DreamerPro(WorldModelAgent):
         self.ema_obs_proj = copy.deepcopy(self.obs_proj).requires_grad_(False)
         # Counts EMA updates including that first hard copy (the reference's counter reads n + 1
         # during update n); a buffer, so the prototype freeze survives checkpoints.
-        self.register_buffer("ema_updates", torch.ones((), dtype=torch.long))
+        self.register_mirrored("ema_updates", 1, torch.long)
 
     # -- augmentation and targets --------------------------------------------------------------
     @torch.no_grad()
@@ -171,7 +171,7 @@ class DreamerPro(WorldModelAgent):
 
     def prototypes_frozen(self) -> bool:
         """True during the first `freeze_prototypes_updates` updates (prototype gradient zeroed)."""
-        return int(self.ema_updates) < self.freeze_prototypes_updates
+        return self.host("ema_updates") < self.freeze_prototypes_updates
 
     def adjust_gradients(self) -> None:
         # Zeroed, not removed: the prototypes stay in the optimiser so LaProp's step count and
@@ -184,4 +184,4 @@ class DreamerPro(WorldModelAgent):
         self.prototypes.copy_(F.normalize(self.prototypes, dim=-1))
         ema_update_(self.ema_encoder, self.encoder, self.ema_fraction)
         ema_update_(self.ema_obs_proj, self.obs_proj, self.ema_fraction)
-        self.ema_updates += 1
+        self.set_mirrored("ema_updates", self.host("ema_updates") + 1)

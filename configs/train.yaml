@@ -19,6 +19,8 @@ compile_norms: false              # fuse the encoder's channel norms with torch.
 compile: false                    # compile each update's losses and gradients (phbench.compiled; CUDA graphs on CUDA)
 torch_threads: null               # CPU intra-op threads; null = torch's default (all cores)
 resume: true                      # rerunning the same command resumes from checkpoints/last.ckpt
+logger:                           # the logger group (configs/logger/) adds its kind
+  log_every: 1                    # updates per train.csv row; the row holds their means
 
 train:
   batch_size: ???                 # sequences per update (budget sets it)

@@ -1,11 +1,13 @@
 """Returns of two policies that learn nothing, on a DMC task (the learning check's baselines).
 
-    python reproduce/baseline_policies.py cartpole_balance --episodes 10
+    python reproduce/baseline_policies.py cartpole_balance --episodes 10 [--write]
 
 Same env wrapper as training (action repeat 2, time limit 1000 env frames). `random`: uniform
 actions in [-1, 1]. `zero`: the action 0 at every step, i.e. what an untrained actor does in
 evaluation (its mean action starts near 0). On cartpole_balance doing nothing keeps the pole
 up for a while and scores far above random, so a learner must beat both to show it learned.
+`--write` saves the returns to results/baselines/<task>.csv (`phbench.results.baselines`),
+where the learning-curve figures find them. Frames are not rendered: neither policy looks.
 """
 
 from __future__ import annotations
@@ -15,6 +17,7 @@ import argparse
 import numpy as np
 
 from phbench.envs.dmc import DMCEnv
+from phbench.results.baselines import BASELINES_DIR, write_baselines
 
 POLICIES = ("random", "zero")
 
@@ -26,7 +29,7 @@ def baseline_returns(task: str, episodes: int, policy: str, seed: int = 0) -> np
     rng = np.random.default_rng(seed)
     returns = []
     for episode in range(episodes):
-        env = DMCEnv(task, seed=10_000 + episode)
+        env = DMCEnv(task, seed=10_000 + episode, render=False)
         obs, total = env.reset(), 0.0
         while not obs["is_last"]:
             if policy == "random":
@@ -44,13 +47,16 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("task")
     parser.add_argument("--episodes", type=int, default=10)
+    parser.add_argument("--write", action="store_true", help=f"save to {BASELINES_DIR}/")
     args = parser.parse_args()
-    for policy in POLICIES:
-        returns = baseline_returns(args.task, args.episodes, policy)
+    returns = {p: baseline_returns(args.task, args.episodes, p) for p in POLICIES}
+    for policy, values in returns.items():
         print(
-            f"{args.task}: {policy} policy return {returns.mean():.1f} +- "
-            f"{returns.std(ddof=1):.1f} over {len(returns)} episodes"
+            f"{args.task}: {policy} policy return {values.mean():.1f} +- "
+            f"{values.std(ddof=1):.1f} over {len(values)} episodes"
         )
+    if args.write:
+        print(f"wrote {write_baselines(BASELINES_DIR, args.task, returns)}")
 
 
 if __name__ == "__main__":

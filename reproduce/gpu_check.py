@@ -167,7 +167,7 @@ def time_updates(args, method: str, mode: str, env) -> dict[str, float]:
     )
     trainer.fit(agent, train_dataloaders=DataLoader([batch] * steps, batch_size=None))
     assert len(timer.times) == steps, (len(timer.times), steps)
-    losses = {k: float(v) for k, v in trainer.callback_metrics.items() if "/loss/" in k}
+    losses = {k: v for k, v in agent.train_metrics.flush().items() if "/loss/" in k}
     bad = sorted(k for k, v in losses.items() if v != v or abs(v) == float("inf"))
     if bad:
         fail(f"{method} {mode}: non-finite losses {bad}")

@@ -4,8 +4,8 @@ python reproduce/scores.py results/runs/cpu_study        # every complete run of
 python reproduce/scores.py results/runs/cpu_study/r2dreamer/walker_stand/seed0
 
 A run folder is written to ``<scores-dir>/<experiment>/<budget>/<method>/<task>/seed<k>/``
-(score.json, evaluations.csv, probes.npz: see phbench.results.scores); incomplete runs are
-skipped. Runs that completed before compact scores existed convert the same way.
+(score.json, evaluations.csv, probes.npz: see phbench.results.scores; with manifest.json,
+summary.json and train.csv.gz, the run's behaviour columns); incomplete runs are skipped. Runs that completed before compact scores existed convert the same way.
 """
 
 from __future__ import annotations
@@ -30,6 +30,7 @@ def main(argv: list[str] | None = None) -> list[Path]:
                 experiment = str(compact.score["experiment"])
                 folder = scores.score_folder(args.scores_dir, compact.score, experiment)
                 written.append(scores.write(compact, folder))
+                scores.write_run_records(path, folder)
             elif not path.is_dir():
                 raise records.RecordError(path, "no such folder")
             else:

@@ -88,8 +88,8 @@ def fit_on_batch(agent, batch: Batch, steps: int = 1, callbacks=(), precision: s
 
 def run_updates(agent, batch: Batch, steps: int = 1) -> dict[str, float]:
     """Train `steps` updates on the same batch; return the logged metrics."""
-    trainer = fit_on_batch(agent, batch, steps)
-    return {k: float(v) for k, v in trainer.callback_metrics.items()}
+    fit_on_batch(agent, batch, steps)
+    return agent.train_metrics.flush()  # means over the updates (the values, for one)
 
 
 def act_obs(env: EnvInfo, n: int = 3, seed: int = 0) -> dict[str, np.ndarray]:
@@ -120,7 +120,6 @@ def without_trainer(agent):
     optimizer = BareOptimizer(agent)
     agent.optimizers = lambda use_pl_optimizer=True: optimizer
     agent.manual_backward = lambda loss: loss.backward()
-    agent.log_dict = lambda *args, **kwargs: None
     return agent
 
 

@@ -18,4 +18,6 @@ train:
   train_ratio: 512
   env_num: 16
   eval_env_num: 10
+logger:
+  log_every: 100                  # 1.25k rows of means over ~125k updates
 precision: 16-mixed               # the reference's fp16 AMP on CUDA (ignored on CPU)

@@ -2,6 +2,5 @@
 # since training hosts may have no network; `wandb sync <run dir>/wandb/offline-run-*` uploads a
 # run later. Needs the optional extra: pip install -e '.[wandb]'.
 kind: wandb
-log_every_n_steps: 1              # updates between logged rows
 mode: offline                     # offline | online
 project: phbench                  # the W&B project a synced run lands in

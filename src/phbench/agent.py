@@ -18,6 +18,8 @@ from torch import Tensor
 
 from phbench.batch import Batch
 from phbench.behavior import ActorCritic, Imagination
+from phbench.host_mirror import HostMirroredBuffers, refresh_all_host_copies
+from phbench.loggers import MetricMeans
 from phbench.nets.dists import TwoHot, bernoulli_log_prob
 from phbench.nets.encoder import ConvEncoder
 from phbench.nets.layers import MLP
@@ -28,8 +30,14 @@ __all__ = ["Batch", "NonFiniteLossError", "State", "WorldModelAgent", "WorldMode
 
 
 class NonFiniteLossError(RuntimeError):
-    """Raised before the optimiser step when the summed loss is NaN or infinite; the agent's
-    state is then the one before the update (`WorldModelAgent.training_step`)."""
+    """The summed loss was NaN or infinite. Checked at every update (`state_restored`: the
+    agent's state is then the one before that update, `WorldModelAgent.training_step`), or,
+    with `check_finite_every_update` off, when the metrics are next read (the agent's state is
+    then not restored; the last checkpoint, written after a finite read, is)."""
+
+    def __init__(self, message: str, state_restored: bool = True) -> None:
+        super().__init__(message)
+        self.state_restored = state_restored
 
 
 @dataclass
@@ -56,7 +64,7 @@ class ActState:
     action: Tensor
 
 
-class WorldModelAgent(L.LightningModule, abc.ABC):
+class WorldModelAgent(L.LightningModule, HostMirroredBuffers, abc.ABC):
     """Encoder -> RSSM -> heads, with an actor-critic learned in imagination.
 
     Subclasses implement `representation_losses` and may override the other hooks below.
@@ -93,8 +101,13 @@ class WorldModelAgent(L.LightningModule, abc.ABC):
         self.kl_free = kl_free
         self.env_spec = dict(env_spec or {})
         self.budget_frames = int(budget_frames)
-        # Env frames seen so far; the loop sets it, schedules read it, checkpoints keep it.
-        self.register_buffer("env_frames", torch.zeros((), dtype=torch.long))
+        # Env frames seen so far; the loop sets it (`set_env_frames`), schedules read it (on the
+        # host: `frames_seen`), checkpoints keep it.
+        self.register_mirrored("env_frames", 0, torch.long)
+        # Off: the loss's finiteness is read with the metrics (no host sync in an update; the
+        # train command turns it off on CUDA). On: read before each optimiser step, which on
+        # CPU costs nothing (CPU kernels have finished when they return).
+        self.check_finite_every_update = True
 
         self.encoder = ConvEncoder(self.obs_shape, **model.encoder)  # (B, T, C, H, W) -> (B, T, E)
         self.dynamics = self.build_dynamics(model)
@@ -106,6 +119,10 @@ class WorldModelAgent(L.LightningModule, abc.ABC):
             self.feat_dim, act_dim, units=model.units, **model.get("behavior", {})
         )
         self._grad_norm = torch.zeros(())
+        # Training metrics: this update's (`log_train`), then their running sums on the device;
+        # the loop writes their means to the loggers (`flush_train_metrics`).
+        self._update_logs: dict[str, Tensor | float] = {}
+        self.train_metrics = MetricMeans()
 
     # -- hooks a method may override ---------------------------------------------------------
     def build_dynamics(self, model: DictConfig) -> RSSM:
@@ -192,6 +209,7 @@ class WorldModelAgent(L.LightningModule, abc.ABC):
         except NonFiniteLossError:
             with torch.no_grad():
                 torch._foreach_copy_(saved, snapshot)
+            refresh_all_host_copies(self)  # counters and flags the update may have moved
             raise
 
     def state_changed_outside_optimizer(self) -> list[Tensor]:
@@ -260,11 +278,13 @@ class WorldModelAgent(L.LightningModule, abc.ABC):
         `MAX_FP16_SKIPS_IN_A_ROW` skips in a row raise."""
         total = self.scaled_total(losses)
         scaler = self.fp16_scaler()
-        finite = bool(torch.isfinite(total))
+        # fp16's loss scaler reads its overflow flag on the host at every step anyway.
+        checked = self.check_finite_every_update or scaler is not None
+        finite = bool(torch.isfinite(total)) if checked else True
         if not finite and scaler is None:
             bad = sorted(k for k, v in losses.items() if not torch.isfinite(v))
             raise NonFiniteLossError(
-                f"{self.name}: non-finite loss {bad} at env frame {int(self.env_frames)}"
+                f"{self.name}: non-finite loss {bad} at env frame {self.frames_seen}"
             )
         optimizer = self.optimizers()
         metrics = {"opt/loss_total": total.detach()}
@@ -292,7 +312,7 @@ class WorldModelAgent(L.LightningModule, abc.ABC):
         if self._fp16_skips_in_a_row >= self.MAX_FP16_SKIPS_IN_A_ROW:
             raise NonFiniteLossError(
                 f"{self.name}: {self._fp16_skips_in_a_row} fp16 updates in a row with a "
-                f"non-finite loss or gradients at env frame {int(self.env_frames)}"
+                f"non-finite loss or gradients at env frame {self.frames_seen}"
             )
         return {"opt/fp16_skipped": torch.tensor(float(skipped))}
 
@@ -303,11 +323,44 @@ class WorldModelAgent(L.LightningModule, abc.ABC):
             self.parameters(), self.optim_cfg.agc, self.optim_cfg.agc_pmin
         )
 
+    def log_train(self, metrics: dict[str, Tensor | float]) -> None:
+        """Metrics of the update in progress, logged as `train/<name>`; hooks call this. Only
+        stored here (no host read, also under torch.compile); `log_metrics` sums them."""
+        self._update_logs |= {f"train/{k}": v for k, v in metrics.items()}
+
     def log_metrics(self, losses: dict[str, Tensor], metrics: dict[str, Tensor]) -> None:
-        logged = {f"train/loss/{k}": v.detach() for k, v in losses.items()}
-        logged |= {f"train/{k}": v for k, v in metrics.items()}
-        logged["env_frames"] = self.env_frames.float()
-        self.log_dict(logged, on_step=True, on_epoch=False)
+        """The update's losses, metrics and hook metrics into the device-side sums."""
+        self.log_train({f"loss/{k}": v.detach() for k, v in losses.items()} | metrics)
+        self.train_metrics.add(self._update_logs)
+        self.train_metrics.end_update()
+        self._update_logs = {}
+
+    def flush_train_metrics(self, step: int) -> dict[str, float]:
+        """Write the means since the last flush as one row to every logger at `step` (the last
+        update's index) and return them; nothing when no update ran since. The one host read of
+        the training metrics (one copy per device), so the update itself never waits on it."""
+        means = self.train_metrics.flush()
+        if not means:
+            return means
+        means["env_frames"] = float(self.frames_seen)
+        for logger in self._trainer.loggers if self._trainer is not None else ():
+            logger.log_metrics(means, step=step)
+        if not np.isfinite(means.get("train/opt/loss_total", 0.0)):  # unchecked updates only
+            raise NonFiniteLossError(
+                f"{self.name}: non-finite loss in the updates logged at step {step} (env frame "
+                f"{self.frames_seen}); their changes are not undone",
+                state_restored=False,
+            )
+        return means
+
+    def set_env_frames(self, frames: int) -> None:
+        """The env-frame clock, on the device (checkpoints keep it) and on the host."""
+        self.set_mirrored("env_frames", frames)
+
+    @property
+    def frames_seen(self) -> int:
+        """The env-frame clock as a Python int (no device read)."""
+        return self.host("env_frames")
 
     def configure_optimizers(self) -> torch.optim.Optimizer:
         params = [p for p in self.parameters() if p.requires_grad]
@@ -343,4 +396,4 @@ class WorldModelAgent(L.LightningModule, abc.ABC):
     @property
     def progress(self) -> float:
         """Fraction of the env-frame budget done, in [0, 1] (schedules are fractions of it)."""
-        return min(1.0, float(self.env_frames) / max(self.budget_frames, 1))
+        return min(1.0, self.frames_seen / max(self.budget_frames, 1))

@@ -2,7 +2,8 @@
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from collections.abc import Callable
+from dataclasses import dataclass, fields
 
 from torch import Tensor
 
@@ -42,3 +43,14 @@ class Batch:
     @property
     def shape(self) -> tuple[int, int]:
         return tuple(self.reward.shape)
+
+    def map(self, fn: Callable[[Tensor], Tensor]) -> Batch:
+        """A batch of `fn(tensor)` for every tensor, the initial latent's included."""
+        values = {f.name: getattr(self, f.name) for f in fields(self)}
+        values["init"] = State(fn(self.init.deter), fn(self.init.stoch))
+        return Batch(**{k: v if k == "init" else fn(v) for k, v in values.items()})
+
+    def pin_memory(self) -> Batch:
+        """Page-locked copies (DataLoader(pin_memory=True) calls this), so that the copy to
+        the GPU can run asynchronously (`non_blocking`, as Lightning moves batches)."""
+        return self.map(Tensor.pin_memory)

@@ -216,7 +216,7 @@ SCHEMA: dict[str, Rule] = {
     "budget.train_start_frames": COUNT,
     # logger
     "logger.kind": one_of("csv", "tensorboard", "wandb"),
-    "logger.log_every_n_steps": POSITIVE,
+    "logger.log_every": POSITIVE,
     "logger.mode": one_of("offline", "online", **METHOD),
     "logger.project": text(**METHOD),
     # method (each key only where the method has it)

@@ -1,4 +1,5 @@
-"""train.csv: a Lightning logger that appends rows and survives resumes (docs/protocol.md §4);
+"""Training metrics: their means over `logger.log_every` updates, accumulated on the device;
+train.csv, a Lightning logger that appends rows and survives resumes (docs/protocol.md §4);
 the optional W&B logger; episode animations in TensorBoard and W&B.
 
 Lightning's CSVLogger deletes an existing metrics file when it starts, which would erase the
@@ -14,10 +15,52 @@ from collections.abc import Iterable
 from pathlib import Path
 from typing import Any
 
+import torch
 from lightning.pytorch.loggers import Logger, TensorBoardLogger, WandbLogger
 from lightning.pytorch.utilities import rank_zero_only
+from torch import Tensor
 
 from phbench.results.records import atomic_write_text
+
+
+class MetricMeans:
+    """Per-update metrics summed where they live, read back as means in one copy per device.
+
+    `add` never reads a tensor on the host (no device sync inside an update); `flush` stacks
+    each device's sums and copies them once. A key counts only the updates that logged it, so
+    a metric an update does not log (PH-Dreamer's stage-1 terms in its frozen stage) is absent
+    from a row rather than repeated from an earlier update.
+    """
+
+    def __init__(self) -> None:
+        self.sums: dict[str, Tensor | float] = {}
+        self.counts: dict[str, int] = {}
+        self.updates = 0  # updates since the last flush
+
+    def add(self, metrics: dict[str, Tensor | float]) -> None:
+        """Metrics of the update in progress (0-dim tensors or numbers); one call or several."""
+        for key, value in metrics.items():
+            value = value.detach().float() if isinstance(value, Tensor) else float(value)
+            self.sums[key] = self.sums[key] + value if key in self.sums else value
+            self.counts[key] = self.counts.get(key, 0) + 1
+
+    def end_update(self) -> None:
+        self.updates += 1
+
+    def flush(self) -> dict[str, float]:
+        """Means since the last flush (empty if nothing was added); starts a new interval."""
+        means: dict[str, float] = {}
+        by_device: dict[torch.device, list[str]] = {}
+        for key, value in self.sums.items():
+            if isinstance(value, Tensor):
+                by_device.setdefault(value.device, []).append(key)
+            else:
+                means[key] = value / self.counts[key]
+        for keys in by_device.values():
+            values = torch.stack([self.sums[k] for k in keys]).cpu().tolist()  # the one copy
+            means |= {k: v / self.counts[k] for k, v in zip(keys, values, strict=True)}
+        self.sums, self.counts, self.updates = {}, {}, 0
+        return means
 
 
 class TrainCSVLogger(Logger):

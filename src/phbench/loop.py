@@ -62,6 +62,7 @@ class LoopSettings:
     train_ratio: float
     action_repeat: int
     train_start_frames: int  # env frames the initial actor collects before the first update
+    log_every: int = 1  # updates per train.csv row (the row holds their means)
 
     @classmethod
     def from_config(cls, cfg: Any) -> LoopSettings:
@@ -76,6 +77,7 @@ class LoopSettings:
             train_ratio=cfg.train.train_ratio,
             action_repeat=cfg.env.action_repeat,
             train_start_frames=cfg.budget.train_start_frames,
+            log_every=cfg.logger.log_every,
         )
 
 
@@ -157,7 +159,7 @@ class OnlineLoop(L.Callback):
             self.agent_steps - self.train_start_steps
         ) * s.train_ratio < replayed and self.env_frames < s.budget_frames:
             self.collect_step()
-        self.agent.env_frames.fill_(self.env_frames)
+        self.agent.set_env_frames(self.env_frames)
 
     def on_train_batch_end(self, trainer, pl_module, outputs, batch, batch_idx) -> None:
         self.updates += 1
@@ -166,6 +168,8 @@ class OnlineLoop(L.Callback):
         self.replay.write_latents(
             batch.env_index.cpu().numpy(), positions, self.latent_arrays(latent)
         )
+        if self.updates % self.settings.log_every == 0:
+            self.flush_metrics()
         if self.env_frames >= self.settings.budget_frames:
             self.finish()
             trainer.should_stop = True
@@ -175,10 +179,11 @@ class OnlineLoop(L.Callback):
         self.update_progress()
 
     def on_exception(self, trainer, pl_module, exception: BaseException) -> None:
-        """Save the last finite state before a NaN stops the run (no update was applied)."""
+        """Save the last finite state before a NaN stops the run, when the failed update was
+        undone (else the last checkpoint is the last finite state)."""
         from phbench.agent import NonFiniteLossError
 
-        if isinstance(exception, NonFiniteLossError):
+        if isinstance(exception, NonFiniteLossError) and exception.state_restored:
             self.save_checkpoint()
 
     def on_train_end(self, trainer, pl_module) -> None:
@@ -358,6 +363,7 @@ class OnlineLoop(L.Callback):
         newer file is an orphan), a kill after it the new pair. Older snapshots are deleted
         only after the commit.
         """
+        self.flush_metrics()  # a resumed run's rows then continue from whole intervals
         folder = self.run_dir / "checkpoints"
         folder.mkdir(parents=True, exist_ok=True)
         self.checkpoint_saves += 1
@@ -415,6 +421,10 @@ class OnlineLoop(L.Callback):
         """Env-side metrics (episode returns, eval return) into every logger, at this update."""
         for logger in self.trainer.loggers if self.trainer is not None else ():
             logger.log_metrics({**metrics, "env_frames": self.env_frames}, step=self.updates)
+
+    def flush_metrics(self) -> None:
+        """The agent's training-metric means since the last row, as a row at the last update."""
+        self.agent.flush_train_metrics(step=self.updates - 1)
 
     def update_progress(self) -> None:
         if self._bar is None:

@@ -217,7 +217,7 @@ class PHDreamer(WorldModelAgent):
                 batch.qpos, energy, batch.action, batch.is_first, self.dt
             )
             logged |= {f"energy/{k}": v for k, v in stats.items()}
-        self.log_dict({f"train/{k}": v for k, v in logged.items()}, on_step=True, on_epoch=False)
+        self.log_train(logged)
         return losses
 
     def actor_losses(
@@ -236,7 +236,7 @@ class PHDreamer(WorldModelAgent):
         logged: dict[str, Tensor | float] = {"ph/stage": float(stage)}
         if self.dual is not None:
             logged["constraints/calibrating"] = float(stage == 2 and self.dual.calibrating)
-        self.log_dict({f"train/{k}": v for k, v in logged.items()}, on_step=True, on_epoch=False)
+        self.log_train(logged)
         if self.energy_model is None or stage == 1:
             return {}
         if self.world_model_frozen():
@@ -245,7 +245,7 @@ class PHDreamer(WorldModelAgent):
         feat, history = wm.feat.detach()[valid], history[valid]  # (M, F), (M, k, d_q)
         if len(feat) == 0:
             return {}
-        generator = torch.Generator(feat.device).manual_seed(int(self.env_frames))
+        generator = torch.Generator(feat.device).manual_seed(self.frames_seen)
         limit = int(self.constraint_cfg["samples"])
         if len(feat) > limit:
             keep = torch.randperm(len(feat), device=feat.device, generator=generator)[:limit]
@@ -269,15 +269,13 @@ class PHDreamer(WorldModelAgent):
                 }
         self._constraint_values = (c_energy.detach(), c_smooth.detach())
         stats |= {"samples": float(len(feat)), "action_std": policy.stddev.mean().detach()}
-        if not self.dual.calibrating and int(self.dual.updates) % self.GRADIENT_SPLIT_EVERY == 0:
+        if not self.dual.calibrating and self.dual.host("updates") % self.GRADIENT_SPLIT_EVERY == 0:
             actor = [p for p in self.behavior.actor.parameters() if p.requires_grad]
             scaled = self.loss_scales["constraints"] * penalty
             self._constraint_grads = list(
                 torch.autograd.grad(scaled, actor, retain_graph=True, allow_unused=True)
             )
-        self.log_dict(
-            {f"train/constraints/{k}": v for k, v in stats.items()}, on_step=True, on_epoch=False
-        )
+        self.log_train({f"constraints/{k}": v for k, v in stats.items()})
         return {"constraints": penalty}
 
     def adjust_gradients(self) -> None:
@@ -315,14 +313,8 @@ class PHDreamer(WorldModelAgent):
                 self.dual.end_calibration()
             self.dual.step(*self._constraint_values)
             self._constraint_values = None
-        if not self.dual.calibrating:
-            # NaN on updates without the split: Lightning would repeat the last logged value
-            stats = self._gradient_stats or dict.fromkeys(self.GRADIENT_SPLIT, float("nan"))
-            self.log_dict(
-                {f"train/constraints/{k}": v for k, v in stats.items()},
-                on_step=True,
-                on_epoch=False,
-            )
+        if self._gradient_stats:  # absent from the rows of updates without the split
+            self.log_train({f"constraints/{k}": v for k, v in self._gradient_stats.items()})
             self._gradient_stats = {}
 
     # -- probes ---------------------------------------------------------------------------------

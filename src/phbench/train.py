@@ -324,6 +324,9 @@ def train_locked(cfg: DictConfig, run_dir: Path) -> Path:
     L.seed_everything(cfg.seed, workers=True, verbose=False)
     torch.use_deterministic_algorithms(cfg.deterministic, warn_only=True)
     device = device_of(cfg)
+    if device == "cuda":  # TF32 tensor cores for fp32 matmuls and convolutions, as the reference
+        torch.backends.cuda.matmul.allow_tf32 = True
+        torch.backends.cudnn.allow_tf32 = True
     checkpoint = checkpoint_to_resume(run_dir, cfg.resume)
     if checkpoint is None and (moved := set_aside_attempt(run_dir)) is not None:
         print(f"phbench-train: starting over from frame 0; the earlier records are in {moved}")
@@ -337,6 +340,7 @@ def train_locked(cfg: DictConfig, run_dir: Path) -> Path:
     train_env, eval_env = build_envs(cfg)
     try:
         agent = build_agent(cfg, train_env)
+        agent.check_finite_every_update = device == "cpu"  # a free check there (agent.py)
         if cfg.compile_norms:
             compile_channel_norms(agent)
         if cfg.compile:
@@ -374,7 +378,7 @@ def train_locked(cfg: DictConfig, run_dir: Path) -> Path:
             enable_checkpointing=False,
             enable_progress_bar=False,
             enable_model_summary=False,
-            log_every_n_steps=cfg.logger.log_every_n_steps,
+            log_every_n_steps=1,  # unused: the agent's rows go to the loggers directly
             num_sanity_val_steps=0,
             default_root_dir=str(run_dir),
             precision=trainer_precision(cfg, device),
@@ -382,7 +386,7 @@ def train_locked(cfg: DictConfig, run_dir: Path) -> Path:
         try:
             trainer.fit(
                 agent,
-                datamodule=ReplayDataModule(stream),
+                datamodule=ReplayDataModule(stream, pin_memory=device == "cuda"),
                 ckpt_path=checkpoint,
                 weights_only=False,  # our own checkpoint: callbacks' and optimizer's state too
             )

@@ -42,8 +42,8 @@ def fit_and_benchmark(benchmark, agent, batch, precision: str, rounds: int, call
     where this is a test of each method, size and precision)."""
     callbacks = [BenchmarkInsideFit(benchmark, rounds), *callbacks]
     before = {n: p.detach().clone() for n, p in agent.named_parameters() if p.requires_grad}
-    trainer = fit_on_batch(agent, batch, steps=3, callbacks=callbacks, precision=precision)
-    losses = {k: float(v) for k, v in trainer.callback_metrics.items() if "/loss/" in k}
+    fit_on_batch(agent, batch, steps=3, callbacks=callbacks, precision=precision)
+    losses = {k: v for k, v in agent.train_metrics.flush().items() if "/loss/" in k}
     assert losses and all(math.isfinite(v) for v in losses.values()), losses
     moved = {
         n.split(".")[0]
@@ -58,7 +58,7 @@ def fit_and_benchmark(benchmark, agent, batch, precision: str, rounds: int, call
 def stage_setup(agent, stage: int) -> None:
     """Put the agent's env-frame clock inside the requested stage (PH-Dreamer's two stages)."""
     agent.budget_frames = 10_000
-    agent.env_frames.fill_(1_000 if stage == 1 else 9_000)
+    agent.set_env_frames(1_000 if stage == 1 else 9_000)
 
 
 def case(method: str, size: str, precision: str, stage: int, compiled_norms: bool = False):

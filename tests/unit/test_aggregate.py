@@ -14,6 +14,7 @@ import sys
 from pathlib import Path
 
 import numpy as np
+import pandas as pd
 import pytest
 
 from phbench.metrics import imagination, phase_volume
@@ -67,6 +68,27 @@ def test_compact_score_is_small_deterministic_and_keeps_the_numbers(runs_root, t
     assert rebuilt.shape == full.shape
     kept = back.score["stored_variance"]["deter_phys"]
     assert kept > 0.99 and np.abs(rebuilt - full).max() < 0.05
+
+
+def test_run_records_beside_a_score_are_exact_and_deterministic(runs_root, tmp_path) -> None:
+    """manifest.json and summary.json are byte copies; train.csv.gz holds train.csv's
+    behaviour columns (no losses) with the same rows, and rewriting it changes no byte."""
+    run = _run(runs_root, "ph_dreamer", "cheetah_run", 0)
+    for name in ("a", "b"):
+        (tmp_path / name).mkdir()
+        scores.write_run_records(run, tmp_path / name)
+    for name in (*scores.RUN_RECORDS, scores.TRAIN_TRACE_FILE):
+        assert (tmp_path / "a" / name).read_bytes() == (tmp_path / "b" / name).read_bytes()
+    for name in scores.RUN_RECORDS:
+        assert (tmp_path / "a" / name).read_bytes() == (run / name).read_bytes()
+    trace = pd.read_csv(tmp_path / "a" / scores.TRAIN_TRACE_FILE)
+    train = pd.read_csv(run / "train.csv")
+    assert not [c for c in trace.columns if c.startswith("train/loss/")]
+    assert {"env_frames", "train/ac/imag_reward"} <= set(trace.columns)
+    np.testing.assert_allclose(trace["env_frames"], train["env_frames"])
+    np.testing.assert_allclose(
+        trace["train/ac/imag_reward"], train["train/ac/imag_reward"], rtol=1e-5
+    )
 
 
 def test_pooled_window_stats_equal_the_pooled_samples() -> None:

@@ -27,13 +27,10 @@ def one_update(compiled: bool):
     agent = without_trainer(instantiate_agent(cfg, (3, 64, 64), 6, budget_frames=0))
     if compiled:
         compile_update(agent, "cpu")
-    logged: dict[str, float] = {}
-    agent.log_dict = lambda values, **kwargs: logged.update(
-        {k: float(v) for k, v in values.items()}
-    )
     batch = sequence_batch(agent, B=2, T=8)
     torch.manual_seed(1)
     agent.training_step(batch, 0)
+    logged = agent.train_metrics.flush()
     grads = {n: p.grad.clone() for n, p in agent.named_parameters() if p.grad is not None}
     return logged, grads, float(torch.rand(()))
 

@@ -82,7 +82,7 @@ BAD_VALUES = [
     ("precision=16", "precision=16", "valid choices: 32, bf16-mixed, 16-mixed"),
     ("device=tpu", "device=tpu", "valid choices: auto, cpu, cuda"),
     ("deterministic=maybe", "deterministic=maybe", "true or false"),
-    ("logger.log_every_n_steps=0", "logger.log_every_n_steps=0", ">= 1"),
+    ("logger.log_every=0", "logger.log_every=0", ">= 1"),
     ("train.batch_size=???", "train.batch_size has no value", "an integer >= 1"),
 ]
 

@@ -36,8 +36,8 @@ def test_one_update_at_the_cpu_budget(method: str, walker_info) -> None:
     assert compile_channel_norms(agent) > 0
     before = {n: p.detach().clone() for n, p in agent.named_parameters()}
     batch = random_batch(agent, walker_info, B=2, T=8)
-    trainer = fit_on_batch(agent, batch, precision=cfg.precision)
-    losses = {k: float(v) for k, v in trainer.callback_metrics.items() if "/loss/" in k}
+    fit_on_batch(agent, batch, precision=cfg.precision)
+    losses = {k: v for k, v in agent.train_metrics.flush().items() if "/loss/" in k}
     assert losses and all(np.isfinite(v) for v in losses.values()), losses
     moved = [n for n, p in agent.named_parameters() if not torch.equal(p, before[n])]
     assert any(n.startswith("encoder.") for n in moved) and any("actor" in n for n in moved)

@@ -149,7 +149,7 @@ def test_prototype_gradient_is_zero_while_frozen_and_nonzero_after() -> None:
     torch.testing.assert_close(agent.prototypes, before)
     assert agent.obs_proj.weight.grad.any() and agent.feat_proj.weight.grad.any()
 
-    agent.ema_updates.fill_(agent.freeze_prototypes_updates)  # e.g. restored from a checkpoint
+    agent.set_mirrored("ema_updates", agent.freeze_prototypes_updates)  # as from a checkpoint
     assert not agent.prototypes_frozen()
     agent.training_step(batch, 1)
     assert agent.prototypes.grad.any()
@@ -158,10 +158,10 @@ def test_prototype_gradient_is_zero_while_frozen_and_nonzero_after() -> None:
 
 def test_ema_counter_survives_a_state_dict_round_trip() -> None:
     agent = build_agent("dreamer_pro")
-    agent.ema_updates.fill_(1234)
+    agent.set_mirrored("ema_updates", 1234)
     other = build_agent("dreamer_pro")
     other.load_state_dict(agent.state_dict())
-    assert int(other.ema_updates) == 1234
+    assert int(other.ema_updates) == 1234 and other.host("ema_updates") == 1234  # both copies
 
 
 @pytest.mark.filterwarnings("ignore")

@@ -36,7 +36,7 @@ class Record(L.Callback):
 
     def on_train_batch_end(self, trainer, agent, outputs, batch, batch_idx) -> None:
         self.rows[-1]["after"] = self.snapshot(trainer, agent)
-        self.rows[-1]["flag"] = float(trainer.callback_metrics["train/opt/fp16_skipped"])
+        self.rows[-1]["flag"] = agent.train_metrics.flush()["train/opt/fp16_skipped"]
 
 
 BACKOFF = 2.0**-35  # one skip takes a scale of 2^40 (fp16 gradients overflow) to 32 (they don't)

@@ -50,7 +50,7 @@ def fake_batch(agent) -> Batch:
 
 def update(agent, frames: int) -> tuple[dict[str, torch.Tensor], set[str]]:
     """The agent's real `training_step`, with the optimiser step replaced by a bare backward."""
-    agent.env_frames.fill_(frames)
+    agent.set_env_frames(frames)
     seen: dict[str, torch.Tensor] = {}
 
     def backward_only(losses: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
@@ -88,7 +88,7 @@ def test_curriculum_weight_is_linear_then_flat() -> None:
     agent = build("ph_dreamer")
     weights = []
     for frames in (0, 100, 200, 400, 1000):
-        agent.env_frames.fill_(frames)
+        agent.set_env_frames(frames)
         weights.append(agent.ph_weight())
     assert weights == pytest.approx([0.0, 0.25, 0.5, 1.0, 1.0])
 

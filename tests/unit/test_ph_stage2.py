@@ -32,7 +32,7 @@ def train_pair(method: str, frames: int, prepare=lambda agent: None):
     prepare(agent)
     batch = fake_batch(r2)
     for model in (r2, agent):
-        model.env_frames.fill_(frames)
+        model.set_env_frames(frames)
         torch.manual_seed(7)
         fit_on_batch(model, batch, UPDATES)
     return r2, agent, names
@@ -66,7 +66,7 @@ def test_no_freeze_stage2_with_zero_multipliers_is_r2dreamer() -> None:
 def after_calibration(agent, lam: float = 0.5) -> None:
     """Stage 2 past calibration with both multipliers above zero."""
     dual: DualAscent = agent.dual
-    dual.updates.fill_(int(dual.calibration_updates))
+    dual.set_mirrored("updates", dual.host("calibration_updates"))
     for name, (mean, scale) in {"energy": (0.3, 0.3), "smooth": (0.01, 0.2)}.items():
         getattr(dual, f"mean_{name}").fill_(mean)
         getattr(dual, f"mean_abs_{name}").fill_(scale)
@@ -76,8 +76,7 @@ def after_calibration(agent, lam: float = 0.5) -> None:
 def constraint_term(agent):
     """The constraint loss of `actor_losses` at stage 2 on the test batch, and the batch."""
     batch = fake_batch(agent)
-    agent.env_frames.fill_(STAGE2)
-    agent.log_dict = lambda *args, **kwargs: None
+    agent.set_env_frames(STAGE2)
     with torch.no_grad():
         wm = agent.world_model_pass(batch)
     return agent.actor_losses(batch, wm, None)["constraints"]
@@ -107,11 +106,11 @@ def test_one_stage2_update_moves_the_actor_and_nothing_of_the_models() -> None:
     fit_on_batch(agent, fake_batch(agent), 1)
     after_calibration(agent)
     before = {k: v.clone() for k, v in agent.state_dict().items()}
-    agent.env_frames.fill_(STAGE2)
-    trainer = fit_on_batch(agent, fake_batch(agent), 1)  # LaProp + AGC through the Trainer
+    agent.set_env_frames(STAGE2)
+    fit_on_batch(agent, fake_batch(agent), 1)  # LaProp + AGC through the Trainer
     after = agent.state_dict()
     logged = {
-        k.removeprefix("train/constraints/"): float(v) for k, v in trainer.callback_metrics.items()
+        k.removeprefix("train/constraints/"): v for k, v in agent.train_metrics.flush().items()
     }
     assert logged["grad_norm_constraint"] > 0 and logged["grad_norm_policy"] > 0
     assert -1.0 <= logged["grad_cosine"] <= 1.0
@@ -174,14 +173,13 @@ def test_smooth_normaliser_stays_finite_when_its_calibration_mean_is_zero() -> N
 
 def test_stage_and_calibration_columns() -> None:
     agent = build("ph_dreamer")
-    logged: dict = {}
-    agent.log_dict = lambda values, **kwargs: logged.update(values)
     batch = fake_batch(agent)
     for frames, stage, calibrating in ((STAGE1, 1.0, 0.0), (STAGE2, 2.0, 1.0)):
-        agent.env_frames.fill_(frames)
+        agent.set_env_frames(frames)
         with torch.no_grad():
             wm = agent.world_model_pass(batch)
         agent.actor_losses(batch, wm, None)
+        logged = agent._update_logs  # what the hook logged for the update in progress
         assert logged["train/ph/stage"] == stage
         assert logged["train/constraints/calibrating"] == calibrating
     assert BUDGET * agent.stage2_fraction <= STAGE2

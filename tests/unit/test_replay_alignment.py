@@ -258,3 +258,35 @@ def test_each_evaluation_episode_is_counted_once(run) -> None:
     # 0 again after a reset: their returns differ.
     for _, rows in evals.groupby("env_frames"):
         assert rows["return"].nunique() == 3
+
+
+def test_batch_map_reaches_every_tensor_including_the_initial_latent() -> None:
+    """What `Batch.pin_memory` (a CUDA run's DataLoader) applies to a batch: every field."""
+    from dataclasses import fields
+
+    replay = Replay(num_envs=1, capacity=64, seed=0)
+    for t in range(20):
+        replay.add(
+            {
+                "image": np.full((1, 3, 4, 4), t, np.uint8),
+                "action": np.full((1, 2), t, np.float32),
+                "reward": np.full(1, t, np.float32),
+                "is_first": np.array([t == 0]),
+                "is_last": np.array([False]),
+                "is_terminal": np.array([False]),
+                "qpos": np.zeros((1, 3), np.float32),
+                "energy": np.zeros((1, 2), np.float32),
+                "deter": np.zeros((1, 8), np.float16),
+                "stoch": np.zeros((1, 2), np.uint8),
+            }
+        )
+    batch = to_batch(replay.sample(2, 5), classes=3)
+    seen: list[torch.Tensor] = []
+    mapped = batch.map(lambda tensor: seen.append(tensor) or tensor + 1)
+    tensors = [getattr(batch, f.name) for f in fields(batch) if f.name != "init"]
+    assert len(seen) == len(tensors) + 2  # and the latent's deter and stoch
+    for field in fields(batch):
+        if field.name != "init":
+            assert torch.equal(getattr(mapped, field.name), getattr(batch, field.name) + 1)
+    assert torch.equal(mapped.init.deter, batch.init.deter + 1)
+    assert torch.equal(mapped.init.stoch, batch.init.stoch + 1)

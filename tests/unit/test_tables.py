@@ -180,3 +180,47 @@ def test_reproduce_table1_no_run_matches_golden(
     command = sweep.train_command(plan, "submitit_slurm")
     assert command[command.index("-m") :][:3] == ["-m", "experiment=table1", "budget=paper"]
     assert command[-1] == "hydra/launcher=submitit_slurm"
+
+
+def test_learning_curves_draw_the_baselines_and_where_stage2_begins() -> None:
+    """Each panel gets a horizontal line at the random and the zero policy's mean return on its
+    task, and panels with PH-Dreamer a vertical line where its stage 2 begins."""
+    from phbench.results import figures
+
+    rows = pd.DataFrame(
+        [
+            (method, "walker_stand", seed, frames, 0, 100.0 + frames / 10 + seed)
+            for method in ("r2dreamer", "ph_dreamer", "dreamerv3")
+            for seed in (0, 1)
+            for frames in (0, 1000, 2000)
+        ],
+        columns=["method", "task", "seed", "env_frames", "episode", "return"],
+    )
+    baselines = pd.DataFrame(
+        [("walker_stand", "random", e, 140.0 + 2 * e) for e in range(3)]
+        + [("walker_stand", "zero", e, 110.0) for e in range(3)],
+        columns=["task", "policy", "episode", "return"],
+    )
+    panels = [
+        ("with PH", "walker_stand", ["r2dreamer", "ph_dreamer"]),
+        ("without", "walker_stand", ["dreamerv3"]),
+    ]
+    fig = figures.learning_curves_figure(
+        rows, panels, "t", baselines=baselines, stage2_frames={"walker_stand": 1600.0}
+    )
+    with_ph, without = fig.axes[:2]
+
+    def flat_lines(ax, axis: int) -> list[float]:
+        lines = [line.get_xydata() for line in ax.get_lines()]
+        return sorted(
+            float(xy[0, axis])
+            for xy in lines
+            if len(xy) == 2 and xy[0, 1 - axis] != xy[1, 1 - axis] and xy[0, axis] == xy[1, axis]
+        )
+
+    assert flat_lines(with_ph, 1) == [110.0, 142.0] == flat_lines(without, 1)
+    assert flat_lines(with_ph, 0) == [1600.0] and flat_lines(without, 0) == []
+    legend = [t.get_text() for t in fig.legends[0].get_texts()]
+    assert (
+        "random policy (mean of 3 episodes)" in legend and "PH-Dreamer's stage 2 begins" in legend
+    )

@@ -23,7 +23,7 @@ def trained_looking_agent(method: str, env, stage: int = 1):
         for parameter in agent.parameters():
             parameter.add_(0.05 * torch.randn(parameter.shape, generator=generator))
     agent.budget_frames = 10_000
-    agent.env_frames.fill_(1_000 if stage == 1 else 9_000)  # PH-Dreamer: stage 1 or stage 2
+    agent.set_env_frames(1_000 if stage == 1 else 9_000)  # PH-Dreamer: stage 1 or stage 2
     return agent
 
 

@@ -65,9 +65,11 @@ class ReplayStream(IterableDataset):
 
 
 class ReplayDataModule(L.LightningDataModule):
-    def __init__(self, stream: ReplayStream) -> None:
+    """The stream as a DataLoader; `pin_memory` (for a CUDA device) page-locks each batch."""
+
+    def __init__(self, stream: ReplayStream, pin_memory: bool = False) -> None:
         super().__init__()
-        self.stream = stream
+        self.stream, self.pin_memory = stream, pin_memory
 
     def train_dataloader(self) -> DataLoader:
-        return DataLoader(self.stream, batch_size=None, num_workers=0)
+        return DataLoader(self.stream, batch_size=None, num_workers=0, pin_memory=self.pin_memory)

@@ -64,6 +64,8 @@ class DMCEnv:
         action_repeat: env steps per agent step.
         time_limit: episode length in env (control) steps.
         camera: camera id; default 0 (quadruped 2, fish 3).
+        render: False gives black frames instead of rendered ones (for policies that do not
+            look, e.g. `reproduce/baseline_policies.py`; rendering is most of a step's time).
     """
 
     def __init__(
@@ -74,6 +76,7 @@ class DMCEnv:
         action_repeat: int = 2,
         time_limit: int = 1000,
         camera: int | None = None,
+        render: bool = True,
     ) -> None:
         domain, task_name = resolve_task(task)
         if action_repeat < 1 or time_limit < 1:
@@ -98,6 +101,7 @@ class DMCEnv:
         self.image_size = image_size
         self.action_repeat = action_repeat
         self.time_limit = time_limit
+        self.render = render
         self.camera = _DEFAULT_CAMERA.get(domain, 0) if camera is None else camera
         self.nq, self.nv, self.nu = int(model.nq), int(model.nv), int(model.nu)
         self.control_dt = float(self._env.control_timestep())
@@ -239,6 +243,8 @@ class DMCEnv:
 
     def _render(self) -> np.ndarray:
         size = self.image_size
+        if not self.render:
+            return np.zeros(self.obs_shape, dtype=np.uint8)
         if self._gl_checked:
             frame = self._physics.render(size, size, camera_id=self.camera)
         else:

@@ -65,7 +65,13 @@ def compiled_channel_rms_norm() -> Callable[[Tensor, Tensor, float], Tensor]:
     Eagerly it is five memory-bound passes over the encoder's largest maps, each with a dtype
     cast under bf16 autocast, and costs more than the first stage's convolution; fused it is
     ~5x faster on CPU (tests/bench). `dynamic=True`: one kernel for every stage and batch shape.
+
+    Grad mode, dtype and size-1 dimensions still add variants (training, acting on one env,
+    evaluation, PH-Dreamer's frozen stage 2 under no_grad): past Dynamo's default limit of 8,
+    the ones after were served by the eager norm for the rest of the run, so the limit is
+    raised for the process.
     """
+    torch._dynamo.config.recompile_limit = max(torch._dynamo.config.recompile_limit, 64)
     return torch.compile(channel_rms_norm, dynamic=True)
 
 

@@ -20,8 +20,9 @@ constraint asks for a 10 % (of the typical magnitude) improvement over the calib
 from __future__ import annotations
 
 import torch
-from torch import Tensor, nn
+from torch import Tensor
 
+from phbench.host_mirror import HostMirroredBuffers
 from phbench.ph.energy_model import EnergyModel
 
 
@@ -60,7 +61,7 @@ def energy_constraints(
     return c_energy, c_smooth
 
 
-class DualAscent(nn.Module):
+class DualAscent(HostMirroredBuffers):
     """Lagrange multipliers of the two constraints, with calibration and normalisation (G17).
 
     All state lives in buffers, so it is saved and restored with the agent's checkpoint.
@@ -86,23 +87,23 @@ class DualAscent(nn.Module):
     ) -> None:
         super().__init__()
         self.lr, self.margin, self.lambda_cap = lr, margin, lambda_cap
-        self.register_buffer("calibration_updates", torch.tensor(calibration_updates))
+        self.register_mirrored("calibration_updates", calibration_updates, torch.long)
         for name in self.NAMES:
             self.register_buffer(f"lambda_{name}", torch.zeros(()))
             self.register_buffer(f"mean_{name}", torch.zeros(()))  # Cbar
             self.register_buffer(f"mean_abs_{name}", torch.zeros(()))  # mean |C|: the scale
             self.register_buffer(f"sq_dev_{name}", torch.zeros(()))  # Welford's sum of squares
-        self.register_buffer("updates", torch.zeros((), dtype=torch.long))
+        self.register_mirrored("updates", 0, torch.long)
 
     @property
     def calibrating(self) -> bool:
         """True while fewer than `calibration_updates` dual steps have been taken."""
-        return int(self.updates) < int(self.calibration_updates)
+        return self.host("updates") < self.host("calibration_updates")
 
     def end_calibration(self) -> None:
         """End calibration now (after at least one recorded update); checkpointed."""
-        if self.calibrating and int(self.updates) > 0:
-            self.calibration_updates.copy_(self.updates)
+        if self.calibrating and self.host("updates") > 0:
+            self.set_mirrored("calibration_updates", self.host("updates"))
 
     def scale(self, name: str) -> Tensor:
         """`s = max(mean |C|, 1e-8)` of the calibration period."""
@@ -114,7 +115,7 @@ class DualAscent(nn.Module):
 
     def calibration_std(self, name: str) -> Tensor:
         """Sample std of the calibration period's `C` (0 before two updates)."""
-        count = int(min(self.updates, self.calibration_updates))
+        count = min(self.host("updates"), self.host("calibration_updates"))
         return (getattr(self, f"sq_dev_{name}") / max(count - 1, 1)).sqrt()
 
     def normalised(self, c_energy: Tensor, c_smooth: Tensor) -> tuple[Tensor, Tensor]:
@@ -137,7 +138,7 @@ class DualAscent(nn.Module):
             `Ctilde - eps` (`margin_*`).
         """
         values = dict(zip(self.NAMES, (c_energy, c_smooth), strict=True))
-        stats = {"calibrating": torch.tensor(float(self.calibrating))}
+        stats: dict[str, Tensor | float] = {"calibrating": float(self.calibrating)}
         for name, value in values.items():
             stats |= {
                 f"c_{name}": value.detach(),
@@ -164,7 +165,7 @@ class DualAscent(nn.Module):
         """
         values = dict(zip(self.NAMES, (c_energy.detach(), c_smooth.detach()), strict=True))
         if self.calibrating:
-            count = self.updates.to(self.mean_energy.dtype) + 1
+            count = self.host("updates") + 1
             for name, value in values.items():
                 mean = getattr(self, f"mean_{name}")
                 delta = value - mean
@@ -178,4 +179,4 @@ class DualAscent(nn.Module):
             for name, violation in violations.items():
                 multiplier = getattr(self, f"lambda_{name}")
                 multiplier.copy_((multiplier + self.lr * violation).clamp(0, self.lambda_cap))
-        self.updates.add_(1)
+        self.set_mirrored("updates", self.host("updates") + 1)

@@ -26,6 +26,7 @@ import torch
 from torch import Tensor, nn
 from torch.nn import functional as F
 
+from phbench.host_mirror import HostMirroredBuffers
 from phbench.ph.integrators import rk4_step
 from phbench.ph.ph_rssm import backbone_init_
 
@@ -118,7 +119,7 @@ def _mlp(in_dim: int, hidden: tuple[int, ...], out_dim: int) -> nn.Sequential:
     return nn.Sequential(*layers)
 
 
-class EnergyModel(nn.Module):
+class EnergyModel(HostMirroredBuffers):
     """Energy world model on `(q, p)` with momentum inferred from a `q` history (card §2).
 
     Args:
@@ -172,8 +173,8 @@ class EnergyModel(nn.Module):
         self.register_buffer("energy_mean", torch.zeros(()))
         self.register_buffer("energy_var", torch.ones(()))
         self.register_buffer("dq_var", torch.ones(dq))
-        self.register_buffer("initialised", torch.zeros((), dtype=torch.bool))
-        self.register_buffer("frozen", torch.zeros((), dtype=torch.bool))
+        self.register_mirrored("initialised", False, torch.bool)
+        self.register_mirrored("frozen", False, torch.bool)
 
     # -- components of the card's §2 ----------------------------------------------------------
     def features(self, q: Tensor) -> Tensor:
@@ -320,14 +321,14 @@ class EnergyModel(nn.Module):
 
         Shapes: energy (M,), dq (M, d_q).
         """
-        if bool(self.frozen) or energy.numel() < 2:
+        if self.host("frozen") or energy.numel() < 2:
             return
         mean, var, dq_var = energy.mean(), energy.var(unbiased=False), dq.var(0, unbiased=False)
-        if not bool(self.initialised):
+        if not self.host("initialised"):
             self.energy_mean.copy_(mean)
             self.energy_var.copy_(var)
             self.dq_var.copy_(dq_var)
-            self.initialised.fill_(True)
+            self.set_mirrored("initialised", True)
             return
         self.energy_mean.lerp_(mean, 1 - self.decay)
         self.energy_var.lerp_(var, 1 - self.decay)
@@ -335,7 +336,7 @@ class EnergyModel(nn.Module):
 
     def freeze(self, frozen: bool = True) -> None:
         """Stop (or resume) normaliser updates; checkpointed with the buffers."""
-        self.frozen.fill_(frozen)
+        self.set_mirrored("frozen", frozen)
 
     # -- stage-1 objective of the card's §3 -----------------------------------------------------
     def samples(

@@ -31,6 +31,7 @@ CI_BOOTSTRAP = 2000
 PH_METHOD = "ph_dreamer"
 PHASE_MODELS = (control.REFERENCE_METHOD, PH_METHOD)
 TIME_CMAP = "viridis"
+BASELINE_STYLES = {"random": "--", "zero": ":"}  # results/baselines: horizontal lines
 
 
 def save_figure(fig: Figure, out_dir: Path | str, name: str) -> list[Path]:
@@ -55,12 +56,16 @@ def learning_curves_figure(
     title: str,
     grid_points: int = 101,
     seed: int = 0,
+    baselines: pd.DataFrame | None = None,
+    stage2_frames: Mapping[str, float] | None = None,
 ) -> Figure:
     """Evaluation return vs env frames: mean over seeds with a 95% bootstrap CI band.
 
     Each run's curve is interpolated onto a common grid from 0 to the largest env frame reached
     (`returns.learning_curves`); the band resamples whole seeds (`returns.curve_bands`). The
-    legend gives each method's seed count and says what the line and the band are.
+    legend gives each method's seed count and says what the line and the band are. Gray
+    horizontal lines: the mean returns of the random and zero-action policies on the panel's
+    task; a dotted vertical line: where PH-Dreamer's stage 2 begins, in panels that show it.
 
     Args:
         eval_rows: Evaluation rows of the runs to plot.
@@ -68,6 +73,8 @@ def learning_curves_figure(
         title: Figure title (says what was run).
         grid_points: Points of the common env-frame grid.
         seed: Seed of the bootstrap, for reproducible bands.
+        baselines: `phbench.results.baselines` rows (task, policy, episode, return).
+        stage2_frames: per task, the env frame at which PH-Dreamer's stage 2 begins.
     """
     max_frames = int(eval_rows["env_frames"].max()) if len(eval_rows) else 0
     curves = returns.learning_curves(eval_rows, returns.frame_grid(max_frames, grid_points))
@@ -97,6 +104,17 @@ def learning_curves_figure(
                 band["env_frames"], band["low"], band["high"], color=colour, alpha=0.15, lw=0
             )
             handles.setdefault(label, line)
+        for policy, style in BASELINE_STYLES.items():
+            if baselines is None:
+                break
+            values = baselines[(baselines["task"] == task) & (baselines["policy"] == policy)]
+            if len(values):
+                line = ax.axhline(values["return"].mean(), color="0.4", ls=style, lw=1.0)
+                handles.setdefault(f"{policy} policy (mean of {len(values)} episodes)", line)
+        stage2 = (stage2_frames or {}).get(task)
+        if stage2 is not None and any(_is_ph(m) for m in methods):
+            line = ax.axvline(stage2, color="0.55", ls=(0, (1, 2)), lw=1.0)
+            handles.setdefault("PH-Dreamer's stage 2 begins", line)
         ax.set_title(name)
         ax.set_xlabel("env frames")
         ax.set_ylabel("evaluation return")
@@ -115,6 +133,20 @@ def learning_curves_figure(
         )
     fig.suptitle(title, fontsize=10)
     return fig
+
+
+def _is_ph(method: str) -> bool:
+    return method == PH_METHOD or catalog.is_variant_of(method, PH_METHOD)
+
+
+def stage2_start(selection: Selection, task: str) -> float | None:
+    """Env frame where PH-Dreamer's stage 2 begins on `task` (its lowest seed's config)."""
+    for record in selection.cell(PH_METHOD, task):
+        config = record.score.get("config", {})
+        fraction = config.get("method", {}).get("stage2_fraction")
+        if fraction is not None:
+            return float(fraction) * float(config["budget"]["env_frames"])
+    return None
 
 
 def curve_panels(methods: Sequence[str], tasks: Sequence[str]) -> list[tuple[str, str, list[str]]]:
@@ -348,8 +380,10 @@ def figures_from_selection(
     out_dir: Path | str,
     methods: Sequence[str],
     tasks: Sequence[str],
+    baselines: pd.DataFrame | None = None,
 ) -> list[Path]:
     """Every figure of a selection of complete runs; figures lacking their inputs are skipped.
+    `baselines`: the random and zero-action returns drawn in the learning curves.
 
     Writes ``learning_curves``, ``phase_space_<task>`` (R2-Dreamer and PH-Dreamer h^phys and
     PH-Dreamer x, lowest seed with stored states) and ``energy_alignment`` (PH-Dreamer, lowest
@@ -367,7 +401,11 @@ def figures_from_selection(
     rows = rows[rows["task"].isin(tasks)]
     if len(rows):
         fig = learning_curves_figure(
-            rows, curve_panels(methods, tasks), f"Evaluation return; {tag}"
+            rows,
+            curve_panels(methods, tasks),
+            f"Evaluation return; {tag}",
+            baselines=baselines,
+            stage2_frames={t: f for t in tasks if (f := stage2_start(selection, t)) is not None},
         )
         paths += save_figure(fig, out_dir, "learning_curves")
     alignment: dict[str, ScoreRecord] = {}

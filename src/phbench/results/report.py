@@ -22,7 +22,7 @@ from pathlib import Path
 
 import pandas as pd
 
-from phbench.results import aggregate, catalog, figures, scores, selection, tables
+from phbench.results import aggregate, baselines, catalog, figures, scores, selection, tables
 from phbench.results.selection import Selection
 from phbench.results.tabledata import TableData
 
@@ -31,6 +31,7 @@ SCORES_ROOT = Path("results/scores")
 TABLES_ROOT = Path("results/tables")
 FIGURES_ROOT = Path("results/figures")
 REFERENCE_DIR = Path("results/reference")
+BASELINES_DIR = baselines.BASELINES_DIR
 # Each table's builder, called as (selection, rows, tasks, reference); the order is the order
 # they are written in.
 BUILDERS = {
@@ -164,15 +165,18 @@ def write_figures(
     out: Path | str,
     tasks: Sequence[str] | None = None,
     methods: Sequence[str] | None = None,
+    baselines_dir: Path | str | None = BASELINES_DIR,
 ) -> list[Path]:
     """Learning curves, Figure 2 per task and Figure 3 of a selection, into `out`; `methods`
-    (default: Table 1's rows) are the learning curves' methods."""
+    (default: Table 1's rows) are the learning curves' methods; the curves show the baseline
+    policies' returns found in `baselines_dir`."""
     tasks = tuple(tasks or columns(chosen.experiment, chosen))
     methods = tuple(methods or rows("table1_returns", chosen.experiment))
     present = [m for m in methods if any(chosen.cell(m, t) for t in tasks)]
     order = catalog.method_order()  # figures list methods in the paper's order
     present.sort(key=lambda m: order.index(m) if m in order else len(order))
-    return figures.figures_from_selection(chosen, out, present, tasks)
+    base = baselines.load_baselines(baselines_dir, tasks)
+    return figures.figures_from_selection(chosen, out, present, tasks, base)
 
 
 def report(
@@ -185,10 +189,13 @@ def report(
     figures_root: Path | str = FIGURES_ROOT,
     reference_dir: Path | str | None = REFERENCE_DIR,
     force: bool = False,
+    baselines_dir: Path | str | None = BASELINES_DIR,
 ) -> list[Path]:
     """Every table and figure of one experiment folder and budget; returns the paths written."""
     chosen = collect(experiment, budget, None, seeds, runs_root, scores_root)
     built = build_tables(chosen, reference_dir=reference_dir)
     paths = write_tables(built, out_dir(tables_root, experiment, chosen.budget), force)
-    paths += write_figures(chosen, out_dir(figures_root, experiment, chosen.budget))
+    paths += write_figures(
+        chosen, out_dir(figures_root, experiment, chosen.budget), baselines_dir=baselines_dir
+    )
     return paths

@@ -18,7 +18,8 @@ puts it in a folder as three files::
 
 A run writes its compact score into ``<run dir>/scores/`` when it completes (`write_in_run`),
 and `export_runs` writes every complete run of a runs folder into the committed layout
-``<scores root>/<experiment>/<budget>/<method>/<task>/seed<k>/``. Both extract from the run's
+``<scores root>/<experiment>/<budget>/<method>/<task>/seed<k>/``, with the run's manifest.json,
+summary.json and train.csv behaviour columns (`write_run_records`). Both extract from the run's
 own records, so a run that completed before this module existed converts the same way.
 
 Every file is written deterministically (sorted JSON, fixed zip timestamps), so re-exporting
@@ -320,6 +321,39 @@ def score_folder(scores_root: Path | str, score: Mapping[str, Any], experiment: 
     )
 
 
+RUN_RECORDS = (records.MANIFEST_FILE, records.SUMMARY_FILE)  # copied beside the score
+TRAIN_TRACE_FILE = "train.csv.gz"
+TRAIN_TRACE_COLUMNS = ("step", "env_frames", "eval/return", "train/episode_return")
+TRAIN_TRACE_PREFIXES = ("train/ac/", "train/ph/", "train/constraints/")
+
+
+def train_trace_bytes(run_dir: Path | str) -> bytes:
+    """The behaviour columns of train.csv (the actor-critic's, PH-Dreamer's stage and
+    constraint terms, episode returns; no losses), gzipped deterministically: what
+    reproduce/stage2_traces.py reads. About 0.1-0.25 MB per cpu-budget run."""
+    import gzip
+
+    train = pd.read_csv(Path(run_dir) / "train.csv", low_memory=False)
+    keep = [
+        c for c in train.columns if c in TRAIN_TRACE_COLUMNS or c.startswith(TRAIN_TRACE_PREFIXES)
+    ]
+    text = train[keep].to_csv(index=False, float_format="%.6g")
+    buffer = io.BytesIO()
+    with gzip.GzipFile(fileobj=buffer, mode="wb", mtime=0, filename="") as handle:
+        handle.write(text.encode("utf-8"))
+    return buffer.getvalue()
+
+
+def write_run_records(run_dir: Path | str, folder: Path | str) -> None:
+    """Beside a committed score: the run's manifest.json and summary.json, and its train.csv
+    behaviour columns as train.csv.gz (a fresh clone keeps what the run was and did)."""
+    run_dir, folder = Path(run_dir), Path(folder)
+    for name in RUN_RECORDS:
+        records.atomic_write_bytes(folder / name, (run_dir / name).read_bytes())
+    if (run_dir / "train.csv").exists():
+        records.atomic_write_bytes(folder / TRAIN_TRACE_FILE, train_trace_bytes(run_dir))
+
+
 def write_in_run(run_dir: Path | str) -> Path:
     """Write a complete run's compact score into ``<run dir>/scores/`` (called at completion)."""
     return write(extract(run_dir), Path(run_dir) / IN_RUN_DIR)
@@ -357,5 +391,7 @@ def export_runs(
                 "move one of them away",
             )
         seen[key] = run_dir
-        written.append(write(compact, score_folder(scores_root, compact.score, experiment)))
+        folder = write(compact, score_folder(scores_root, compact.score, experiment))
+        write_run_records(run_dir, folder)
+        written.append(folder)
     return sorted(written)
