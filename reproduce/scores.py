@@ -5,7 +5,8 @@ python reproduce/scores.py results/runs/cpu_study/r2dreamer/walker_stand/seed0
 
 A run folder is written to ``<scores-dir>/<experiment>/<budget>/<method>/<task>/seed<k>/``
 (score.json, evaluations.csv, probes.npz: see phbench.results.scores; with manifest.json,
-summary.json and train.csv.gz, the run's behaviour columns); incomplete runs are skipped. Runs that completed before compact scores existed convert the same way.
+summary.json and train.csv.gz, the run's behaviour columns); incomplete runs are skipped. Runs
+that completed before compact scores existed convert the same way.
 """
 
 from __future__ import annotations

@@ -10,11 +10,17 @@ constraints (`c_*` on the policy mean, which they act on; `c_*_sample` on a poli
 their normalised violations, the policy's mean std, the constraint term's and the policy loss's
 gradient norms on the actor and their cosine, and the imagined beside the real training-episode
 return (the real one is the last finished episode's). A run without stage-2 rows says so.
+
+A run of another method (no stage column, e.g. R2-Dreamer) is read over the same frames: the
+last update before `--stage2-fraction` of its env-frame budget (summary.json), then every
+quarter of the updates after it, with the columns it has (policy std, imagined and episode
+returns): what the same span of training does without a stage 2.
 """
 
 from __future__ import annotations
 
 import argparse
+import json
 import sys
 from pathlib import Path
 
@@ -39,9 +45,24 @@ COLUMNS = {  # printed name -> train.csv column
 }
 
 
-def traces(train: pd.DataFrame, window: int = 50) -> pd.DataFrame:
+def traces(
+    train: pd.DataFrame, window: int = 50, stage2_frames: float | None = None
+) -> pd.DataFrame:
     """One row per landmark: means over the `window` updates ending there (episode returns:
-    the last finished episode's)."""
+    the last finished episode's). `stage2_frames`: where the landmarks of a run without a
+    stage column begin."""
+    if "train/ph/stage" not in train:
+        if stage2_frames is None:
+            raise ValueError("no stage column and no stage-2 frame given")
+        updates = train.dropna(subset=["train/ac/action_std"]).reset_index(drop=True)
+        after = updates.index[updates["env_frames"] >= stage2_frames]
+        if len(after) == 0:
+            raise ValueError(f"no updates after env frame {stage2_frames:.0f}")
+        first, last = int(after[0]), int(after[-1])
+        landmarks = {f"before {stage2_frames:.0f} frames": first - 1}
+        for quarter in (1, 2, 3, 4):
+            landmarks[f"after {quarter}/4"] = first + (last - first) * quarter // 4
+        return landmark_rows(train, updates, landmarks, window)
     updates = train.dropna(subset=["train/ph/stage"]).reset_index(drop=True)
     stage2 = updates.index[updates["train/ph/stage"] == 2]
     if len(stage2) == 0:
@@ -56,6 +77,12 @@ def traces(train: pd.DataFrame, window: int = 50) -> pd.DataFrame:
         landmarks["end of calibration"] = first
         for quarter in (1, 2, 3, 4):
             landmarks[f"constrained {quarter}/4"] = first + (last - first) * quarter // 4
+    return landmark_rows(train, updates, landmarks, window)
+
+
+def landmark_rows(
+    train: pd.DataFrame, updates: pd.DataFrame, landmarks: dict[str, int], window: int
+) -> pd.DataFrame:
     episodes = train.dropna(subset=["train/episode_return"])
     rows = []
     for name, index in landmarks.items():
@@ -76,6 +103,12 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("runs", type=Path, nargs="+", help="PH run folders or their scores folders")
     parser.add_argument("--window", type=int, default=50, help="updates averaged per landmark")
+    parser.add_argument(
+        "--stage2-fraction",
+        type=float,
+        default=0.8,
+        help="runs without a stage column: landmarks from this fraction of the budget",
+    )
     args = parser.parse_args()
     status = 0
     for run in args.runs:
@@ -84,8 +117,14 @@ def main() -> None:
             print(f"{run}: no train.csv or train.csv.gz", file=sys.stderr)
             status = 1
             continue
+        summary = run / "summary.json"
+        frames = json.loads(summary.read_text())["env_frames"] if summary.exists() else None
         try:
-            table = traces(pd.read_csv(path), args.window)
+            table = traces(
+                pd.read_csv(path, low_memory=False),
+                args.window,
+                None if frames is None else args.stage2_fraction * frames,
+            )
         except ValueError as error:
             print(f"{run}: {error}", file=sys.stderr)
             status = 1

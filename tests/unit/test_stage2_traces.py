@@ -60,3 +60,16 @@ def test_run_without_stage_two_is_named() -> None:
     train = constructed()
     with pytest.raises(ValueError, match="no stage-2 updates"):
         stage2_traces.traces(train[train["train/ph/stage"] != 2])
+
+
+def test_a_run_without_a_stage_column_is_read_over_the_same_frames() -> None:
+    """R2-Dreamer: landmarks at the last update before the given frame, then its quarters."""
+    train = constructed().drop(columns=["train/ph/stage", C + "calibrating", C + "lambda_energy"])
+    train.loc[train["train/episode_return"].isna(), "train/ac/action_std"] = np.arange(71) / 10
+    table = stage2_traces.traces(train, window=1, stage2_frames=80.0)  # update 20 is at frame 80
+    assert list(table.index) == ["before 80 frames", *(f"after {q}/4" for q in (1, 2, 3, 4))]
+    assert list(table["env_frames"]) == [76, 128, 180, 228, 280]  # updates 19, 32, 45, 57, 70
+    assert table.loc["before 80 frames", "action_std"] == pytest.approx(1.9)
+    assert table.loc["after 4/4", "action_std"] == pytest.approx(7.0)
+    with pytest.raises(ValueError, match="no stage column"):
+        stage2_traces.traces(train)
