@@ -145,6 +145,9 @@ def test_runs_of_one_cell_with_different_configs_are_refused(scores_root, tmp_pa
         root / fixture.EXPERIMENT / "smoke" / "r2dreamer" / "cheetah_run" / "seed1" / "score.json"
     )
     score = json.loads(path.read_text())
+    score["config"]["run_name"] = "r2dreamer/cheetah_run/seed1"  # holds the seed: no difference
+    path.write_text(json.dumps(score))
+    selection.load(root, fixture.EXPERIMENT, "smoke")
     score["config"]["train"]["train_ratio"] = 512
     path.write_text(json.dumps(score))
     with pytest.raises(SelectionError, match=r"differ in config.*train\.train_ratio: 16 -> 512"):

@@ -164,13 +164,16 @@ def budgets(scores_root: Path | str, experiment: str) -> list[str]:
     return sorted(p.name for p in base.iterdir() if p.is_dir() and any(p.rglob(scores.SCORE_FILE)))
 
 
+SEED_KEYS = ("seed", "run_name")  # differ between the seeds of a cell (run_name holds the seed)
+
+
 def _differing_keys(a: Mapping[str, Any], b: Mapping[str, Any]) -> list[str]:
     """Config keys that differ between two runs of a cell (the seed is expected to differ)."""
     # config_changes fills a key the older config lacks from ADDED_KEY_DEFAULTS only in one
     # direction; a key differs when it does in both.
     forward = records.config_changes(a, b)
     backward = {change.split(":")[0] for change in records.config_changes(b, a)}
-    return [c for c in forward if c.split(":")[0] in backward and c.split(":")[0] != "seed"]
+    return [c for c in forward if c.split(":")[0] in backward and c.split(":")[0] not in SEED_KEYS]
 
 
 def check_cells(chosen: Sequence[ScoreRecord]) -> None:
