@@ -113,7 +113,7 @@ def learning_curves_figure(
                 handles.setdefault(f"{policy} policy (mean of {len(values)} episodes)", line)
         stage2 = (stage2_frames or {}).get(task)
         if stage2 is not None and any(_is_ph(m) for m in methods):
-            line = ax.axvline(stage2, color="0.55", ls=(0, (1, 2)), lw=1.0)
+            line = ax.axvline(stage2, color="0.55", ls="-.", lw=1.0)
             handles.setdefault("PH-Dreamer's stage 2 begins", line)
         ax.set_title(name)
         ax.set_xlabel("env frames")
