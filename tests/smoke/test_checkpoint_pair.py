@@ -1,6 +1,7 @@
 """Small real runs of `phbench-train` (160 env frames): checkpoint and replay snapshot form one
 pair, also when a run is killed between the writes; a resumed run closes the interrupted
-episodes, keeps the train ratio and ends where an uninterrupted run ends."""
+episodes, keeps the train ratio and ends where an uninterrupted run ends; the same command
+trains the same run, and another seed another one."""
 
 from __future__ import annotations
 
@@ -161,3 +162,42 @@ def test_resumed_run_matches_the_uninterrupted_one(killed_then_resumed, uninterr
     assert abs(resumed["agent_steps"] - reference["agent_steps"]) <= 1
     for state in (resumed, reference):
         assert abs(achieved_ratio_gap(state)) <= 1, state
+
+
+def run_again(tmp_path_factory, name: str, *overrides: str) -> Path:
+    run_dir = tmp_path_factory.mktemp(name) / "run"
+    proc = run([sys.executable, "-m", "phbench.train", *overrides], run_dir)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    return run_dir
+
+
+def update_rows(run_dir: Path) -> pd.DataFrame:
+    train = pd.read_csv(run_dir / "train.csv")
+    return train.dropna(subset=["train/loss/policy"]).set_index("step")
+
+
+def test_the_same_command_trains_the_same_run(uninterrupted, tmp_path_factory) -> None:
+    """Whole-run determinism on CPU: the uninterrupted run's command again in a fresh folder
+    gives the same eval.csv (every column but wall time). The rerun writes one train.csv row per
+    5 updates (`logger.log_every`, a logger setting that changes nothing computed): each row
+    holds the means of the first run's rows of those updates (rows also end at checkpoints)."""
+    again = run_again(tmp_path_factory, "again", "logger.log_every=5")
+    evals = [pd.read_csv(r / "eval.csv").drop(columns="wall_s") for r in (uninterrupted, again)]
+    pd.testing.assert_frame_equal(*evals)
+    every, grouped = update_rows(uninterrupted), update_rows(again)
+    assert len(grouped) < len(every) / 2 and grouped.index[-1] == every.index[-1]
+    previous = -1
+    for step, row in grouped.iterrows():
+        block = every.loc[previous + 1 : step]
+        assert 1 <= len(block) <= 5 and row["env_frames"] == block["env_frames"].iloc[-1]
+        columns = [c for c in block.columns if c.startswith("train/") and block[c].notna().all()]
+        np.testing.assert_allclose(row[columns], block[columns].mean(), rtol=1e-5, atol=1e-7)
+        previous = step
+
+
+def test_another_seed_trains_another_run(uninterrupted, tmp_path_factory) -> None:
+    other = run_again(tmp_path_factory, "seed1", "seed=1")
+    first, second = (pd.read_csv(r / "eval.csv")["return"] for r in (uninterrupted, other))
+    assert first[0] != second[0]  # the frame-0 evaluation: other initial weights and episodes
+    losses = [update_rows(r)["train/loss/dyn"].iloc[:5] for r in (uninterrupted, other)]
+    assert not np.allclose(*losses)

@@ -198,44 +198,6 @@ def test_env_frame_clock_drives_ph_dreamer_schedules(smoke_runs) -> None:
     assert split.any() and split.sum() >= len(constrained) // 10
 
 
-def update_rows(run_dir: Path) -> pd.DataFrame:
-    train = pd.read_csv(run_dir / "train.csv")
-    return train.dropna(subset=["train/loss/policy"]).set_index("step")
-
-
-def test_the_same_command_trains_the_same_run(smoke_runs, tmp_path: Path) -> None:
-    """Whole-run determinism on CPU: R2-Dreamer's smoke run again in a fresh folder gives the
-    same eval.csv (every column but wall time). The rerun writes one train.csv row per 5
-    updates (`logger.log_every`, a logger setting that changes nothing computed): each row holds
-    the means of the first run's rows of those updates (rows also end at each checkpoint)."""
-    first = smoke_runs["r2dreamer"]
-    again = tmp_path / "again"
-    run_train(again, "method=r2dreamer", "env.task=walker_walk", "logger.log_every=5")
-    evals = [pd.read_csv(run / "eval.csv").drop(columns="wall_s") for run in (first, again)]
-    pd.testing.assert_frame_equal(*evals)
-    every, grouped = update_rows(first), update_rows(again)
-    assert len(grouped) < len(every) / 4 and grouped.index[-1] == every.index[-1]
-    previous = -1
-    for step, row in grouped.iterrows():
-        block = every.loc[previous + 1 : step]
-        assert 1 <= len(block) <= 5 and row["env_frames"] == block["env_frames"].iloc[-1]
-        columns = [c for c in block.columns if c.startswith("train/") and block[c].notna().all()]
-        np.testing.assert_allclose(row[columns], block[columns].mean(), rtol=1e-5, atol=1e-7)
-        previous = step
-
-
-def test_another_seed_trains_another_run(smoke_runs, tmp_path: Path) -> None:
-    other = tmp_path / "seed1"
-    # 150 frames: the frame-0 evaluation and ~14 updates are enough to compare
-    run_train(other, "method=r2dreamer", "env.task=walker_walk", "budget.env_frames=150", "seed=1")
-    first = pd.read_csv(smoke_runs["r2dreamer"] / "eval.csv")
-    assert pd.read_csv(other / "eval.csv")["return"][0] != first["return"][0]
-    losses = update_rows(other)["train/loss/dyn"]
-    assert not np.allclose(
-        losses.iloc[:5], update_rows(smoke_runs["r2dreamer"])["train/loss/dyn"].iloc[:5]
-    )
-
-
 def test_rerun_of_complete_run_does_nothing(smoke_runs) -> None:
     run_dir = smoke_runs["r2dreamer"]
     before = (run_dir / "eval.csv").read_text()
