@@ -112,7 +112,6 @@ class PHDreamer(WorldModelAgent):
     # constraints) every this many constrained updates.
     LOGGED_SAMPLES = 64
     GRADIENT_SPLIT_EVERY = 10
-    GRADIENT_SPLIT = ("grad_norm_constraint", "grad_norm_policy", "grad_cosine")
 
     def __init__(
         self,
@@ -292,7 +291,7 @@ class PHDreamer(WorldModelAgent):
             constraint.append(grad.flatten())
             policy.append((total - grad).flatten())
         constraint_flat, policy_flat = torch.cat(constraint).float(), torch.cat(policy).float()
-        self._gradient_stats = {  # the names of GRADIENT_SPLIT
+        self._gradient_stats = {
             "grad_norm_constraint": constraint_flat.norm().detach(),
             "grad_norm_policy": policy_flat.norm().detach(),
             "grad_cosine": torch.nn.functional.cosine_similarity(
