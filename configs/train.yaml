@@ -15,6 +15,7 @@ deterministic: false
 experiment_name: adhoc
 device: auto                      # auto | cpu | cuda
 precision: "32"                   # 32 | bf16-mixed (CPU or GPU) | 16-mixed (CUDA; the reference's AMP)
+cpu_bf16: auto                    # auto | native | emulated: bf16-mixed's CPU matmuls and convolutions (phbench.cpu_bf16)
 compile_norms: false              # fuse the encoder's channel norms with torch.compile (same math, faster)
 compile: false                    # compile each update's losses and gradients (phbench.compiled; CUDA graphs on CUDA)
 torch_threads: null               # CPU intra-op threads; null = torch's default (all cores)

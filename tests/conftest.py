@@ -14,7 +14,11 @@ import torch
 DEFAULT_THREADS = torch.get_num_threads()
 torch.set_num_threads(1)
 
+from phbench import cpu_bf16  # noqa: E402
 from tests.helpers import EnvInfo  # noqa: E402 - after the thread setting
+
+# bf16 tests use the kernels a training run with the default `cpu_bf16=auto` would use here.
+cpu_bf16.configure("auto")
 
 
 @pytest.fixture(scope="session")

@@ -162,6 +162,7 @@ SCHEMA: dict[str, Rule] = {
     "experiment_name": text(),
     "device": one_of("auto", "cpu", "cuda"),
     "precision": one_of("32", "bf16-mixed", "16-mixed"),
+    "cpu_bf16": one_of("auto", "native", "emulated"),
     "compile_norms": flag(),
     "compile": flag(),
     "torch_threads": integer(1, nullable=True),

@@ -24,6 +24,7 @@ from hydra.core.hydra_config import HydraConfig
 from hydra.utils import instantiate
 from omegaconf import DictConfig, OmegaConf, open_dict
 
+from phbench import cpu_bf16
 from phbench.agent import NonFiniteLossError
 from phbench.compiled import compile_update
 from phbench.config_schema import config_problems, problem_line
@@ -193,6 +194,15 @@ def trainer_precision(cfg: DictConfig, device: str) -> str:
     return str(cfg.precision)
 
 
+def describe_device(device: str, bf16_kernels: str | None) -> str:
+    """The manifest's device line; on CPU it names the processor and, under bf16-mixed, whether
+    the matmuls and convolutions ran on bf16 kernels or on fp32 ones (`phbench.cpu_bf16`)."""
+    if device == "cuda":
+        return torch.cuda.get_device_name()
+    text = f"cpu ({cpu_bf16.cpu_model() or 'unknown model'})"
+    return text if bf16_kernels is None else f"{text}, {bf16_kernels} bf16 kernels"
+
+
 def env_spec(env: VectorEnv) -> dict:
     """What a method may need to know about the task besides pixels (e.g. PH-Dreamer's dt)."""
     return dict(
@@ -327,6 +337,10 @@ def train_locked(cfg: DictConfig, run_dir: Path) -> Path:
     if device == "cuda":  # TF32 tensor cores for fp32 matmuls and convolutions, as the reference
         torch.backends.cuda.matmul.allow_tf32 = True
         torch.backends.cudnn.allow_tf32 = True
+    precision = trainer_precision(cfg, device)
+    bf16_kernels = None  # 'native' | 'emulated' for a CPU bf16 run
+    if device == "cpu" and precision == "bf16-mixed":
+        bf16_kernels = cpu_bf16.configure(cfg.cpu_bf16)
     checkpoint = checkpoint_to_resume(run_dir, cfg.resume)
     if checkpoint is None and (moved := set_aside_attempt(run_dir)) is not None:
         print(f"phbench-train: starting over from frame 0; the earlier records are in {moved}")
@@ -334,7 +348,7 @@ def train_locked(cfg: DictConfig, run_dir: Path) -> Path:
         run_dir,
         config,
         cfg.budget.name,
-        torch.cuda.get_device_name() if device == "cuda" else "cpu",
+        describe_device(device, bf16_kernels),
         run_deviations(cfg),
     )
     train_env, eval_env = build_envs(cfg)
@@ -381,7 +395,7 @@ def train_locked(cfg: DictConfig, run_dir: Path) -> Path:
             log_every_n_steps=1,  # unused: the agent's rows go to the loggers directly
             num_sanity_val_steps=0,
             default_root_dir=str(run_dir),
-            precision=trainer_precision(cfg, device),
+            precision=precision,
         )
         try:
             trainer.fit(

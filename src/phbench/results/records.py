@@ -198,6 +198,7 @@ RUNTIME_KEYS = (
     "torch_threads",
     "compile_norms",
     "compile",
+    "cpu_bf16",
     "resume",
     "deterministic",
     "device",
