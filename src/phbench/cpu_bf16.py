@@ -98,22 +98,28 @@ def resolve(mode: str) -> str:
     return mode
 
 
-def _round(value):
-    if isinstance(value, torch.Tensor) and value.dtype in _ROUNDED:
-        return value.to(torch.bfloat16).to(torch.float32)
-    return value
+def _eligible(value) -> bool:
+    """Whether autocast casts this argument (floating tensors other than fp64)."""
+    return isinstance(value, torch.Tensor) and value.dtype in _ROUNDED
 
 
 def _emulated(op):
-    """Autocast's kernel of `op` with bf16 rounding around an fp32 computation."""
+    """Autocast's CPU kernel of `op`: at bf16, bf16 rounding around the fp32 kernel; at another
+    autocast dtype (fp16), what torch's own kernel does, a cast of the inputs to that dtype."""
 
     def kernel(*args, **kwargs):
-        rounded = [_round(a) for a in args]
-        rounded_kwargs = {k: _round(v) for k, v in kwargs.items()}
+        dtype = torch.get_autocast_dtype("cpu")
+        emulate = dtype == torch.bfloat16
+        eligible = any(map(_eligible, args))
+
+        def prepare(value):
+            if not eligible or not _eligible(value):
+                return value
+            return value.to(dtype).float() if emulate else value.to(dtype)
+
         with torch._C._ExcludeDispatchKeyGuard(_AUTOCAST_CPU):
-            if not any(r is not a for r, a in zip(rounded, args)):
-                return op(*args, **kwargs)  # no input autocast would cast (all fp64)
-            return op(*rounded, **rounded_kwargs).to(torch.bfloat16)
+            out = op(*map(prepare, args), **{k: prepare(v) for k, v in kwargs.items()})
+        return out.to(dtype) if emulate and eligible else out
 
     return kernel
 

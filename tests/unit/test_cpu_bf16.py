@@ -1,0 +1,174 @@
+"""phbench.cpu_bf16: emulated bf16 kernels round where bf16 kernels round and accumulate in fp32.
+
+References are fp64 computations on the bf16-rounded operands, rounded to bf16: what a bf16
+kernel with fp32 accumulation returns up to the order of its sums. The update-level tests run
+in both kernel modes in one process, whatever the CPU (`native` on an AVX2 core is torch's slow
+fallback, affordable at the tiny model).
+"""
+
+from __future__ import annotations
+
+import contextlib
+
+import pytest
+import torch
+from torch.utils._python_dispatch import TorchDispatchMode
+
+from phbench import cpu_bf16
+from tests.helpers import make_agent, random_batch, without_trainer
+
+BF16 = torch.bfloat16
+MAC_OPS = {"mm", "addmm", "bmm", "baddbmm", "addbmm", "convolution", "convolution_backward"}
+
+
+@contextlib.contextmanager
+def kernels(mode: str):
+    """Run the block with `mode` kernels, then restore this process's setting."""
+    before = cpu_bf16.installed()
+    cpu_bf16.configure(mode)
+    try:
+        yield
+    finally:
+        cpu_bf16.install() if before else cpu_bf16.uninstall()
+
+
+def bf16_round(t: torch.Tensor) -> torch.Tensor:
+    return t.to(BF16).double()
+
+
+def ulps(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
+    """|a - b| in units of b's bf16 spacing (8 significant bits)."""
+    spacing = torch.exp2(torch.floor(torch.log2(b.abs().clamp_min(1e-30))) - 7)
+    return (a.double() - b.double()).abs() / spacing
+
+
+class MacDtypes(TorchDispatchMode):
+    """Records the floating dtypes of the tensors each multiply-accumulate kernel receives."""
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.seen: dict[str, set[torch.dtype]] = {}
+
+    def __torch_dispatch__(self, func, types, args=(), kwargs=None):
+        name = func.overloadpacket.__name__
+        if name in MAC_OPS:
+            dtypes = {a.dtype for a in args if isinstance(a, torch.Tensor) and a.is_floating_point()}
+            self.seen.setdefault(name, set()).update(dtypes)
+        return func(*args, **(kwargs or {}))
+
+
+def test_linear_rounds_operands_and_result_and_accumulates_in_fp32() -> None:
+    g = torch.Generator().manual_seed(0)
+    x = torch.randn(64, 300, generator=g, requires_grad=True)
+    w = torch.randn(40, 300, generator=g, requires_grad=True)
+    b = torch.randn(40, generator=g)
+    with kernels("emulated"), torch.autocast("cpu", dtype=BF16):
+        y = torch.nn.functional.linear(x, w, b)
+    assert y.dtype == BF16
+    reference = (bf16_round(x) @ bf16_round(w).T + bf16_round(b)).to(BF16).double()
+    assert ulps(y, reference).max() <= 1  # one rounding of an fp32 sum, not bf16 partial sums
+    out_grad = torch.randn(64, 40, generator=g)
+    y.backward(out_grad)
+    grad_y = bf16_round(out_grad)  # the incoming gradient is rounded as a bf16 output's is
+    assert ulps(x.grad, (grad_y @ bf16_round(w)).to(BF16).double()).max() <= 1
+    assert ulps(w.grad, (grad_y.T @ bf16_round(x)).to(BF16).double()).max() <= 1
+
+
+def test_convolution_weight_gradient_sums_in_fp32() -> None:
+    """A weight gradient sums over batch and positions: 4096 * 31 * 31 terms here."""
+    g = torch.Generator().manual_seed(1)
+    x = torch.randn(64, 3, 64, 64, generator=g, requires_grad=True)
+    conv = torch.nn.Conv2d(3, 8, 4, stride=2, padding=1)
+    with kernels("emulated"), torch.autocast("cpu", dtype=BF16):
+        y = conv(x)
+    y.backward(torch.ones_like(y))
+    xd = bf16_round(x.detach()).requires_grad_()
+    wd = bf16_round(conv.weight.detach()).requires_grad_()
+    torch.conv2d(xd, wd, None, 2, 1).sum().backward()
+    assert y.dtype == BF16
+    assert ulps(conv.weight.grad, wd.grad.to(BF16).double()).max() <= 1
+    assert ulps(x.grad, xd.grad.to(BF16).double()).max() <= 1
+
+
+def test_fp64_operands_are_left_as_autocast_leaves_them() -> None:
+    x = torch.randn(5, 7, dtype=torch.float64)
+    with kernels("emulated"), torch.autocast("cpu", dtype=BF16):
+        y = x @ x.T
+    assert y.dtype == torch.float64 and torch.equal(y, x @ x.T)
+
+
+def test_fp16_autocast_keeps_torchs_own_casts() -> None:
+    """The replaced kernels serve every CPU autocast dtype: at fp16 they are torch's."""
+    g = torch.Generator().manual_seed(2)
+    x, w = torch.randn(6, 9, generator=g), torch.randn(4, 9, generator=g)
+    results = {}
+    for mode in ("native", "emulated"):
+        with kernels(mode), torch.autocast("cpu", dtype=torch.float16):
+            results[mode] = torch.nn.functional.linear(x, w)
+    assert results["emulated"].dtype == torch.float16
+    assert torch.equal(results["emulated"], results["native"])
+
+
+def test_every_replaced_op_is_one_that_cpu_autocast_lowers() -> None:
+    for name in cpu_bf16.LOWER_PRECISION_OPS:
+        assert torch._C._dispatch_has_kernel_for_dispatch_key(f"aten::{name}", "AutocastCPU")
+
+
+@pytest.mark.parametrize("method", ["r2dreamer", "dreamerv3", "ph_dreamer"])
+def test_no_bf16_multiply_accumulate_runs_in_an_emulated_update(method, walker_info) -> None:
+    """Every matmul and convolution of an update, forward and backward, gets fp32 operands; the
+    same update with native kernels gives them bf16 (so the recorder sees what it claims)."""
+    seen = {}
+    for mode in ("native", "emulated"):
+        agent = without_trainer(make_agent(method, walker_info))
+        batch = random_batch(agent, walker_info)
+        with kernels(mode), torch.autocast("cpu", dtype=BF16), MacDtypes() as recorder:
+            agent.training_step(batch, 0)
+        seen[mode] = recorder.seen
+    assert {"convolution", "convolution_backward", "addmm", "mm"} <= set(seen["emulated"])
+    assert all(BF16 not in dtypes for dtypes in seen["emulated"].values()), seen["emulated"]
+    assert BF16 in seen["native"]["convolution"] and BF16 in seen["native"]["addmm"]
+
+
+def test_an_update_matches_the_native_kernels_within_bf16_rounding(walker_info) -> None:
+    metrics, params = {}, {}
+    for mode in ("native", "emulated"):
+        agent = without_trainer(make_agent("r2dreamer", walker_info))
+        batch = random_batch(agent, walker_info)
+        with kernels(mode), torch.autocast("cpu", dtype=BF16):
+            agent.training_step(batch, 0)
+        metrics[mode] = agent.train_metrics.flush()
+        params[mode] = torch.cat([p.detach().flatten() for p in agent.parameters()])
+    losses = [k for k in metrics["native"] if "/loss/" in k]
+    assert losses
+    for key in losses:
+        assert metrics["emulated"][key] == pytest.approx(metrics["native"][key], rel=2e-3, abs=1e-5)
+    step = (params["emulated"] - params["native"]).abs().max()
+    assert step < 1e-5  # after one LaProp step of lr 4e-5: the same update direction
+
+
+def test_install_and_uninstall_switch_the_kernels() -> None:
+    a = torch.randn(8, 8)
+    for mode, dtype in (("native", BF16), ("emulated", torch.float32), ("native", BF16)):
+        cpu_bf16.configure(mode)
+        with torch.autocast("cpu", dtype=BF16), MacDtypes() as recorder:
+            a @ a
+        assert recorder.seen["mm"] == {dtype}
+    cpu_bf16.configure("auto")  # this process's setting (tests/conftest.py)
+
+
+def test_auto_emulates_exactly_where_the_cpu_has_no_bf16_instructions(tmp_path) -> None:
+    amd = tmp_path / "avx2"
+    amd.write_text("processor\t: 0\nmodel name\t: AMD EPYC\nflags\t\t: fpu sse2 avx2 fma\n\n")
+    amx = tmp_path / "amx"
+    amx.write_text("processor\t: 0\nflags\t\t: avx2 avx512f avx512_bf16 amx_bf16 amx_tile\n")
+    assert cpu_bf16.cpu_flags(amd) == {"fpu", "sse2", "avx2", "fma"}
+    assert cpu_bf16.cpu_model(amd) == "AMD EPYC" and cpu_bf16.cpu_model(amx) is None
+    assert not cpu_bf16.cpu_flags(amd) & cpu_bf16._BF16_FLAGS
+    assert cpu_bf16.cpu_flags(amx) & cpu_bf16._BF16_FLAGS
+    assert cpu_bf16.cpu_flags(tmp_path / "absent") is None
+    expected = "native" if cpu_bf16.has_native_bf16() else "emulated"
+    assert cpu_bf16.resolve("auto") == expected
+    assert cpu_bf16.resolve("native") == "native"
+    with pytest.raises(ValueError, match="choose one of auto, native, emulated"):
+        cpu_bf16.resolve("fp8")
