@@ -88,27 +88,6 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     return args
 
 
-def random_batch(agent, env, B: int, T: int):
-    from phbench.batch import Batch
-
-    g = torch.Generator().manual_seed(0)
-    is_first = torch.zeros(B, T, dtype=torch.bool)
-    is_first[:, 0] = True
-    return Batch(
-        image=torch.randint(0, 256, (B, T, *env.obs_shape), dtype=torch.uint8, generator=g),
-        action=torch.rand(B, T, env.act_dim, generator=g) * 2 - 1,
-        reward=torch.rand(B, T, generator=g),
-        is_first=is_first,
-        is_last=torch.zeros(B, T, dtype=torch.bool),
-        is_terminal=torch.zeros(B, T, dtype=torch.bool),
-        qpos=torch.randn(B, T + 1, env.nq, generator=g) * 0.3,
-        energy=torch.rand(B, T + 1, 2, generator=g) * 10,
-        init=agent.dynamics.initial(B),
-        env_index=torch.zeros(B, dtype=torch.long),
-        start=torch.zeros(B, dtype=torch.long),
-    )
-
-
 class UpdateTimer(L.Callback):
     """Wall time of every training batch (synchronised on CUDA)."""
 
@@ -138,6 +117,7 @@ def time_updates(args, method: str, mode: str, env) -> dict[str, float]:
     from hydra import compose, initialize_config_dir
     from torch.utils.data import DataLoader
 
+    from phbench.batch import random_batch
     from phbench.compiled import compile_update
     from phbench.train import CONFIG_DIR, build_agent
 

@@ -14,7 +14,7 @@ import torch
 from hydra import compose, initialize_config_dir
 from omegaconf import DictConfig
 
-from phbench.batch import Batch
+from phbench.batch import Batch, random_batch  # noqa: F401 - re-exported for the tests
 from phbench.envs.vector import _SPEC_KEYS
 from phbench.train import CONFIG_DIR, build_agent, config_choices, instantiate_agent
 
@@ -45,27 +45,6 @@ def make_agent(method: str, env: EnvInfo, *overrides: str, seed: int = 0) -> L.L
     cfg = compose_config(f"method={method}", "model=tiny", *overrides)
     L.seed_everything(seed, verbose=False)
     return build_agent(cfg, env)
-
-
-def random_batch(agent, env: EnvInfo, B: int = 4, T: int = 16, seed: int = 0) -> Batch:
-    """A replay-shaped batch with random content (episode start at t=5 of sequence 0)."""
-    g = torch.Generator().manual_seed(seed)
-    is_first = torch.zeros(B, T, dtype=torch.bool)
-    is_first[0, 5] = True
-    qpos = torch.randn(B, T + 1, env.nq, generator=g) * 0.3
-    return Batch(
-        image=torch.randint(0, 256, (B, T, *env.obs_shape), dtype=torch.uint8, generator=g),
-        action=torch.rand(B, T, env.act_dim, generator=g) * 2 - 1,
-        reward=torch.rand(B, T, generator=g),
-        is_first=is_first,
-        is_last=torch.zeros(B, T, dtype=torch.bool),
-        is_terminal=torch.zeros(B, T, dtype=torch.bool),
-        qpos=qpos,
-        energy=torch.rand(B, T + 1, 2, generator=g) * 10,
-        init=agent.dynamics.initial(B),
-        env_index=torch.zeros(B, dtype=torch.long),
-        start=torch.zeros(B, dtype=torch.long),
-    )
 
 
 def fit_on_batch(agent, batch: Batch, steps: int = 1, callbacks=(), precision: str = "32"):

@@ -5,6 +5,7 @@ from __future__ import annotations
 from collections.abc import Callable
 from dataclasses import dataclass, fields
 
+import torch
 from torch import Tensor
 
 from phbench.nets.rssm import State
@@ -54,3 +55,26 @@ class Batch:
         """Page-locked copies (DataLoader(pin_memory=True) calls this), so that the copy to
         the GPU can run asynchronously (`non_blocking`, as Lightning moves batches)."""
         return self.map(Tensor.pin_memory)
+
+
+def random_batch(agent, env, B: int = 4, T: int = 16, seed: int = 0) -> Batch:
+    """A replay-shaped batch of random content for `agent` on `env` (an env or anything with its
+    `obs_shape`, `act_dim`, `nq`): one episode start, at t=5 of sequence 0. For tests, benchmarks
+    and the GPU check; the same seed gives the same batch."""
+    g = torch.Generator().manual_seed(seed)
+    is_first = torch.zeros(B, T, dtype=torch.bool)
+    is_first[0, 5] = True
+    qpos = torch.randn(B, T + 1, env.nq, generator=g) * 0.3
+    return Batch(
+        image=torch.randint(0, 256, (B, T, *env.obs_shape), dtype=torch.uint8, generator=g),
+        action=torch.rand(B, T, env.act_dim, generator=g) * 2 - 1,
+        reward=torch.rand(B, T, generator=g),
+        is_first=is_first,
+        is_last=torch.zeros(B, T, dtype=torch.bool),
+        is_terminal=torch.zeros(B, T, dtype=torch.bool),
+        qpos=qpos,
+        energy=torch.rand(B, T + 1, 2, generator=g) * 10,
+        init=agent.dynamics.initial(B),
+        env_index=torch.zeros(B, dtype=torch.long),
+        start=torch.zeros(B, dtype=torch.long),
+    )

@@ -52,7 +52,9 @@ class MacDtypes(TorchDispatchMode):
     def __torch_dispatch__(self, func, types, args=(), kwargs=None):
         name = func.overloadpacket.__name__
         if name in MAC_OPS:
-            dtypes = {a.dtype for a in args if isinstance(a, torch.Tensor) and a.is_floating_point()}
+            dtypes = {
+                a.dtype for a in args if isinstance(a, torch.Tensor) and a.is_floating_point()
+            }
             self.seen.setdefault(name, set()).update(dtypes)
         return func(*args, **(kwargs or {}))
 
