@@ -14,7 +14,9 @@ than fp32 accumulation's.
 rounds the floating inputs to bf16, runs the fp32 kernel, and rounds the result to bf16: the
 operands and result of a bf16 kernel with fp32 accumulation. Autograd records the casts, so the
 backward pass rounds the incoming gradient and the input gradients to bf16 at the same points as
-a bf16 kernel's backward. Only the order of the fp32 sums can differ from a native kernel's.
+a bf16 kernel's backward. A parameter is cast to bf16 once and the cast shared by all its uses,
+as autocast's cache does, so its uses' gradients are summed in bf16 before the cast back to fp32,
+as under the native kernels. Only the order of the fp32 sums can differ from a native kernel's.
 
 `resolve(mode)` picks native or emulated kernels for the `cpu_bf16` config key: `auto` emulates
 exactly when `/proc/cpuinfo` lists no bf16 instructions.
@@ -24,6 +26,7 @@ from __future__ import annotations
 
 import functools
 import warnings
+import weakref
 from pathlib import Path
 
 import torch
@@ -54,8 +57,12 @@ LOWER_PRECISION_OPS = (
 # x86 flags of bf16 multiply instructions, and Arm's (Linux names, /proc/cpuinfo).
 _BF16_FLAGS = {"avx512_bf16", "amx_bf16", "bf16"}
 _ROUNDED = (torch.float32, torch.float16, torch.bfloat16)  # autocast leaves fp64 alone
+_PLAIN = (torch.Tensor, torch.nn.Parameter)  # not tensor subclasses (fake tensors of a trace)
 _AUTOCAST_CPU = torch._C.DispatchKeySet(torch._C.DispatchKey.AutocastCPU)
 _library: torch.library.Library | None = None
+# id(weight) -> (weakref, (version, grad mode, inference mode), bf16 copy): autocast's own cache
+# of the bf16 casts of leaf tensors that require grad (the parameters).
+_weights: dict[int, tuple] = {}
 
 
 def _cpuinfo_field(names: tuple[str, ...], cpuinfo: Path) -> str | None:
@@ -103,6 +110,28 @@ def _eligible(value) -> bool:
     return isinstance(value, torch.Tensor) and value.dtype in _ROUNDED
 
 
+def _bf16_weight(weight: torch.Tensor) -> torch.Tensor:
+    """The bf16 cast of a parameter, made once per value, as autocast's cache makes it: every use
+    in an update then shares one cast, so autograd sums the uses' gradients in bf16 there, as it
+    does under torch's bf16 kernels."""
+    key = (weight._version, torch.is_grad_enabled(), torch.is_inference_mode_enabled())
+    entry = _weights.get(id(weight))
+    if entry is None or entry[0]() is not weight:
+        weakref.finalize(weight, _weights.pop, id(weight), None)
+    elif entry[1] == key:
+        return entry[2]
+    cast = weight.to(torch.bfloat16)
+    _weights[id(weight)] = (weakref.ref(weight), key, cast)
+    return cast
+
+
+def _to_bf16(value: torch.Tensor) -> torch.Tensor:
+    cacheable = value.is_leaf and value.requires_grad and torch.is_autocast_cache_enabled()
+    if cacheable and not torch.compiler.is_compiling() and type(value) in _PLAIN:
+        return _bf16_weight(value)
+    return value.to(torch.bfloat16)
+
+
 def _emulated(op):
     """Autocast's CPU kernel of `op`: at bf16, bf16 rounding around the fp32 kernel; at another
     autocast dtype (fp16), what torch's own kernel does, a cast of the inputs to that dtype."""
@@ -115,7 +144,7 @@ def _emulated(op):
         def prepare(value):
             if not eligible or not _eligible(value):
                 return value
-            return value.to(dtype).float() if emulate else value.to(dtype)
+            return _to_bf16(value).float() if emulate else value.to(dtype)
 
         with torch._C._ExcludeDispatchKeyGuard(_AUTOCAST_CPU):
             out = op(*map(prepare, args), **{k: prepare(v) for k, v in kwargs.items()})
@@ -151,6 +180,7 @@ def uninstall() -> None:
     if _library is not None:
         _library._destroy()
         _library = None
+    _weights.clear()
 
 
 def configure(mode: str) -> str:

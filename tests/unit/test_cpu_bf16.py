@@ -92,6 +92,37 @@ def test_convolution_weight_gradient_sums_in_fp32() -> None:
     assert ulps(x.grad, xd.grad.to(BF16).double()).max() <= 1
 
 
+def test_a_weights_uses_share_one_cast_and_sum_their_gradients_in_bf16() -> None:
+    """A GRU-like weight used at 24 steps: its gradient is the bf16 sum of the per-use bf16
+    gradients (autocast's cache), the same under native and emulated kernels."""
+    g = torch.Generator().manual_seed(3)
+    w = torch.randn(32, 32, generator=g, requires_grad=True)
+    xs = [torch.randn(8, 32, generator=g) for _ in range(24)]
+    grads = {}
+    for mode in ("native", "emulated"):
+        w.grad = None
+        with kernels(mode), torch.autocast("cpu", dtype=BF16):
+            total = sum(torch.nn.functional.linear(x, w).float().sum() for x in xs)
+        total.backward()
+        grads[mode] = w.grad.clone()
+    per_use = [(torch.ones(8, 32).T.double() @ bf16_round(x)).to(BF16) for x in xs]
+    in_bf16 = per_use[-1]
+    for grad in per_use[-2::-1]:  # backward meets the last use first
+        in_bf16 = in_bf16 + grad  # bf16 + bf16: each partial sum rounded
+    assert torch.equal(grads["native"], in_bf16.float())
+    assert torch.equal(grads["emulated"], in_bf16.float())
+    in_fp32 = sum(grad.float() for grad in per_use)  # what one cast per use would give
+    assert not torch.equal(grads["emulated"], in_fp32)
+    w.grad = None
+    with kernels("emulated"), torch.autocast("cpu", dtype=BF16):
+        torch.nn.functional.linear(xs[0], w).float().sum().backward()
+    with torch.no_grad():
+        w.add_(1.0)  # a new value (version): a new cast
+    with kernels("emulated"), torch.autocast("cpu", dtype=BF16):
+        y = torch.nn.functional.linear(xs[0], w)
+    assert torch.equal(y, torch.nn.functional.linear(xs[0].to(BF16), w.detach().to(BF16)))
+
+
 def test_fp64_operands_are_left_as_autocast_leaves_them() -> None:
     x = torch.randn(5, 7, dtype=torch.float64)
     with kernels("emulated"), torch.autocast("cpu", dtype=BF16):
