@@ -2,8 +2,10 @@
 
 Sizes: `tiny` (batch 4x16), `cpu` (the cpu budget's model: deter 256, hidden 64, units 64, CNN
 depth 8, batch 16x16) and `small` (deter 512, hidden 128, units 128, CNN depth 8, batch 16x64);
-fp32 and CPU bf16 autocast. PH-Dreamer is timed in stage 1 and stage 2. Compare methods
-by the ratio of medians within one run (e.g. ph_dreamer / r2dreamer), not by bare seconds.
+fp32 and CPU bf16 autocast (on a CPU without bf16 instructions, bf16 rounding around fp32
+kernels, `phbench.cpu_bf16`, as a training run with `cpu_bf16=auto` has). PH-Dreamer is timed
+in stage 1 and stage 2. Compare methods by the ratio of medians within one run (e.g. ph_dreamer /
+r2dreamer), not by bare seconds.
 `test_lightning_overhead` times the same update through a real Trainer loop.
 """
 
@@ -16,6 +18,7 @@ import lightning as L
 import pytest
 import torch
 
+from phbench import cpu_bf16
 from phbench.nets.layers import compile_channel_norms
 from tests.helpers import METHODS, fit_on_batch, make_agent, random_batch
 
@@ -109,6 +112,8 @@ def test_update_speed(
     benchmark.extra_info.update(
         method=method, size=size, precision=precision, stage=stage, compiled_norms=compiled_norms
     )
+    if precision == "bf16":  # which CPU kernels the bf16 rows timed (tests/conftest.py)
+        benchmark.extra_info["bf16_kernels"] = "emulated" if cpu_bf16.installed() else "native"
 
 
 @pytest.mark.benchmark(group="lightning-overhead")
