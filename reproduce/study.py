@@ -16,7 +16,6 @@ written from what is complete, with exit status 1.
 from __future__ import annotations
 
 import argparse
-import itertools
 import os
 import subprocess
 import sys
@@ -50,21 +49,30 @@ def todo(
     methods: list[str] | None = None,
     seeds: list[int] | None = None,
 ) -> list[tuple[str, str, int]]:
-    """(method, task, seed) of the grid still to train, in grid order: neither its run folder
-    is complete nor its compact scores are committed (a fresh clone has the scores of the runs
-    finished elsewhere, not their folders); `methods` and `seeds` narrow the grid."""
-    grid = itertools.product(
-        [m for m in experiment.methods if not methods or m in methods],
-        experiment.tasks,
-        [s for s in experiment.seeds if seeds is None or s in seeds],
-    )
+    """(method, task, seed) of the grid still to train: neither its run folder is complete nor
+    its compact scores are committed (a fresh clone has the scores of the runs finished
+    elsewhere, not their folders); `methods` and `seeds` narrow the grid.
+
+    Order: runs with a checkpoint first (their training resumes instead of waiting), then seed by
+    seed, each seed in the experiment's method order, so a study interrupted at any point has a
+    first seed of every method before a third of any."""
+    methods = [m for m in experiment.methods if not methods or m in methods]
+    seeds = [s for s in experiment.seeds if seeds is None or s in seeds]
+    grid = [(m, t, s) for s in seeds for t in experiment.tasks for m in methods]
     scored = scores_dir / experiment.experiment_name / experiment.budget if scores_dir else None
-    return [
-        (m, t, s)
-        for m, t, s in grid
-        if not records.is_complete(runs_dir / m / t / f"seed{s}")
-        and not (scored and (scored / m / t / f"seed{s}" / scores.SCORE_FILE).exists())
+
+    def folder(root: Path, job: tuple[str, str, int]) -> Path:
+        method, task, seed = job
+        return root / method / task / f"seed{seed}"
+
+    missing = [
+        job
+        for job in grid
+        if not records.is_complete(folder(runs_dir, job))
+        and not (scored and (folder(scored, job) / scores.SCORE_FILE).exists())
     ]
+    started = [job for job in missing if (folder(runs_dir, job) / records.CHECKPOINT_FILE).exists()]
+    return started + [job for job in missing if job not in started]
 
 
 def command(args: argparse.Namespace, experiment: catalog.Experiment, job) -> list[str]:

@@ -24,6 +24,7 @@ import pandas as pd
 
 from phbench.results.lock import LOCK_FILE
 from phbench.results.records import (
+    CHECKPOINT_FILE,
     EVAL_FILE,
     HYDRA_CONFIG,
     SUMMARY_FILE,
@@ -141,7 +142,7 @@ def run_status(run_dir: Path) -> RunStatus:
     elif status is None and (holder := lock_holder(run_dir)) is not None:
         status = f"running (pid {holder.get('pid', '?')} on {holder.get('host', '?')})"
     elif status is None:
-        resumable = (run_dir / "checkpoints" / "last.ckpt").exists()
+        resumable = (run_dir / CHECKPOINT_FILE).exists()
         status = "incomplete, resumable" if resumable else "incomplete, no checkpoint"
     return RunStatus(
         path=run_dir,

@@ -39,7 +39,7 @@ from phbench.animation import write_episode_animation
 from phbench.data.replay import Replay
 from phbench.envs import VectorEnv
 from phbench.metrics.energy import EpisodePhysics
-from phbench.results.records import EvalLog, write_summary
+from phbench.results.records import CHECKPOINT_FILE, EvalLog, write_summary
 
 REPLAY_FILE = "replay.npz"  # the snapshot of checkpoints written before they named one
 
@@ -364,14 +364,15 @@ class OnlineLoop(L.Callback):
         only after the commit.
         """
         self.flush_metrics()  # a resumed run's rows then continue from whole intervals
-        folder = self.run_dir / "checkpoints"
+        last = self.run_dir / CHECKPOINT_FILE
+        folder = last.parent
         folder.mkdir(parents=True, exist_ok=True)
         self.checkpoint_saves += 1
         self.replay_file = f"replay-{self.checkpoint_saves}.npz"
         self.replay.save(folder / self.replay_file)
-        tmp = folder / "last.ckpt.tmp"
+        tmp = last.with_name(last.name + ".tmp")
         self.trainer.save_checkpoint(tmp, weights_only=False)  # callbacks and optimizer too
-        os.replace(tmp, folder / "last.ckpt")
+        os.replace(tmp, last)
         for stale in folder.glob("replay*.npz"):
             if stale.name != self.replay_file:
                 stale.unlink()

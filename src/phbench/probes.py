@@ -37,7 +37,7 @@ import torch
 from omegaconf import DictConfig, OmegaConf
 
 from phbench.envs import VectorEnv
-from phbench.results.records import PHASE_PROBES_FILE, is_complete
+from phbench.results.records import CHECKPOINT_FILE, PHASE_PROBES_FILE, is_complete
 
 TRAJECTORIES_DIR = "probe_trajectories"
 SOURCE_METHOD = "r2dreamer"  # docs/metrics.md §3: the final R2-Dreamer seed-0 policy drives them
@@ -85,7 +85,7 @@ def load_run(run_dir: Path | str, device: str = "cpu") -> LoadedRun:
 
     run_dir = Path(run_dir)
     cfg = run_config(run_dir)
-    checkpoint = run_dir / "checkpoints" / "last.ckpt"
+    checkpoint = run_dir / CHECKPOINT_FILE
     if not checkpoint.exists():
         raise FileNotFoundError(f"{checkpoint}: the run has no checkpoint")
     env = probe_env(cfg)
@@ -231,7 +231,7 @@ def build_trajectories(
     if not is_complete(source):
         return None
     path = trajectories_path(Path(runs_dir), task)
-    if not force and _newer(path, source / "checkpoints" / "last.ckpt"):
+    if not force and _newer(path, source / CHECKPOINT_FILE):
         return path
     loaded = load_run(source, device)
     try:
@@ -255,7 +255,7 @@ def probe_run(
     if not is_complete(run_dir):
         return None
     path = run_dir / PHASE_PROBES_FILE
-    if not force and _newer(path, run_dir / "checkpoints" / "last.ckpt", trajectories):
+    if not force and _newer(path, run_dir / CHECKPOINT_FILE, trajectories):
         return path
     with np.load(trajectories) as stored:
         arrays = {key: stored[key] for key in stored.files}

@@ -39,6 +39,7 @@ from phbench.nets.layers import compile_channel_norms
 from phbench.results.lock import RunLocked, describe_holder
 from phbench.results.lock import acquire as lock_run_dir
 from phbench.results.records import (
+    CHECKPOINT_FILE,
     RecordError,
     config_changes,
     is_complete,
@@ -268,7 +269,7 @@ def require_logger_package(cfg: DictConfig) -> None:
 
 def checkpoint_to_resume(run_dir: Path, resume: bool) -> Path | None:
     """The run's last checkpoint if it should be resumed; exits naming it if it is corrupt."""
-    path = run_dir / "checkpoints" / "last.ckpt"
+    path = run_dir / CHECKPOINT_FILE
     if not (resume and path.exists()):
         return None
     try:

@@ -18,7 +18,7 @@ import pandas as pd
 import pytest
 
 from phbench.metrics import imagination, phase_volume
-from phbench.results import aggregate, catalog, figures, report, scores, selection, tables
+from phbench.results import aggregate, catalog, figures, records, report, scores, selection, tables
 from phbench.results.selection import SelectionError
 from tests.fixtures import runs as fixture
 
@@ -357,6 +357,16 @@ def test_study_trains_only_what_is_not_complete(tmp_path) -> None:
     assert ("r2dreamer", "walker_stand", 1) in todo  # interrupted: resumed by its command
     grid = len(experiment.methods) * len(experiment.tasks) * len(experiment.seeds)
     assert len(todo) == grid - 1
+    # seed by seed: every method's seed 0 before any seed 1, in the experiment's method order
+    assert todo[: len(experiment.methods) - 1] == [
+        (m, "walker_stand", 0) for m in experiment.methods if m != "r2dreamer"
+    ]
+    assert [s for _, _, s in todo] == sorted(s for _, _, s in todo)
+    # a run with a checkpoint goes first: its training resumes rather than waits
+    checkpoint = runs_dir / "hrssm" / "walker_stand" / "seed2" / records.CHECKPOINT_FILE
+    checkpoint.parent.mkdir(parents=True)
+    checkpoint.write_bytes(b"")
+    assert study.todo(experiment, runs_dir)[0] == ("hrssm", "walker_stand", 2)
     args = study.parser().parse_args(["--runs-root", str(tmp_path), "--threads", "1"])
     command = study.command(args, experiment, ("ph_dreamer", "walker_stand", 2))
     assert command[1:6] == [

@@ -84,6 +84,7 @@ PROBES_FILE = "probes.npz"
 PHASE_PROBES_FILE = "phase_probes.npz"
 ACTION_EFFECTS_FILE = "action_effects.csv"  # added after training by reproduce/action_effects.py
 EVAL_ANIMATION_FILE = "eval_episode.gif"  # phbench.animation
+CHECKPOINT_FILE = "checkpoints/last.ckpt"  # phbench.loop: the state a rerun resumes from
 HYDRA_CONFIG = Path(".hydra") / "config.yaml"
 
 
