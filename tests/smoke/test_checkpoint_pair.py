@@ -117,6 +117,9 @@ def test_resume_completes_and_keeps_one_snapshot(killed_then_resumed) -> None:
     )
     logged = pd.read_csv(run_dir / "train.csv").dropna(subset=["train/loss/policy"])
     assert logged["env_frames"].is_monotonic_increasing
+    segments = json.loads((run_dir / "manifest.json").read_text())["segments"]
+    assert len(segments) == 2  # the first start and the resume, each with its device
+    assert all(seg["device"].startswith("cpu") for seg in segments)
 
 
 def test_resume_closes_the_interrupted_episode_as_a_truncation(killed_then_resumed) -> None:

@@ -106,6 +106,24 @@ def test_manifest_fields(tmp_path: Path) -> None:
     assert manifest["config"] == config and records.recorded_config(tmp_path) == config
 
 
+def test_manifest_keeps_every_start_of_a_resumed_run(tmp_path: Path) -> None:
+    config = {"seed": 0}
+    first = records.write_manifest(tmp_path, config, "cpu", "cpu (Intel Xeon), native bf16 kernels")
+    assert first["segments"] == [
+        {"start_time_utc": first["start_time_utc"], "device": first["device"], "git": first["git"]}
+    ]
+    second = records.write_manifest(
+        tmp_path, config, "cpu", "cpu (AMD EPYC), emulated bf16 kernels"
+    )
+    assert [seg["device"] for seg in second["segments"]] == [first["device"], second["device"]]
+    assert second["device"] == "cpu (AMD EPYC), emulated bf16 kernels"  # this start's
+    # a manifest written before segments existed: its own start becomes the first segment
+    old = {k: v for k, v in first.items() if k != "segments"} | {"start_time_utc": "then"}
+    (tmp_path / "manifest.json").write_text(json.dumps(old))
+    third = records.write_manifest(tmp_path, config, "cpu", "cpu")
+    assert [seg["start_time_utc"] for seg in third["segments"]] == ["then", third["start_time_utc"]]
+
+
 def test_config_changes_name_dotted_keys_and_ignore_runtime_keys() -> None:
     old = {"seed": 0, "train": {"train_ratio": 128, "batch_size": 16}, "torch_threads": 1}
     new = {"seed": 0, "train": {"train_ratio": 256}, "torch_threads": 2, "budget": {"x": 1}}

@@ -278,19 +278,44 @@ def write_manifest(
         deviations: What this run does differently from the papers and reference code, one
             line each, pointing at the document that explains it (`phbench.train`
             `run_deviations`): a run says what it was.
+
+    The top-level `git`, `device` and `start_time_utc` are those of this start; `segments` lists
+    every start of the run's training in order (the first, then each resume, each with its time,
+    device and git state), so a run resumed on another machine or commit says so.
     """
-    manifest = {
+    path = Path(run_dir) / MANIFEST_FILE
+    segment = {
+        "start_time_utc": datetime.now(UTC).isoformat(timespec="seconds"),
+        "device": device,
         "git": git_state(),
+    }
+    manifest = {
+        "git": segment["git"],
         "versions": package_versions(),
         "device": device,
         "config_sha256": config_hash(config_dict),
         "config": dict(config_dict),  # what a resumed or rerun command is checked against
         "budget": budget_name,
         "deviations": list(deviations),
-        "start_time_utc": datetime.now(UTC).isoformat(timespec="seconds"),
+        "start_time_utc": segment["start_time_utc"],
+        "segments": [*_earlier_segments(path), segment],
     }
-    atomic_write_json(Path(run_dir) / MANIFEST_FILE, manifest)
+    atomic_write_json(path, manifest)
     return manifest
+
+
+def _earlier_segments(path: Path) -> list[dict[str, Any]]:
+    """The starts recorded in an existing manifest (one for a manifest older than `segments`)."""
+    if not path.exists():
+        return []
+    try:
+        earlier = _read_json(path)
+    except RecordError:
+        return []  # unreadable: its history is lost, the new start is still recorded
+    if "segments" in earlier:
+        return list(earlier["segments"])
+    keys = ("start_time_utc", "device", "git")
+    return [{k: earlier[k] for k in keys if k in earlier}]
 
 
 # -- eval.csv -----------------------------------------------------------------------------------
