@@ -144,7 +144,8 @@ def refuse_bad_config(cfg: DictConfig, run_dir: Path) -> None:
     """Exit 2 naming every bad value (`config_schema`). Hydra has made the run dir of a
     multirun job by now: it is removed again if it holds nothing but Hydra's job log."""
     problems = config_problems(cfg)
-    if not problems:
+    conflict = None if problems else emulated_bf16_conflict(cfg)
+    if not problems and conflict is None:
         return
     hydra_cfg = HydraConfig.get()
     job_log = f"{hydra_cfg.job.name}.log"
@@ -156,7 +157,24 @@ def refuse_bad_config(cfg: DictConfig, run_dir: Path) -> None:
         while sweep_dir in folder.parents and not any(folder.iterdir()):
             folder.rmdir()
             folder = folder.parent
-    fail(problem_line(problems))
+    fail(problem_line(problems) if problems else conflict)
+
+
+def emulated_bf16_conflict(cfg: DictConfig) -> str | None:
+    """compile=true cannot keep emulated bf16 kernels' rounding (`phbench.cpu_bf16`): Inductor
+    fuses the bf16 round trips away. None when the combination does not arise."""
+    emulated = (
+        cfg.precision == "bf16-mixed"
+        and device_of(cfg) == "cpu"
+        and cpu_bf16.resolve(cfg.cpu_bf16) == "emulated"
+    )
+    if not (cfg.compile and emulated):
+        return None
+    return (
+        "compile=true with emulated CPU bf16 kernels (cpu_bf16): Inductor would fuse away their "
+        "bf16 rounding; use compile=false, precision=32, or cpu_bf16=native on a CPU whose "
+        "oneDNN has bf16 kernels"
+    )
 
 
 def device_of(cfg: DictConfig) -> str:

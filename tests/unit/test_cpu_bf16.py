@@ -1,8 +1,9 @@
 """phbench.cpu_bf16: emulated bf16 kernels round where bf16 kernels round and accumulate in fp32.
 
 References are fp64 computations on the bf16-rounded operands, rounded to bf16: what a bf16
-kernel with fp32 accumulation returns up to the order of its sums. The update-level tests run
-in both kernel modes in one process, whatever the CPU (`native` on an AVX2 core is torch's slow
+kernel with fp32 accumulation returns up to the order of its sums. Autocast runs as Lightning's
+bf16-mixed runs it, without the cast cache (`bf16_autocast`). The update-level tests run in both
+kernel modes in one process, whatever the CPU (`native` on an AVX2 core is torch's slow
 fallback, affordable at the tiny model).
 """
 
@@ -30,6 +31,11 @@ def kernels(mode: str):
         yield
     finally:
         cpu_bf16.install() if before else cpu_bf16.uninstall()
+
+
+def bf16_autocast(dtype: torch.dtype = BF16):
+    """CPU autocast as Lightning's precision plugin enters it (cache_enabled=False)."""
+    return torch.autocast("cpu", dtype=dtype, cache_enabled=False)
 
 
 def bf16_round(t: torch.Tensor) -> torch.Tensor:
@@ -64,7 +70,7 @@ def test_linear_rounds_operands_and_result_and_accumulates_in_fp32() -> None:
     x = torch.randn(64, 300, generator=g, requires_grad=True)
     w = torch.randn(40, 300, generator=g, requires_grad=True)
     b = torch.randn(40, generator=g)
-    with kernels("emulated"), torch.autocast("cpu", dtype=BF16):
+    with kernels("emulated"), bf16_autocast():
         y = torch.nn.functional.linear(x, w, b)
     assert y.dtype == BF16
     reference = (bf16_round(x) @ bf16_round(w).T + bf16_round(b)).to(BF16).double()
@@ -81,7 +87,7 @@ def test_convolution_weight_gradient_sums_in_fp32() -> None:
     g = torch.Generator().manual_seed(1)
     x = torch.randn(64, 3, 64, 64, generator=g, requires_grad=True)
     conv = torch.nn.Conv2d(3, 8, 4, stride=2, padding=1)
-    with kernels("emulated"), torch.autocast("cpu", dtype=BF16):
+    with kernels("emulated"), bf16_autocast():
         y = conv(x)
     y.backward(torch.ones_like(y))
     xd = bf16_round(x.detach()).requires_grad_()
@@ -92,40 +98,31 @@ def test_convolution_weight_gradient_sums_in_fp32() -> None:
     assert ulps(x.grad, xd.grad.to(BF16).double()).max() <= 1
 
 
-def test_a_weights_uses_share_one_cast_and_sum_their_gradients_in_bf16() -> None:
-    """A GRU-like weight used at 24 steps: its gradient is the bf16 sum of the per-use bf16
-    gradients (autocast's cache), the same under native and emulated kernels."""
+def test_a_weights_uses_are_rounded_each_and_summed_in_fp32_as_under_lightning() -> None:
+    """A GRU-like weight used at 24 steps: without autocast's cast cache (Lightning's setting)
+    each use casts it anew, so its gradient is the fp32 sum of the per-use bf16 gradients, the
+    same under native and emulated kernels."""
     g = torch.Generator().manual_seed(3)
     w = torch.randn(32, 32, generator=g, requires_grad=True)
     xs = [torch.randn(8, 32, generator=g) for _ in range(24)]
     grads = {}
     for mode in ("native", "emulated"):
         w.grad = None
-        with kernels(mode), torch.autocast("cpu", dtype=BF16):
+        with kernels(mode), bf16_autocast():
             total = sum(torch.nn.functional.linear(x, w).float().sum() for x in xs)
         total.backward()
         grads[mode] = w.grad.clone()
     per_use = [(torch.ones(8, 32).T.double() @ bf16_round(x)).to(BF16) for x in xs]
-    in_bf16 = per_use[-1]
+    in_fp32 = per_use[-1].float()
     for grad in per_use[-2::-1]:  # backward meets the last use first
-        in_bf16 = in_bf16 + grad  # bf16 + bf16: each partial sum rounded
-    assert torch.equal(grads["native"], in_bf16.float())
-    assert torch.equal(grads["emulated"], in_bf16.float())
-    in_fp32 = sum(grad.float() for grad in per_use)  # what one cast per use would give
-    assert not torch.equal(grads["emulated"], in_fp32)
-    w.grad = None
-    with kernels("emulated"), torch.autocast("cpu", dtype=BF16):
-        torch.nn.functional.linear(xs[0], w).float().sum().backward()
-    with torch.no_grad():
-        w.add_(1.0)  # a new value (version): a new cast
-    with kernels("emulated"), torch.autocast("cpu", dtype=BF16):
-        y = torch.nn.functional.linear(xs[0], w)
-    assert torch.equal(y, torch.nn.functional.linear(xs[0].to(BF16), w.detach().to(BF16)))
+        in_fp32 = in_fp32 + grad.float()
+    assert torch.equal(grads["native"], grads["emulated"])
+    assert torch.equal(grads["emulated"], in_fp32)
 
 
 def test_fp64_operands_are_left_as_autocast_leaves_them() -> None:
     x = torch.randn(5, 7, dtype=torch.float64)
-    with kernels("emulated"), torch.autocast("cpu", dtype=BF16):
+    with kernels("emulated"), bf16_autocast():
         y = x @ x.T
     assert y.dtype == torch.float64 and torch.equal(y, x @ x.T)
 
@@ -136,15 +133,23 @@ def test_fp16_autocast_keeps_torchs_own_casts() -> None:
     x, w = torch.randn(6, 9, generator=g), torch.randn(4, 9, generator=g)
     results = {}
     for mode in ("native", "emulated"):
-        with kernels(mode), torch.autocast("cpu", dtype=torch.float16):
+        with kernels(mode), bf16_autocast(torch.float16):
             results[mode] = torch.nn.functional.linear(x, w)
     assert results["emulated"].dtype == torch.float16
     assert torch.equal(results["emulated"], results["native"])
 
 
 def test_every_replaced_op_is_one_that_cpu_autocast_lowers() -> None:
-    for name in cpu_bf16.LOWER_PRECISION_OPS:
-        assert torch._C._dispatch_has_kernel_for_dispatch_key(f"aten::{name}", "AutocastCPU")
+    """Checked against torch's own kernels (with ours installed the check would see ours), by
+    what they do: bf16 operands reach the op's kernel."""
+    a, b = torch.randn(2, 3, 3), torch.randn(2, 3, 3)
+    with kernels("native"):
+        for name in cpu_bf16.LOWER_PRECISION_OPS:
+            assert torch._C._dispatch_has_kernel_for_dispatch_key(f"aten::{name}", "AutocastCPU")
+        with bf16_autocast():
+            assert (
+                torch.bmm(a, b).dtype == BF16 and torch.nn.functional.linear(a, b[0]).dtype == BF16
+            )
 
 
 @pytest.mark.parametrize("method", ["r2dreamer", "dreamerv3", "ph_dreamer"])
@@ -155,7 +160,7 @@ def test_no_bf16_multiply_accumulate_runs_in_an_emulated_update(method, walker_i
     for mode in ("native", "emulated"):
         agent = without_trainer(make_agent(method, walker_info))
         batch = random_batch(agent, walker_info)
-        with kernels(mode), torch.autocast("cpu", dtype=BF16), MacDtypes() as recorder:
+        with kernels(mode), bf16_autocast(), MacDtypes() as recorder:
             agent.training_step(batch, 0)
         seen[mode] = recorder.seen
     assert {"convolution", "convolution_backward", "addmm", "mm"} <= set(seen["emulated"])
@@ -168,7 +173,7 @@ def test_an_update_matches_the_native_kernels_within_bf16_rounding(walker_info) 
     for mode in ("native", "emulated"):
         agent = without_trainer(make_agent("r2dreamer", walker_info))
         batch = random_batch(agent, walker_info)
-        with kernels(mode), torch.autocast("cpu", dtype=BF16):
+        with kernels(mode), bf16_autocast():
             agent.training_step(batch, 0)
         metrics[mode] = agent.train_metrics.flush()
         params[mode] = torch.cat([p.detach().flatten() for p in agent.parameters()])
@@ -184,24 +189,31 @@ def test_install_and_uninstall_switch_the_kernels() -> None:
     a = torch.randn(8, 8)
     for mode, dtype in (("native", BF16), ("emulated", torch.float32), ("native", BF16)):
         cpu_bf16.configure(mode)
-        with torch.autocast("cpu", dtype=BF16), MacDtypes() as recorder:
+        with bf16_autocast(), MacDtypes() as recorder:
             a @ a
         assert recorder.seen["mm"] == {dtype}
     cpu_bf16.configure("auto")  # this process's setting (tests/conftest.py)
 
 
-def test_auto_emulates_exactly_where_the_cpu_has_no_bf16_instructions(tmp_path) -> None:
-    amd = tmp_path / "avx2"
-    amd.write_text("processor\t: 0\nmodel name\t: AMD EPYC\nflags\t\t: fpu sse2 avx2 fma\n\n")
-    amx = tmp_path / "amx"
-    amx.write_text("processor\t: 0\nflags\t\t: avx2 avx512f avx512_bf16 amx_bf16 amx_tile\n")
-    assert cpu_bf16.cpu_flags(amd) == {"fpu", "sse2", "avx2", "fma"}
-    assert cpu_bf16.cpu_model(amd) == "AMD EPYC" and cpu_bf16.cpu_model(amx) is None
-    assert not cpu_bf16.cpu_flags(amd) & cpu_bf16._BF16_FLAGS
-    assert cpu_bf16.cpu_flags(amx) & cpu_bf16._BF16_FLAGS
-    assert cpu_bf16.cpu_flags(tmp_path / "absent") is None
-    expected = "native" if cpu_bf16.has_native_bf16() else "emulated"
-    assert cpu_bf16.resolve("auto") == expected
-    assert cpu_bf16.resolve("native") == "native"
+def test_auto_emulates_exactly_where_onednn_has_no_bf16_kernels(tmp_path) -> None:
+    cpuinfo = tmp_path / "cpuinfo"
+    cpuinfo.write_text("processor\t: 0\nmodel name\t: AMD EPYC\nflags\t\t: fpu avx2 fma\n\n")
+    assert cpu_bf16.cpu_model(cpuinfo) == "AMD EPYC"
+    assert cpu_bf16.cpu_model(tmp_path / "absent") is None
+    native = bool(torch.ops.mkldnn._is_mkldnn_bf16_supported())
+    assert cpu_bf16.resolve("auto") == ("native" if native else "emulated")
+    assert cpu_bf16.resolve("native") == "native" and cpu_bf16.resolve("emulated") == "emulated"
     with pytest.raises(ValueError, match="choose one of auto, native, emulated"):
         cpu_bf16.resolve("fp8")
+
+
+def test_the_train_command_refuses_compile_with_emulated_kernels() -> None:
+    from phbench.train import emulated_bf16_conflict
+    from tests.helpers import compose_config
+
+    base = ("precision=bf16-mixed", "device=cpu", "compile=true")
+    assert "compile=true with emulated CPU bf16 kernels" in emulated_bf16_conflict(
+        compose_config(*base, "cpu_bf16=emulated")
+    )
+    assert emulated_bf16_conflict(compose_config(*base, "cpu_bf16=native")) is None
+    assert emulated_bf16_conflict(compose_config(*base[:2], "cpu_bf16=emulated")) is None
