@@ -160,15 +160,18 @@ def refuse_bad_config(cfg: DictConfig, run_dir: Path) -> None:
     fail(problem_line(problems) if problems else conflict)
 
 
+def cpu_bf16_kernels(cfg: DictConfig) -> str | None:
+    """'native' | 'emulated': the kernels of a CPU bf16-mixed run (`phbench.cpu_bf16`); None for
+    any other run."""
+    if cfg.precision != "bf16-mixed" or device_of(cfg) != "cpu":
+        return None
+    return cpu_bf16.resolve(cfg.cpu_bf16)
+
+
 def emulated_bf16_conflict(cfg: DictConfig) -> str | None:
     """compile=true cannot keep emulated bf16 kernels' rounding (`phbench.cpu_bf16`): Inductor
     fuses the bf16 round trips away. None when the combination does not arise."""
-    emulated = (
-        cfg.precision == "bf16-mixed"
-        and device_of(cfg) == "cpu"
-        and cpu_bf16.resolve(cfg.cpu_bf16) == "emulated"
-    )
-    if not (cfg.compile and emulated):
+    if not (cfg.compile and cpu_bf16_kernels(cfg) == "emulated"):
         return None
     return (
         "compile=true with emulated CPU bf16 kernels (cpu_bf16): Inductor would fuse away their "
@@ -356,10 +359,9 @@ def train_locked(cfg: DictConfig, run_dir: Path) -> Path:
     if device == "cuda":  # TF32 tensor cores for fp32 matmuls and convolutions, as the reference
         torch.backends.cuda.matmul.allow_tf32 = True
         torch.backends.cudnn.allow_tf32 = True
-    precision = trainer_precision(cfg, device)
-    bf16_kernels = None  # 'native' | 'emulated' for a CPU bf16 run
-    if device == "cpu" and precision == "bf16-mixed":
-        bf16_kernels = cpu_bf16.configure(cfg.cpu_bf16)
+    bf16_kernels = cpu_bf16_kernels(cfg)
+    if bf16_kernels is not None:
+        cpu_bf16.configure(bf16_kernels)
     checkpoint = checkpoint_to_resume(run_dir, cfg.resume)
     if checkpoint is None and (moved := set_aside_attempt(run_dir)) is not None:
         print(f"phbench-train: starting over from frame 0; the earlier records are in {moved}")
@@ -414,7 +416,7 @@ def train_locked(cfg: DictConfig, run_dir: Path) -> Path:
             log_every_n_steps=1,  # unused: the agent's rows go to the loggers directly
             num_sanity_val_steps=0,
             default_root_dir=str(run_dir),
-            precision=precision,
+            precision=trainer_precision(cfg, device),
         )
         try:
             trainer.fit(
