@@ -6,6 +6,7 @@ import os
 
 os.environ.setdefault("MUJOCO_GL", "egl")
 
+import collections
 from pathlib import Path
 
 import lightning as L
@@ -134,3 +135,28 @@ def sequence_batch(
         env_index=torch.zeros(B, dtype=torch.long),
         start=torch.zeros(B, dtype=torch.long),
     )
+
+
+HOST_READS = ("item", "tolist", "__bool__", "__float__", "__int__", "__index__", "cpu", "numpy")
+
+
+class HostReads:
+    """Counts the tensor reads made inside the `with` block, by name."""
+
+    def __enter__(self) -> collections.Counter:
+        self.counts: collections.Counter = collections.Counter()
+        self.originals = {name: getattr(torch.Tensor, name) for name in HOST_READS}
+        for name, original in self.originals.items():
+            setattr(torch.Tensor, name, self._counting(name, original))
+        return self.counts
+
+    def _counting(self, name, original):
+        def counted(tensor, *args, **kwargs):
+            self.counts[name] += 1
+            return original(tensor, *args, **kwargs)
+
+        return counted
+
+    def __exit__(self, *exc) -> None:
+        for name, original in self.originals.items():
+            setattr(torch.Tensor, name, original)

@@ -264,39 +264,34 @@ class WorldModelAgent(L.LightningModule, HostMirroredBuffers, abc.ABC):
             )
         return sum(self.loss_scales[k] * v.float() for k, v in losses.items())
 
-    # Under fp16 AMP (precision=16-mixed) this many updates in a row with a non-finite loss or
-    # gradients stop the run; fewer are skipped, as the loss scaler skips them.
+    # Under fp16 AMP (precision=16-mixed) this many updates in a row with non-finite gradients
+    # stop the run (at the next train.csv row); fewer are skipped, as the loss scaler skips them.
     MAX_FP16_SKIPS_IN_A_ROW = 20
 
     def optimize(self, losses: dict[str, Tensor]) -> dict[str, Tensor]:
         """Scaled sum -> one backward -> (unscale) -> adjust_gradients, AGC -> LaProp step.
 
-        A non-finite loss raises `NonFiniteLossError`, except under fp16 AMP: there, an overflow
-        is expected now and then, so the update is skipped (no backward; and when the gradients
-        overflow, the loss scaler skips the step and lowers its scale), counted as
-        `opt/fp16_skipped` in train.csv and in LaProp's warm-up, and only
-        `MAX_FP16_SKIPS_IN_A_ROW` skips in a row raise."""
+        Under fp32 and bf16 a non-finite loss raises `NonFiniteLossError` here when
+        `check_finite_every_update` is on (one host read), else when the metrics are next read.
+        Under fp16 AMP an overflow is expected now and then and nothing is read on the host: the
+        loss scaler finds the non-finite gradients (a non-finite loss has them too) and lowers
+        its scale, LaProp skips its step on the device, the update is counted as
+        `opt/fp16_skipped` in train.csv and in LaProp's warm-up, and `MAX_FP16_SKIPS_IN_A_ROW`
+        skips in a row stop the run when the metrics are next read (`check_fp16_skips`)."""
         total = self.scaled_total(losses)
         scaler = self.fp16_scaler()
-        # fp16's loss scaler reads its overflow flag on the host at every step anyway.
-        checked = self.check_finite_every_update or scaler is not None
-        finite = bool(torch.isfinite(total)) if checked else True
-        if not finite and scaler is None:
+        if scaler is None and self.check_finite_every_update and not torch.isfinite(total):
             bad = sorted(k for k, v in losses.items() if not torch.isfinite(v))
             raise NonFiniteLossError(
                 f"{self.name}: non-finite loss {bad} at env frame {self.frames_seen}"
             )
         optimizer = self.optimizers()
-        metrics = {"opt/loss_total": total.detach()}
-        if finite:
-            optimizer.zero_grad(set_to_none=True)
-            self.manual_backward(total)
-            scale = scaler.get_scale() if scaler is not None else None
-            optimizer.step()  # Lightning unscales, calls on_before_optimizer_step, steps, counts
-            metrics["opt/grad_norm"] = self._grad_norm
+        optimizer.zero_grad(set_to_none=True)
+        self.manual_backward(total)
+        optimizer.step()  # Lightning (un)scales, calls on_before_optimizer_step, steps, counts
+        metrics = {"opt/loss_total": total.detach(), "opt/grad_norm": self._grad_norm}
         if scaler is not None:
-            skipped = not finite or scaler.get_scale() < scale  # the scaler backs off on a skip
-            metrics |= self.count_fp16_step(optimizer, skipped)
+            metrics |= self.count_fp16_step(optimizer.optimizer.last_step_skipped)
         return metrics
 
     def fp16_scaler(self) -> torch.amp.GradScaler | None:
@@ -304,20 +299,36 @@ class WorldModelAgent(L.LightningModule, HostMirroredBuffers, abc.ABC):
         plugin = getattr(self._trainer, "precision_plugin", None)
         return getattr(plugin, "scaler", None)
 
-    def count_fp16_step(self, optimizer, skipped: bool) -> dict[str, Tensor]:
-        """Count an fp16 update (see `optimize`); raise after too many skips in a row."""
-        self._fp16_skips_in_a_row = (getattr(self, "_fp16_skips_in_a_row", 0) + 1) * skipped
-        if skipped:
-            optimizer.optimizer.count_skipped_step()
-        if self._fp16_skips_in_a_row >= self.MAX_FP16_SKIPS_IN_A_ROW:
+    def count_fp16_step(self, skipped: Tensor) -> dict[str, Tensor]:
+        """Count an fp16 update, skipped (1.0) or not (0.0), on the device (see `optimize`):
+        the current run of skips in a row and the longest since the metrics were last read."""
+        run = (getattr(self, "_fp16_skip_run", 0) + 1) * skipped
+        longest = getattr(self, "_fp16_longest_skip_run", None)
+        self._fp16_skip_run = run
+        self._fp16_longest_skip_run = run if longest is None else torch.maximum(longest, run)
+        return {"opt/fp16_skipped": skipped}
+
+    def check_fp16_skips(self) -> None:
+        """Raise once `MAX_FP16_SKIPS_IN_A_ROW` fp16 updates in a row were skipped (one host
+        read, when the metrics are read); a skipped update changed the agent's other state
+        (critic EMA, normalisers), which is not undone."""
+        longest = getattr(self, "_fp16_longest_skip_run", None)
+        if longest is None:
+            return
+        self._fp16_longest_skip_run = None
+        if (count := int(longest)) >= self.MAX_FP16_SKIPS_IN_A_ROW:
             raise NonFiniteLossError(
-                f"{self.name}: {self._fp16_skips_in_a_row} fp16 updates in a row with a "
-                f"non-finite loss or gradients at env frame {self.frames_seen}"
+                f"{self.name}: {count} fp16 updates in a row with non-finite gradients, "
+                f"the last before env frame {self.frames_seen}; their changes are not undone",
+                state_restored=False,
             )
-        return {"opt/fp16_skipped": torch.tensor(float(skipped))}
 
     def on_before_optimizer_step(self, optimizer: torch.optim.Optimizer) -> None:
-        """Gradients are final and unscaled here: method adjustments, then per-tensor AGC."""
+        """Gradients are final and unscaled here: method adjustments, then per-tensor AGC.
+        Under fp16 they are unscaled here: LaProp takes the loss scaler's overflow flag itself
+        (`LaProp._step_supports_amp_scaling`), so Lightning leaves the unscaling to the step."""
+        if (scaler := self.fp16_scaler()) is not None:
+            scaler.unscale_(optimizer)  # non-finite values are found here, on the device
         self.adjust_gradients()
         self._grad_norm = adaptive_clip_(
             self.parameters(), self.optim_cfg.agc, self.optim_cfg.agc_pmin
@@ -342,10 +353,12 @@ class WorldModelAgent(L.LightningModule, HostMirroredBuffers, abc.ABC):
         means = self.train_metrics.flush()
         if not means:
             return means
+        self.check_fp16_skips()
         means["env_frames"] = float(self.frames_seen)
         for logger in self._trainer.loggers if self._trainer is not None else ():
             logger.log_metrics(means, step=step)
-        if not np.isfinite(means.get("train/opt/loss_total", 0.0)):  # unchecked updates only
+        fp16 = self.fp16_scaler() is not None  # a non-finite fp16 loss was a skipped update
+        if not fp16 and not np.isfinite(means.get("train/opt/loss_total", 0.0)):  # unchecked
             raise NonFiniteLossError(
                 f"{self.name}: non-finite loss in the updates logged at step {step} (env frame "
                 f"{self.frames_seen}); their changes are not undone",

@@ -49,48 +49,103 @@ class LaProp(torch.optim.Optimizer):
             params, dict(lr=lr, betas=betas, eps=eps, warmup=warmup, step=0, lr_ema=0.0)
         )
 
-    @staticmethod
-    def scheduled_lr(group: dict) -> float:
-        """lr_n = lr * min(1, (n + 1) / warmup) for the group's next update n: the steps taken
-        plus those the fp16 loss scaler skipped (`count_skipped_step`), as a scheduler stepped
-        every update counts them."""
-        n = group["step"] + group.get("skipped", 0)
-        return group["lr"] * min(1.0, (n + 1) / group["warmup"])
+    # Under fp16 AMP, torch's GradScaler calls `step` on every update for an optimiser that
+    # declares this, handing it the overflow flag as a device tensor (`self.found_inf`), instead
+    # of reading the flag on the host to decide whether to call it: the step then skips itself
+    # on the device (`_masked_step`), so an update never waits for the GPU.
+    _step_supports_amp_scaling = True
 
-    def count_skipped_step(self) -> None:
-        """An update whose step the fp16 loss scaler skipped (non-finite gradients): the warm-up
-        advances; the moments, the step count n of the bias correction and lr_ema do not."""
-        for group in self.param_groups:
-            group["skipped"] = group.get("skipped", 0) + 1
+    @staticmethod
+    def scheduled_lr(group: dict) -> float | Tensor:
+        """lr_n = lr * min(1, (n + 1) / warmup) for the group's next update n: the steps taken
+        plus those the fp16 loss scaler skipped, as a scheduler stepped every update counts
+        them. A tensor once fp16 steps have kept the counters on the device."""
+        ramp = (group["step"] + group.get("skipped", 0) + 1) / group["warmup"]
+        return group["lr"] * (ramp.clamp(max=1.0) if isinstance(ramp, Tensor) else min(1.0, ramp))
 
     @torch.no_grad()
     def step(self, closure=None):  # noqa: D102
         if closure is not None:  # Lightning passes a (no-op in manual optimisation) closure
             with torch.enable_grad():
                 closure()
+        found_inf = getattr(self, "found_inf", None)  # set by GradScaler.step under fp16 only
         for group in self.param_groups:
-            beta1, beta2 = group["betas"]
-            lr = self.scheduled_lr(group)
-            group["step"] += 1
-            group["lr_ema"] = beta1 * group["lr_ema"] + (1 - beta1) * lr
-            n = group["step"]
             params = [p for p in group["params"] if p.grad is not None]
-            if not params:
-                continue
-            grads = [p.grad for p in params]
             for p in params:
                 if "exp_avg" not in self.state[p]:
                     self.state[p]["exp_avg"] = torch.zeros_like(p)
                     self.state[p]["exp_avg_sq"] = torch.zeros_like(p)
-            exp_avg = [self.state[p]["exp_avg"] for p in params]
-            exp_avg_sq = [self.state[p]["exp_avg_sq"] for p in params]
-            torch._foreach_mul_(exp_avg_sq, beta2)
-            torch._foreach_addcmul_(exp_avg_sq, grads, grads, 1 - beta2)
-            denom = torch._foreach_div(exp_avg_sq, 1 - beta2**n)
-            torch._foreach_sqrt_(denom)
-            torch._foreach_add_(denom, group["eps"])
-            normalised = torch._foreach_div(grads, denom)
-            torch._foreach_mul_(exp_avg, beta1)
-            torch._foreach_add_(exp_avg, normalised, alpha=(1 - beta1) * lr)
-            torch._foreach_add_(params, exp_avg, alpha=-lr / group["lr_ema"])
+            if found_inf is None:
+                self._step(group, params)
+            else:
+                self._masked_step(group, params, found_inf, getattr(self, "grad_scale", None))
         return None
+
+    def _step(self, group: dict, params: list[Tensor]) -> None:
+        """One step with the counters on the host (fp32 and bf16 training)."""
+        beta1, beta2 = group["betas"]
+        lr = self.scheduled_lr(group)
+        group["step"] += 1
+        group["lr_ema"] = beta1 * group["lr_ema"] + (1 - beta1) * lr
+        n = group["step"]
+        if not params:
+            return
+        grads = [p.grad for p in params]
+        exp_avg = [self.state[p]["exp_avg"] for p in params]
+        exp_avg_sq = [self.state[p]["exp_avg_sq"] for p in params]
+        torch._foreach_mul_(exp_avg_sq, beta2)
+        torch._foreach_addcmul_(exp_avg_sq, grads, grads, 1 - beta2)
+        denom = torch._foreach_div(exp_avg_sq, 1 - beta2**n)
+        torch._foreach_sqrt_(denom)
+        torch._foreach_add_(denom, group["eps"])
+        normalised = torch._foreach_div(grads, denom)
+        torch._foreach_mul_(exp_avg, beta1)
+        torch._foreach_add_(exp_avg, normalised, alpha=(1 - beta1) * lr)
+        torch._foreach_add_(params, exp_avg, alpha=-lr / group["lr_ema"])
+
+    def _masked_step(
+        self, group: dict, params: list[Tensor], found_inf: Tensor, grad_scale: Tensor | None
+    ) -> None:
+        """`_step`'s update computed on the device and kept only where `found_inf` is zero.
+
+        A skipped step (non-finite fp16 gradients) leaves the parameters, moments, the step
+        count n and lr_ema as they were and counts one `skipped` update, which advances the
+        warm-up. The counters become float64 device tensors (exact integers far past any
+        budget). `grad_scale` is the loss scale when the gradients are still scaled.
+        """
+        beta1, beta2 = group["betas"]
+        device = found_inf.device
+        taken = found_inf.to(device) == 0
+        kept = taken.to(torch.float64)
+        lr = self.scheduled_lr(group)
+        counters = {
+            k: torch.as_tensor(group.get(k, 0), dtype=torch.float64, device=device)
+            for k in ("step", "skipped", "lr_ema")
+        }
+        step = counters["step"] + kept
+        lr_ema = torch.where(
+            taken, beta1 * counters["lr_ema"] + (1 - beta1) * lr, counters["lr_ema"]
+        )
+        group["step"], group["lr_ema"] = step, lr_ema
+        group["skipped"] = counters["skipped"] + (1 - kept)
+        self.last_step_skipped = (1 - kept).float()  # read by the agent's fp16 skip count
+        if not params:
+            return
+        grads = [p.grad for p in params]
+        if grad_scale is not None:
+            grads = torch._foreach_div(grads, grad_scale.to(device))
+        exp_avg = [self.state[p]["exp_avg"] for p in params]
+        exp_avg_sq = [self.state[p]["exp_avg_sq"] for p in params]
+        new_sq = torch._foreach_mul(exp_avg_sq, beta2)
+        torch._foreach_addcmul_(new_sq, grads, grads, 1 - beta2)
+        denom = torch._foreach_div(new_sq, 1 - beta2**step)  # inf at n = 0: not kept then
+        torch._foreach_sqrt_(denom)
+        torch._foreach_add_(denom, group["eps"])
+        normalised = torch._foreach_div(grads, denom)
+        new_avg = torch._foreach_mul(exp_avg, beta1)
+        torch._foreach_add_(new_avg, torch._foreach_mul(normalised, (1 - beta1) * lr))
+        new_params = torch._foreach_sub(params, torch._foreach_mul(new_avg, lr / lr_ema))
+        for old, new in zip(
+            exp_avg_sq + exp_avg + params, new_sq + new_avg + new_params, strict=True
+        ):
+            old.copy_(torch.where(taken, new, old))

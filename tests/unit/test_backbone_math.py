@@ -137,6 +137,81 @@ def test_laprop_steps_match_hand_computation() -> None:
     assert clone.param_groups[0]["step"] == 3
 
 
+def laprop_pair(warmup: int = 4) -> tuple[list[torch.nn.Parameter], list[LaProp]]:
+    """Two LaProps on equal float64 parameters, for the host and the device-masked steps."""
+    params = [torch.nn.Parameter(torch.tensor([1.0, -2.0, 0.5], dtype=torch.float64)) for _ in "ab"]
+    return params, [LaProp([p], lr=0.1, warmup=warmup) for p in params]
+
+
+def masked_step(opt: LaProp, found_inf: float, grad_scale: float | None = None) -> None:
+    """What GradScaler.step does for an optimiser with `_step_supports_amp_scaling`."""
+    opt.found_inf = torch.tensor(found_inf)
+    opt.grad_scale = None if grad_scale is None else torch.tensor(grad_scale)
+    opt.step()
+    del opt.found_inf, opt.grad_scale
+
+
+def test_laprop_masked_step_equals_the_host_step_when_nothing_overflowed() -> None:
+    (host_p, dev_p), (host, dev) = laprop_pair()
+    for g in ([0.5, -1.0, 2.0], [2.0, 0.1, -0.3], [-1.0, 3.0, 0.2], [0.1, 0.1, 0.1], [4.0, -2, 1]):
+        host_p.grad = torch.tensor(g, dtype=torch.float64)
+        dev_p.grad = 8.0 * host_p.grad  # still scaled by the loss scale: the step unscales
+        host.step()
+        masked_step(dev, found_inf=0.0, grad_scale=8.0)
+        torch.testing.assert_close(dev_p.detach(), host_p.detach(), rtol=1e-12, atol=0)
+    group = dev.param_groups[0]
+    assert isinstance(group["step"], torch.Tensor)  # the counters now live on the device
+    assert (float(group["step"]), float(group["skipped"])) == (5.0, 0.0)
+    assert float(group["lr_ema"]) == pytest.approx(host.param_groups[0]["lr_ema"], rel=1e-12)
+    assert float(dev.last_step_skipped) == 0.0
+
+
+def test_laprop_masked_step_skips_on_overflow_and_the_warm_up_advances() -> None:
+    """A skipped step moves nothing but the warm-up: the next taken step is the host step
+    that follows one `count`ed skip (n and lr_ema unchanged, lr_n one update further)."""
+    (host_p, dev_p), (host, dev) = laprop_pair(warmup=10)
+    for p in (host_p, dev_p):
+        p.grad = torch.tensor([0.5, -1.0, 2.0], dtype=torch.float64)
+    host.step()
+    masked_step(dev, found_inf=0.0)
+    before = (dev_p.detach().clone(), {k: v.clone() for k, v in dev.state[dev_p].items()})
+    dev_p.grad = torch.tensor([float("inf"), float("nan"), 1.0], dtype=torch.float64)
+    masked_step(dev, found_inf=1.0)
+    assert torch.equal(dev_p.detach(), before[0])
+    assert all(torch.equal(dev.state[dev_p][k], v) for k, v in before[1].items())
+    group = dev.param_groups[0]
+    assert (float(group["step"]), float(group["skipped"])) == (1.0, 1.0)
+    assert float(dev.last_step_skipped) == 1.0
+    host.param_groups[0]["skipped"] = 1  # the host step's view of the same history
+    assert float(LaProp.scheduled_lr(group)) == pytest.approx(0.1 * 3 / 10, rel=1e-12)
+    for p in (host_p, dev_p):
+        p.grad = torch.tensor([2.0, 0.1, -0.3], dtype=torch.float64)
+    host.step()
+    masked_step(dev, found_inf=0.0)
+    torch.testing.assert_close(dev_p.detach(), host_p.detach(), rtol=1e-12, atol=0)
+
+
+def test_laprop_first_step_skipped_leaves_a_fresh_optimiser() -> None:
+    (_, dev_p), (_, dev) = laprop_pair()
+    start = dev_p.detach().clone()
+    dev_p.grad = torch.full((3,), float("inf"), dtype=torch.float64)
+    masked_step(dev, found_inf=1.0)  # n = 0: the bias correction divides by zero, not kept
+    assert torch.equal(dev_p.detach(), start)
+    assert not dev.state[dev_p]["exp_avg"].any() and not dev.state[dev_p]["exp_avg_sq"].any()
+    assert float(dev.param_groups[0]["lr_ema"]) == 0.0
+
+
+def test_laprop_device_counters_survive_a_state_dict_round_trip() -> None:
+    (_, dev_p), (_, dev) = laprop_pair()
+    dev_p.grad = torch.ones(3, dtype=torch.float64)
+    masked_step(dev, found_inf=0.0)
+    masked_step(dev, found_inf=1.0)
+    clone = LaProp([torch.nn.Parameter(dev_p.detach().clone())], lr=0.1, warmup=4)
+    clone.load_state_dict(dev.state_dict())
+    group = clone.param_groups[0]
+    assert (float(group["step"]), float(group["skipped"])) == (1.0, 1.0)
+
+
 def test_action_scaling_clips_with_stop_gradient_divisor() -> None:
     a = torch.tensor([0.5, -3.0], requires_grad=True)
     scaled = scale_action(a)

@@ -1,8 +1,8 @@
-"""fp16 AMP (precision=16-mixed): an update whose gradients overflow is skipped by the loss
-scaler and counted (train/opt/fp16_skipped, LaProp's warm-up), and only a run of
-`MAX_FP16_SKIPS_IN_A_ROW` such updates stops training. On CPU Lightning's 16-mixed plugin has
-no scaler, so the tests give it torch's CPU GradScaler: the same autocast and scaler code path
-a CUDA run takes."""
+"""fp16 AMP (precision=16-mixed): an update whose gradients overflow is skipped on the device
+(LaProp takes the loss scaler's overflow flag) and counted (train/opt/fp16_skipped, LaProp's
+warm-up), only a run of `MAX_FP16_SKIPS_IN_A_ROW` such updates stops training, and an update
+reads nothing on the host. On CPU Lightning's 16-mixed plugin has no scaler, so the tests give
+it torch's CPU GradScaler: the same autocast and scaler code path a CUDA run takes."""
 
 from __future__ import annotations
 
@@ -12,22 +12,34 @@ import torch
 from lightning.pytorch.plugins.precision import MixedPrecision
 
 from phbench.agent import NonFiniteLossError
-from tests.helpers import make_agent, random_batch
+from tests.helpers import HostReads, make_agent, random_batch
 
 
 class Record(L.Callback):
-    """Per update: the scaler's scale, LaProp's counters, the parameters, the logged flag."""
+    """Per update: the scaler's scale, LaProp's counters, the parameters, the logged flag, and
+    the host reads made inside `training_step`."""
 
     def __init__(self) -> None:
         self.rows: list[dict] = []
+
+    def on_train_start(self, trainer, agent) -> None:
+        step = agent.training_step
+
+        def counted(*args, **kwargs):
+            with HostReads() as reads:
+                out = step(*args, **kwargs)
+            self.rows[-1]["reads"] = dict(reads)
+            return out
+
+        agent.training_step = counted
 
     def snapshot(self, trainer, agent) -> dict:
         group = agent.optimizers().optimizer.param_groups[0]
         return {
             "scale": trainer.precision_plugin.scaler.get_scale(),
-            "step": group["step"],
-            "skipped": group.get("skipped", 0),
-            "lr": type(agent.optimizers().optimizer).scheduled_lr(group),
+            "step": float(group["step"]),
+            "skipped": float(group.get("skipped", 0)),
+            "lr": float(type(agent.optimizers().optimizer).scheduled_lr(group)),
             "params": torch.cat([p.detach().flatten() for p in group["params"]]).clone(),
         }
 
@@ -36,7 +48,7 @@ class Record(L.Callback):
 
     def on_train_batch_end(self, trainer, agent, outputs, batch, batch_idx) -> None:
         self.rows[-1]["after"] = self.snapshot(trainer, agent)
-        self.rows[-1]["flag"] = agent.train_metrics.flush()["train/opt/fp16_skipped"]
+        self.rows[-1]["flag"] = agent.flush_train_metrics(batch_idx)["train/opt/fp16_skipped"]
 
 
 BACKOFF = 2.0**-35  # one skip takes a scale of 2^40 (fp16 gradients overflow) to 32 (they don't)
@@ -67,6 +79,7 @@ def test_overflowing_updates_are_skipped_counted_and_warm_up_advances(walker_inf
     fit_fp16(agent, batch, steps=3, init_scale=2.0**40, callbacks=[record])
     skipped = [row["flag"] == 1.0 for row in record.rows]
     assert skipped == [True, False, False]
+    assert [row["reads"] for row in record.rows] == [{}, {}, {}]  # never waits for the device
     for row, was_skipped in zip(record.rows, skipped, strict=True):
         before, after = row["before"], row["after"]
         if was_skipped:  # the scaler backed off, nothing moved, the warm-up counted it

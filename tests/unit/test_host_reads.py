@@ -10,7 +10,6 @@ read per update, the loss's finiteness check, which costs nothing there.
 
 from __future__ import annotations
 
-import collections
 import math
 
 import pytest
@@ -18,31 +17,7 @@ import torch
 
 from phbench.agent import NonFiniteLossError
 from phbench.loggers import MetricMeans
-from tests.helpers import METHODS, make_agent, random_batch, without_trainer
-
-READS = ("item", "tolist", "__bool__", "__float__", "__int__", "__index__", "cpu", "numpy")
-
-
-class HostReads:
-    """Counts the tensor reads made inside the `with` block, by name."""
-
-    def __enter__(self) -> collections.Counter:
-        self.counts: collections.Counter = collections.Counter()
-        self.originals = {name: getattr(torch.Tensor, name) for name in READS}
-        for name, original in self.originals.items():
-            setattr(torch.Tensor, name, self._counting(name, original))
-        return self.counts
-
-    def _counting(self, name, original):
-        def counted(tensor, *args, **kwargs):
-            self.counts[name] += 1
-            return original(tensor, *args, **kwargs)
-
-        return counted
-
-    def __exit__(self, *exc) -> None:
-        for name, original in self.originals.items():
-            setattr(torch.Tensor, name, original)
+from tests.helpers import METHODS, HostReads, make_agent, random_batch, without_trainer
 
 
 def agent_in_stage(method: str, env, stage: int):
