@@ -1,9 +1,9 @@
 # @package _global_
 # The cpu-budget comparison study: every method and ablation on walker_stand, three seeds, at
 # budget=cpu (20k env frames, the `cpu` model, 5k updates). Not the paper's protocol (500k
-# frames, size12M, train ratio 512): its tables say so in their captions. On walker_stand
-# R2-Dreamer goes from ~130 (untrained) to ~500-560 at 20k frames, against 140.4 for a random
-# and 114.7 for a zero-action policy, so differences between methods are visible at this budget.
+# frames, size12M, train ratio 512): its tables say so in their captions. An untrained agent
+# scores ~130 on walker_stand, a random policy 140.4 and a zero-action one 114.7; R2-Dreamer's
+# seeds end between ~110 and ~450 at 20k frames (README, "Results at the cpu budget").
 #   make study                                # trains what is missing, then every table/figure
 #   phbench-train experiment=cpu_study method=ph_dreamer seed=0   # one cell
 defaults:
