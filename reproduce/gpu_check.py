@@ -117,6 +117,7 @@ def time_updates(args, method: str, mode: str, env) -> dict[str, float]:
     from hydra import compose, initialize_config_dir
     from torch.utils.data import DataLoader
 
+    from phbench.agent import NonFiniteLossError
     from phbench.batch import random_batch
     from phbench.compiled import compile_update
     from phbench.train import CONFIG_DIR, build_agent
@@ -147,6 +148,10 @@ def time_updates(args, method: str, mode: str, env) -> dict[str, float]:
     )
     trainer.fit(agent, train_dataloaders=DataLoader([batch] * steps, batch_size=None))
     assert len(timer.times) == steps, (len(timer.times), steps)
+    try:  # fp16: a run of skipped updates fails the check, as it stops a training run
+        agent.check_fp16_skips()
+    except NonFiniteLossError as error:
+        fail(f"{method} {mode}: {error}")
     losses = {k: v for k, v in agent.train_metrics.flush().items() if "/loss/" in k}
     bad = sorted(k for k, v in losses.items() if v != v or abs(v) == float("inf"))
     if bad:

@@ -274,8 +274,8 @@ class WorldModelAgent(L.LightningModule, HostMirroredBuffers, abc.ABC):
         Under fp32 and bf16 a non-finite loss raises `NonFiniteLossError` here when
         `check_finite_every_update` is on (one host read), else when the metrics are next read.
         Under fp16 AMP an overflow is expected now and then and nothing is read on the host: the
-        loss scaler finds the non-finite gradients (a non-finite loss has them too) and lowers
-        its scale, LaProp skips its step on the device, the update is counted as
+        loss scaler finds non-finite gradients and lowers its scale, LaProp skips its step on
+        the device (also for a non-finite loss with finite gradients), the update is counted as
         `opt/fp16_skipped` in train.csv and in LaProp's warm-up, and `MAX_FP16_SKIPS_IN_A_ROW`
         skips in a row stop the run when the metrics are next read (`check_fp16_skips`)."""
         total = self.scaled_total(losses)
@@ -288,16 +288,20 @@ class WorldModelAgent(L.LightningModule, HostMirroredBuffers, abc.ABC):
         optimizer = self.optimizers()
         optimizer.zero_grad(set_to_none=True)
         self.manual_backward(total)
+        if scaler is not None:  # skipped too where the gradients happen to be finite
+            optimizer.optimizer.also_skip = ~torch.isfinite(total.detach())
         optimizer.step()  # Lightning (un)scales, calls on_before_optimizer_step, steps, counts
         metrics = {"opt/loss_total": total.detach(), "opt/grad_norm": self._grad_norm}
         if scaler is not None:
+            optimizer.optimizer.also_skip = None
             metrics |= self.count_fp16_step(optimizer.optimizer.last_step_skipped)
         return metrics
 
     def fp16_scaler(self) -> torch.amp.GradScaler | None:
         """The loss scaler of Lightning's fp16 precision plugin; None under fp32/bf16."""
         plugin = getattr(self._trainer, "precision_plugin", None)
-        return getattr(plugin, "scaler", None)
+        scaler = getattr(plugin, "scaler", None)
+        return scaler if scaler is not None and scaler.is_enabled() else None
 
     def count_fp16_step(self, skipped: Tensor) -> dict[str, Tensor]:
         """Count an fp16 update, skipped (1.0) or not (0.0), on the device (see `optimize`):
@@ -318,7 +322,8 @@ class WorldModelAgent(L.LightningModule, HostMirroredBuffers, abc.ABC):
         self._fp16_longest_skip_run = None
         if (count := int(longest)) >= self.MAX_FP16_SKIPS_IN_A_ROW:
             raise NonFiniteLossError(
-                f"{self.name}: {count} fp16 updates in a row with non-finite gradients, "
+                f"{self.name}: {count} fp16 updates in a row with a non-finite loss or "
+                f"gradients, "
                 f"the last before env frame {self.frames_seen}; their changes are not undone",
                 state_restored=False,
             )
@@ -353,10 +358,10 @@ class WorldModelAgent(L.LightningModule, HostMirroredBuffers, abc.ABC):
         means = self.train_metrics.flush()
         if not means:
             return means
-        self.check_fp16_skips()
         means["env_frames"] = float(self.frames_seen)
         for logger in self._trainer.loggers if self._trainer is not None else ():
             logger.log_metrics(means, step=step)
+        self.check_fp16_skips()  # after the row is logged, which shows the skips
         fp16 = self.fp16_scaler() is not None  # a non-finite fp16 loss was a skipped update
         if not fp16 and not np.isfinite(means.get("train/opt/loss_total", 0.0)):  # unchecked
             raise NonFiniteLossError(

@@ -106,46 +106,62 @@ class LaProp(torch.optim.Optimizer):
     def _masked_step(
         self, group: dict, params: list[Tensor], found_inf: Tensor, grad_scale: Tensor | None
     ) -> None:
-        """`_step`'s update computed on the device and kept only where `found_inf` is zero.
+        """`_step`'s update computed on the device and kept only where nothing asks to skip it:
+        `found_inf` (the scaler's flag: non-finite fp16 gradients) and `also_skip` (a device flag
+        the caller may set, e.g. a non-finite loss whose gradients are finite) both zero.
 
-        A skipped step (non-finite fp16 gradients) leaves the parameters, moments, the step
-        count n and lr_ema as they were and counts one `skipped` update, which advances the
-        warm-up. The counters become float64 device tensors (exact integers far past any
-        budget). `grad_scale` is the loss scale when the gradients are still scaled.
+        A skipped step leaves the parameters, moments, the step count n and lr_ema as they were
+        and counts one `skipped` update, which advances the warm-up. The counters become float64
+        device tensors (exact integers far past any budget), made without a host-device copy;
+        the step's scalars are cast to the parameters' dtype, as `_step`'s Python scalars are,
+        which keeps the foreach ops on their fused kernels. `grad_scale` is the loss scale when
+        the gradients are still scaled.
         """
         beta1, beta2 = group["betas"]
         device = found_inf.device
-        taken = found_inf.to(device) == 0
+        taken = found_inf == 0
+        if (also_skip := getattr(self, "also_skip", None)) is not None:
+            taken = taken & ~also_skip.to(device)
         kept = taken.to(torch.float64)
+        for key in ("step", "skipped", "lr_ema"):
+            group[key] = device_scalar(group.get(key, 0), device)
         lr = self.scheduled_lr(group)
-        counters = {
-            k: torch.as_tensor(group.get(k, 0), dtype=torch.float64, device=device)
-            for k in ("step", "skipped", "lr_ema")
-        }
-        step = counters["step"] + kept
-        lr_ema = torch.where(
-            taken, beta1 * counters["lr_ema"] + (1 - beta1) * lr, counters["lr_ema"]
-        )
+        step = group["step"] + kept
+        lr_ema = torch.where(taken, beta1 * group["lr_ema"] + (1 - beta1) * lr, group["lr_ema"])
         group["step"], group["lr_ema"] = step, lr_ema
-        group["skipped"] = counters["skipped"] + (1 - kept)
+        group["skipped"] = group["skipped"] + (1 - kept)
         self.last_step_skipped = (1 - kept).float()  # read by the agent's fp16 skip count
         if not params:
             return
+        dtype = params[0].dtype
         grads = [p.grad for p in params]
         if grad_scale is not None:
-            grads = torch._foreach_div(grads, grad_scale.to(device))
+            grads = torch._foreach_div(grads, grad_scale.to(device, dtype))
         exp_avg = [self.state[p]["exp_avg"] for p in params]
         exp_avg_sq = [self.state[p]["exp_avg_sq"] for p in params]
         new_sq = torch._foreach_mul(exp_avg_sq, beta2)
         torch._foreach_addcmul_(new_sq, grads, grads, 1 - beta2)
-        denom = torch._foreach_div(new_sq, 1 - beta2**step)  # inf at n = 0: not kept then
+        bias = (1 - beta2**step).to(dtype)  # 0 at n = 0: inf below, not kept then
+        denom = torch._foreach_div(new_sq, bias)
         torch._foreach_sqrt_(denom)
         torch._foreach_add_(denom, group["eps"])
         normalised = torch._foreach_div(grads, denom)
         new_avg = torch._foreach_mul(exp_avg, beta1)
-        torch._foreach_add_(new_avg, torch._foreach_mul(normalised, (1 - beta1) * lr))
-        new_params = torch._foreach_sub(params, torch._foreach_mul(new_avg, lr / lr_ema))
+        torch._foreach_add_(new_avg, torch._foreach_mul(normalised, ((1 - beta1) * lr).to(dtype)))
+        new_params = torch._foreach_sub(
+            params, torch._foreach_mul(new_avg, (lr / lr_ema).to(dtype))
+        )
         for old, new in zip(
             exp_avg_sq + exp_avg + params, new_sq + new_avg + new_params, strict=True
         ):
             old.copy_(torch.where(taken, new, old))
+
+
+def device_scalar(value: float | Tensor, device: torch.device) -> Tensor:
+    """A counter as a float64 0-dim tensor on `device`. A Python number or a CPU tensor (as a
+    checkpoint loads it) is filled in on the device, so no host-to-device copy waits on it."""
+    if isinstance(value, Tensor):
+        if value.device == device:
+            return value
+        value = value.item()  # a CPU tensor: a host read, not a device one
+    return torch.full((), float(value), dtype=torch.float64, device=device)

@@ -191,6 +191,19 @@ def test_laprop_masked_step_skips_on_overflow_and_the_warm_up_advances() -> None
     torch.testing.assert_close(dev_p.detach(), host_p.detach(), rtol=1e-12, atol=0)
 
 
+def test_laprop_also_skip_skips_a_step_whose_gradients_are_finite() -> None:
+    """The caller's flag (a non-finite loss) skips as the scaler's does."""
+    (_, dev_p), (_, dev) = laprop_pair()
+    start = dev_p.detach().clone()
+    dev_p.grad = torch.ones(3, dtype=torch.float64)
+    dev.also_skip = torch.tensor(True)
+    masked_step(dev, found_inf=0.0)
+    assert torch.equal(dev_p.detach(), start) and float(dev.last_step_skipped) == 1.0
+    dev.also_skip = torch.tensor(False)
+    masked_step(dev, found_inf=0.0)
+    assert not torch.equal(dev_p.detach(), start) and float(dev.last_step_skipped) == 0.0
+
+
 def test_laprop_first_step_skipped_leaves_a_fresh_optimiser() -> None:
     (_, dev_p), (_, dev) = laprop_pair()
     start = dev_p.detach().clone()

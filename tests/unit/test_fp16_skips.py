@@ -103,3 +103,17 @@ def test_too_many_skips_in_a_row_stop_the_run(walker_info) -> None:
     with pytest.raises(NonFiniteLossError, match="2 fp16 updates in a row"):
         fit_fp16(agent, batch, 10, init_scale=2.0**120, callbacks=[record])  # 2^85 overflows too
     assert len(record.rows) == 2  # the second skip in a row raised
+
+
+def test_a_non_finite_loss_is_a_skipped_update_not_an_error(walker_info) -> None:
+    """Under fp16 a NaN reward (a NaN loss) skips the update like an overflow: nothing moves,
+    it is counted, and reading the metrics does not stop the run."""
+    agent = make_agent("r2dreamer", walker_info)
+    record = Record()
+    batch = random_batch(agent, walker_info, B=2, T=8)
+    batch.reward[0, 3] = float("nan")
+    fit_fp16(agent, batch, steps=2, init_scale=2.0**8, callbacks=[record])
+    for row in record.rows:
+        assert row["flag"] == 1.0 and row["reads"] == {}
+        assert torch.equal(row["after"]["params"], row["before"]["params"])
+        assert row["after"]["skipped"] == row["before"]["skipped"] + 1
