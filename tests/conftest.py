@@ -24,3 +24,19 @@ cpu_bf16.configure("auto")
 @pytest.fixture(scope="session")
 def walker_info() -> EnvInfo:
     return EnvInfo("walker_walk")
+
+
+# The files whose module fixtures train real runs (smoke runs of every method, the reduced
+# Table 1, the energy models) take most of the suite; they are collected first, so that `make
+# test`'s workers (one file each at a time) start them at once instead of ending on one alone.
+SLOW_FIRST = ("tests/smoke/", "tests/integration/")  # slowest first
+
+
+def pytest_collection_modifyitems(config, items) -> None:
+    def rank(item) -> int:
+        return next(
+            (i for i, prefix in enumerate(SLOW_FIRST) if item.nodeid.startswith(prefix)),
+            len(SLOW_FIRST),
+        )
+
+    items.sort(key=rank)  # stable: the order within each group is kept

@@ -9,6 +9,7 @@ import subprocess
 import sys
 import time
 from collections.abc import Callable
+from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
 import numpy as np
@@ -75,9 +76,11 @@ def assert_complete_records(run_dir: Path, method: str, budget_frames: int = 600
 
 @pytest.fixture(scope="module")
 def smoke_runs(tmp_path_factory) -> dict[str, Path]:
+    """One smoke run of every method, two at a time (single-threaded runs; the suite's longest
+    fixture, so the second core works on it once the other test worker is done)."""
     root = tmp_path_factory.mktemp("smoke")
-    runs = {}
-    for method in METHODS:
+
+    def train(method: str) -> Path:
         run_dir = root / method
         # R2-Dreamer's run also writes TensorBoard events (a logger is not part of the run's
         # identity: the other tests rerun it without one). The console is kept for its tests.
@@ -85,8 +88,10 @@ def smoke_runs(tmp_path_factory) -> dict[str, Path]:
         proc = run_train(run_dir, f"method={method}", "env.task=walker_walk", *logger)
         (root / f"{method}.stderr").write_text(proc.stderr)
         (root / f"{method}.stdout").write_text(proc.stdout)
-        runs[method] = run_dir
-    return runs
+        return run_dir
+
+    with ThreadPoolExecutor(max_workers=2) as pool:
+        return dict(zip(METHODS, pool.map(train, METHODS), strict=True))
 
 
 # What Lightning and torch used to print on every run (the tip, the LeafSpec deprecation, the
