@@ -264,8 +264,8 @@ class WorldModelAgent(L.LightningModule, HostMirroredBuffers, abc.ABC):
             )
         return sum(self.loss_scales[k] * v.float() for k, v in losses.items())
 
-    # Under fp16 AMP (precision=16-mixed) this many updates in a row with non-finite gradients
-    # stop the run (at the next train.csv row); fewer are skipped, as the loss scaler skips them.
+    # Under fp16 AMP (precision=16-mixed) this many skipped updates in a row (a non-finite loss
+    # or gradients) stop the run, at the next train.csv row; fewer are only skipped.
     MAX_FP16_SKIPS_IN_A_ROW = 20
 
     def optimize(self, losses: dict[str, Tensor]) -> dict[str, Tensor]:
@@ -323,8 +323,8 @@ class WorldModelAgent(L.LightningModule, HostMirroredBuffers, abc.ABC):
         if (count := int(longest)) >= self.MAX_FP16_SKIPS_IN_A_ROW:
             raise NonFiniteLossError(
                 f"{self.name}: {count} fp16 updates in a row with a non-finite loss or "
-                f"gradients, "
-                f"the last before env frame {self.frames_seen}; their changes are not undone",
+                f"gradients, the last before env frame {self.frames_seen}; their changes are "
+                "not undone",
                 state_restored=False,
             )
 
