@@ -7,7 +7,7 @@ BIN := $(VENV)/bin
 BUDGET ?=
 export MUJOCO_GL ?= egl
 
-.PHONY: install test smoke bench gpu-check lint table1 table2 table3 ablations figures tables-from-records scores study learning-check clean
+.PHONY: install test smoke bench gpu-check lint table1 table2 table3 ablations figures tables-from-records scores study pilot learning-check clean
 
 # torch is installed first and pinned, so no multi-GB CUDA build is pulled in as a dependency.
 $(BIN)/.installed: pyproject.toml
@@ -94,6 +94,14 @@ STUDY_JOBS ?= 2
 study: install
 	$(BIN)/python reproduce/study.py --experiment cpu_study --jobs $(STUDY_JOBS) \
 	  --threads $(THREADS) $(ARGS)
+
+# The second-task pilot (configs/experiment/cpu_pilot.yaml): one R2-Dreamer seed on each
+# candidate task at budget=cpu, the same way as `make study`, then
+# results/tables/cpu_pilot/cpu/pilot.csv: each task's final return as a multiple of a random
+# policy's; the largest multiple, if at least 2, names the task that joins cpu_study.
+# Beside a running study: make pilot STUDY_JOBS=1
+pilot: install
+	$(BIN)/python reproduce/pilot.py --jobs $(STUDY_JOBS) --threads $(THREADS) $(ARGS)
 
 # Does each method learn at all on a small budget? Trains every comparison method on
 # LEARNING_TASK (walker_stand) at budget=cpu (complete runs are skipped, interrupted ones resume), measures

@@ -140,7 +140,11 @@ def train(args: argparse.Namespace, experiment: catalog.Experiment) -> list[str]
 
 
 def main(argv: list[str] | None = None) -> list[Path]:
-    args = parser().parse_args(argv)
+    return run(parser().parse_args(argv))
+
+
+def run(args: argparse.Namespace) -> list[Path]:
+    """Train (unless --no-run) and write the artefacts; exit 1 naming failed runs at the end."""
     try:
         experiment = catalog.experiment(args.experiment)
     except ValueError as error:
