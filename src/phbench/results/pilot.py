@@ -16,6 +16,7 @@ from collections.abc import Sequence
 
 import pandas as pd
 
+from phbench.metrics import returns
 from phbench.results.selection import Selection
 
 MIN_MULTIPLE = 2.0
@@ -50,13 +51,15 @@ def pilot_table(
         row = dict.fromkeys(COLUMNS, math.nan) | {"task": task, "method": method}
         if runs:
             run = runs[0]
-            final = run.eval[run.eval["env_frames"] == run.eval["env_frames"].max()]["return"]
+            final = returns.final_returns(run.eval).iloc[0]  # the run's final evaluation
+            episodes = run.eval.loc[run.eval["env_frames"] == final["env_frames"], "return"]
             row |= {
                 "seed": run.seed,
-                "env_frames": int(run.eval["env_frames"].max()),
-                "final_return": float(final.mean()),
-                "final_std": float(final.std(ddof=1)) if len(final) > 1 else math.nan,
-                "episodes": len(final),
+                "env_frames": int(final["env_frames"]),
+                "final_return": float(final["final_return"]),
+                # the sample std, as the README's tables give it (final_returns' is ddof 0)
+                "final_std": float(episodes.std(ddof=1)) if len(episodes) > 1 else math.nan,
+                "episodes": int(final["episodes"]),
             }
         row["random_return"] = _policy_mean(baselines, task, "random")
         row["zero_return"] = _policy_mean(baselines, task, "zero")
