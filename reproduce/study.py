@@ -10,13 +10,16 @@ skipped, interrupted ones resume from their last checkpoint), at most --jobs at 
 output goes to ``<runs-root>/<experiment_name>/logs/``. As soon as a run completes its compact
 scores are written to results/scores (ready to commit). At the end every table and figure of the
 experiment is written (reproduce/report.py); a failed run is reported and the artefacts are
-written from what is complete, with exit status 1.
+written from what is complete, with exit status 1. SIGTERM is passed on to the runs in progress,
+which checkpoint where they are (phbench.loop); no new run starts, no artefact is written, and
+the script exits with status 143: the same command resumes.
 """
 
 from __future__ import annotations
 
 import argparse
 import os
+import signal
 import subprocess
 import sys
 import time
@@ -105,38 +108,59 @@ def train(args: argparse.Namespace, experiment: catalog.Experiment) -> list[str]
     env = os.environ | {"OMP_NUM_THREADS": str(args.threads)}
     running: dict[tuple, tuple[subprocess.Popen, object]] = {}
     failed = []
-    while queue or running:
-        while queue and len(running) < args.jobs:
-            job = queue.pop(0)
-            name = f"{job[0]}_{job[1]}_seed{job[2]}"
-            log = (logs / f"{name}.log").open("a")
-            print(f"start {name} (log {logs / name}.log)", flush=True)
-            process = subprocess.Popen(
-                command(args, experiment, job), stdout=log, stderr=subprocess.STDOUT, env=env
-            )
-            running[job] = (process, log)
-        time.sleep(5)
-        for job, (process, log) in list(running.items()):
-            if process.poll() is None:
-                continue
-            log.close()
-            del running[job]
-            run_dir = runs_dir / job[0] / job[1] / f"seed{job[2]}"
-            name = f"{job[0]}/{job[1]}/seed{job[2]}"
-            if process.returncode == 0 and records.is_complete(run_dir):
-                folder = scores.write(
-                    scores.extract(run_dir),
-                    scores.score_folder(
-                        args.scores_dir,
-                        records.read_run(run_dir).summary,
-                        experiment.experiment_name,
-                    ),
+    stopping = []
+
+    def stop(signum, frame) -> None:
+        stopping.append(signum)
+        for process, _ in running.values():
+            process.send_signal(signal.SIGTERM)
+
+    previous = signal.signal(signal.SIGTERM, stop)
+    try:
+        while (queue and not stopping) or running:
+            while queue and len(running) < args.jobs and not stopping:
+                job = queue.pop(0)
+                name = f"{job[0]}_{job[1]}_seed{job[2]}"
+                log = (logs / f"{name}.log").open("a")
+                print(f"start {name} (log {logs / name}.log)", flush=True)
+                process = subprocess.Popen(
+                    command(args, experiment, job), stdout=log, stderr=subprocess.STDOUT, env=env
                 )
-                print(f"done {name}; scores {folder}", flush=True)
-            else:
-                print(f"FAILED {name} (exit {process.returncode})", flush=True)
-                failed.append(name)
+                running[job] = (process, log)
+            time.sleep(5)
+            for job, (process, log) in list(running.items()):
+                if process.poll() is None:
+                    continue
+                log.close()
+                del running[job]
+                if not ended(args, experiment, job, process.returncode):
+                    failed.append(f"{job[0]}/{job[1]}/seed{job[2]}")
+    finally:
+        signal.signal(signal.SIGTERM, previous)
+    if stopping:
+        print("study.py: stopped by SIGTERM; run the same command to resume", file=sys.stderr)
+        raise SystemExit(records.STOPPED_EXIT)
     return failed
+
+
+def ended(args: argparse.Namespace, experiment: catalog.Experiment, job, returncode: int) -> bool:
+    """Report a job that ended and write its compact scores if it completed; False if it failed
+    (a run SIGTERM stopped once checkpointed has not failed: it resumes on the next start)."""
+    run_dir = args.runs_root / experiment.experiment_name / job[0] / job[1] / f"seed{job[2]}"
+    name = f"{job[0]}/{job[1]}/seed{job[2]}"
+    if returncode == 0 and records.is_complete(run_dir):
+        summary = records.read_run(run_dir).summary
+        folder = scores.write(
+            scores.extract(run_dir),
+            scores.score_folder(args.scores_dir, summary, experiment.experiment_name),
+        )
+        print(f"done {name}; scores {folder}", flush=True)
+        return True
+    if returncode == records.STOPPED_EXIT:
+        print(f"stopped {name}; checkpointed, resumes on the next start", flush=True)
+        return True
+    print(f"FAILED {name} (exit {returncode})", flush=True)
+    return False
 
 
 def main(argv: list[str] | None = None) -> list[Path]:

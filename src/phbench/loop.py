@@ -5,6 +5,11 @@ ratio reaches `train_ratio`; it evaluates every `eval_every_frames`, checkpoints
 `checkpoint_every_frames` (with the replay beside the checkpoint) and stops the Trainer once the
 env-frame budget is reached, after a final evaluation. Frames, not `global_step`, count.
 
+SIGTERM (a batch scheduler's pre-emption, `kill`, the end of a session) stops a run at the next
+update boundary with a checkpoint of that moment: Lightning's handler only sets a flag and raises
+`SIGTERMException` after the update's callbacks, so the state saved is as consistent as a
+scheduled checkpoint's and a rerun of the command loses no frames.
+
 Order of events. Lightning's data fetcher draws each batch one step ahead (it fetches batch n+1
 before it runs update n), so the order is::
 
@@ -32,6 +37,7 @@ from typing import Any
 import lightning as L
 import numpy as np
 import torch
+from lightning.pytorch.utilities.exceptions import SIGTERMException
 from tqdm.auto import tqdm
 
 from phbench.agent import WorldModelAgent
@@ -179,10 +185,13 @@ class OnlineLoop(L.Callback):
         self.update_progress()
 
     def on_exception(self, trainer, pl_module, exception: BaseException) -> None:
-        """Save the last finite state before a NaN stops the run, when the failed update was
-        undone (else the last checkpoint is the last finite state)."""
+        """Save the state a run stops in: after SIGTERM (raised at an update boundary, see the
+        module docstring) unless the run already finished, and the last finite state before a NaN
+        stops it when the failed update was undone (else the last checkpoint is that state)."""
         from phbench.agent import NonFiniteLossError
 
+        if isinstance(exception, SIGTERMException) and not self.finished:
+            self.save_checkpoint()
         if isinstance(exception, NonFiniteLossError) and exception.state_restored:
             self.save_checkpoint()
 

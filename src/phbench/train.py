@@ -3,7 +3,8 @@
     phbench-train method=r2dreamer env.task=walker_walk budget=smoke
 
 Rerunning the same command resumes from `<run dir>/checkpoints/last.ckpt`; a run whose
-`summary.json` exists is complete and is not rerun.
+`summary.json` exists is complete and is not rerun. SIGTERM checkpoints the run at the next
+update boundary and exits with status 143 (phbench.loop).
 """
 
 from __future__ import annotations
@@ -22,6 +23,7 @@ import lightning as L
 import torch
 from hydra.core.hydra_config import HydraConfig
 from hydra.utils import instantiate
+from lightning.pytorch.utilities.exceptions import SIGTERMException
 from omegaconf import DictConfig, OmegaConf, open_dict
 
 from phbench import cpu_bf16
@@ -40,6 +42,7 @@ from phbench.results.lock import RunLocked, describe_holder
 from phbench.results.lock import acquire as lock_run_dir
 from phbench.results.records import (
     CHECKPOINT_FILE,
+    STOPPED_EXIT,
     RecordError,
     config_changes,
     is_complete,
@@ -434,6 +437,13 @@ def train_locked(cfg: DictConfig, run_dir: Path) -> Path:
                 f"phbench-train: cannot resume: {error}; pass resume=false to start this run "
                 "over (the old records then go to discarded/)"
             )
+        except SIGTERMException:
+            if not loop.finished:
+                fail(
+                    f"stopped by SIGTERM at {loop.env_frames} env frames, checkpointed in "
+                    f"{run_dir / 'checkpoints'}; run the same command to resume",
+                    code=STOPPED_EXIT,
+                )
     finally:
         train_env.close()
         eval_env.close()

@@ -1,7 +1,7 @@
 """Small real runs of `phbench-train` (160 env frames): checkpoint and replay snapshot form one
-pair, also when a run is killed between the writes; a resumed run closes the interrupted
-episodes, keeps the train ratio and ends where an uninterrupted run ends; the same command
-trains the same run, and another seed another one."""
+pair, also when a run is killed between the writes; SIGTERM checkpoints a run where it is; a
+resumed run closes the interrupted episodes, keeps the train ratio and ends where an
+uninterrupted run ends; the same command trains the same run, and another seed another one."""
 
 from __future__ import annotations
 
@@ -52,6 +52,28 @@ class KilledAfterSave(Replay):
             os.kill(os.getpid(), signal.SIGKILL)
 
 train.Replay = KilledAfterSave
+sys.argv = ["phbench-train", *sys.argv[2:]]
+train.main()
+"""
+
+
+# phbench-train that sends itself SIGTERM once, during the collection after the env-frame count
+# first reaches argv[1]: between the scheduled checkpoints, inside an update's collection.
+TERM_AT_FRAMES = """
+import os, signal, sys
+from phbench import train
+from phbench.loop import OnlineLoop
+
+TERM_AT = int(sys.argv[1])
+collect_step = OnlineLoop.collect_step
+
+def collect_then_term(self):
+    collect_step(self)
+    if self.env_frames >= TERM_AT and not getattr(OnlineLoop, "termed", False):
+        OnlineLoop.termed = True
+        os.kill(os.getpid(), signal.SIGTERM)
+
+OnlineLoop.collect_step = collect_then_term
 sys.argv = ["phbench-train", *sys.argv[2:]]
 train.main()
 """
@@ -165,6 +187,56 @@ def test_resumed_run_matches_the_uninterrupted_one(killed_then_resumed, uninterr
     assert abs(resumed["agent_steps"] - reference["agent_steps"]) <= 1
     for state in (resumed, reference):
         assert abs(achieved_ratio_gap(state)) <= 1, state
+
+
+@pytest.fixture(scope="module")
+def termed_then_resumed(tmp_path_factory) -> dict:
+    """A run sent SIGTERM at 90 env frames (after the 60-frame checkpoint, before the 120-frame
+    one), what it left on disk, and the same command rerun to completion."""
+    run_dir = tmp_path_factory.mktemp("term") / "run"
+    termed = run([sys.executable, "-c", TERM_AT_FRAMES, "90"], run_dir)
+    folder = run_dir / "checkpoints"
+    left = {
+        "returncode": termed.returncode,
+        "stderr": termed.stderr,
+        "files": sorted(p.name for p in folder.iterdir()),
+        "state": loop_state(folder / "last.ckpt"),
+        "complete": (run_dir / "summary.json").exists(),
+        "lock": (run_dir / "run.lock").exists(),
+    }
+    left["steps_in_replay"] = len(stream0(folder / left["state"]["replay_file"], "is_last"))
+    resumed = run([sys.executable, "-m", "phbench.train"], run_dir)
+    assert resumed.returncode == 0, resumed.stderr[-3000:]
+    return {"run_dir": run_dir, "left": left, "final": loop_state(folder / "last.ckpt")}
+
+
+def test_sigterm_checkpoints_the_run_where_it_is_and_exits_143(termed_then_resumed) -> None:
+    left = termed_then_resumed["left"]
+    assert left["returncode"] == 143, left["stderr"][-3000:]
+    frames = left["state"]["env_frames"]
+    # Saved at the boundary of the update whose collection got the signal: past 90 frames by at
+    # most one update's collection (4 agent steps of 2 frames), not the 60-frame save.
+    assert 90 <= frames <= 90 + 8
+    assert left["state"]["checkpoint_saves"] == 2
+    assert left["files"] == ["last.ckpt", "replay-2.npz"]
+    assert left["steps_in_replay"] == left["state"]["agent_steps"]
+    assert not left["complete"] and not left["lock"]  # not finished; the lock released
+    (line,) = [x for x in left["stderr"].splitlines() if x.startswith("phbench-train:")]
+    assert f"stopped by SIGTERM at {frames} env frames" in line and "resume" in line
+
+
+def test_a_run_resumed_after_sigterm_matches_the_uninterrupted_one(
+    termed_then_resumed, uninterrupted
+) -> None:
+    run_dir, resumed = termed_then_resumed["run_dir"], termed_then_resumed["final"]
+    reference = loop_state(uninterrupted / "checkpoints" / "last.ckpt")
+    summary = json.loads((run_dir / "summary.json").read_text())
+    assert summary["status"] == "complete" and resumed["env_frames"] == 160
+    assert abs(resumed["updates"] - reference["updates"]) <= 1
+    assert abs(achieved_ratio_gap(resumed)) <= 1, resumed
+    logged = pd.read_csv(run_dir / "train.csv").dropna(subset=["train/loss/policy"])
+    assert logged["env_frames"].is_monotonic_increasing  # no update counted twice
+    assert not logged["step"].duplicated().any()
 
 
 def run_again(tmp_path_factory, name: str, *overrides: str) -> Path:

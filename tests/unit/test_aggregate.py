@@ -8,9 +8,13 @@ from __future__ import annotations
 
 import importlib.util
 import json
+import os
 import shutil
+import signal
 import subprocess
 import sys
+import threading
+import time
 from pathlib import Path
 
 import numpy as np
@@ -387,6 +391,60 @@ def test_study_trains_only_what_is_not_complete(tmp_path) -> None:
         experiment, tmp_path / "none", tmp_path / "scores", ["ph_dreamer"], [0, 1]
     )
     assert narrowed == [("ph_dreamer", "walker_stand", 1)]
+
+
+OUTPUTS = ("runs", "scores", "tables", "figures")
+
+# A stand-in for phbench-train: marks that it started, then waits; SIGTERM makes it mark that and
+# exit as a checkpointed run does.
+WAIT_FOR_TERM = """
+import signal, sys, time
+from pathlib import Path
+
+folder = Path(sys.argv[1])
+
+def stopped(signum, frame):
+    (folder / "termed").write_text("")
+    sys.exit(143)
+
+signal.signal(signal.SIGTERM, stopped)
+(folder / "started").write_text("")
+time.sleep(120)
+"""
+
+
+def test_study_passes_sigterm_to_its_runs_and_starts_no_more(tmp_path, monkeypatch) -> None:
+    study = _study()
+
+    def command(args, experiment, job):
+        folder = tmp_path / "jobs" / f"{job[0]}_seed{job[2]}"
+        folder.mkdir(parents=True)
+        return [sys.executable, "-c", WAIT_FOR_TERM, str(folder)]
+
+    monkeypatch.setattr(study, "command", command)
+    args = study.parser().parse_args(
+        [f"--{kind}-{'root' if kind == 'runs' else 'dir'}={tmp_path / kind}" for kind in OUTPUTS]
+    )
+
+    def term_once_both_started() -> None:
+        deadline = time.monotonic() + 60
+        while len(list((tmp_path / "jobs").glob("*/started"))) < 2:
+            assert time.monotonic() < deadline
+            time.sleep(0.1)
+        os.kill(os.getpid(), signal.SIGTERM)
+
+    before = signal.getsignal(signal.SIGTERM)
+    sender = threading.Thread(target=term_once_both_started)
+    sender.start()
+    with pytest.raises(SystemExit) as stopped:
+        study.run(args)  # two jobs at once; the third of the grid never starts
+    sender.join()
+    assert stopped.value.code == records.STOPPED_EXIT
+    jobs = sorted(p.name for p in (tmp_path / "jobs").iterdir())
+    assert len(jobs) == 2  # the study's first two jobs, and no other
+    assert all((tmp_path / "jobs" / job / "termed").exists() for job in jobs)
+    assert signal.getsignal(signal.SIGTERM) == before  # the handler is the study's only
+    assert not any((tmp_path / kind).exists() for kind in OUTPUTS[1:])  # nothing written
 
 
 def test_study_no_run_writes_every_table_and_figure_of_the_study(tmp_path) -> None:

@@ -85,6 +85,7 @@ PHASE_PROBES_FILE = "phase_probes.npz"
 ACTION_EFFECTS_FILE = "action_effects.csv"  # added after training by reproduce/action_effects.py
 EVAL_ANIMATION_FILE = "eval_episode.gif"  # phbench.animation
 CHECKPOINT_FILE = "checkpoints/last.ckpt"  # phbench.loop: the state a rerun resumes from
+STOPPED_EXIT = 143  # exit status of a run SIGTERM stopped once checkpointed (128 + SIGTERM)
 HYDRA_CONFIG = Path(".hydra") / "config.yaml"
 
 
