@@ -1,0 +1,70 @@
+"""Is a low final return the policy's mean or the policy itself? Its mean beside its samples.
+
+    python reproduce/policy_modes.py results/runs/cpu_study/dreamerv3/walker_stand/seed0 [...]
+
+Evaluations act with the policy's mean (`explore=False`, as the paper's protocol), training
+episodes with its samples. For each run folder (with a checkpoint) this plays --episodes
+episodes of the run's task both ways, from the same initial states (two probe envs with one seed,
+`phbench.probes.probe_env`; samples drawn after `torch.manual_seed(0)`), and prints the return of
+each (mean ± sample std over the episodes). A policy whose samples return much more than its mean
+has learnt a behaviour that its deterministic version does not reproduce: the loss is in
+evaluation, not in the world model or in training.
+"""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from phbench.probes import LoadedRun, load_run, probe_env
+
+
+@torch.no_grad()
+def episode_returns(loaded: LoadedRun, episodes: int, explore: bool) -> np.ndarray:
+    """(episodes,) returns of the loaded policy in its env, acting with samples if `explore`."""
+    returns = []
+    for _ in range(episodes):
+        obs, state, total = loaded.env.reset(), None, 0.0
+        while not bool(obs["is_last"][0]):
+            action, state = loaded.agent.act(obs, state, explore=explore)
+            obs = loaded.env.step(action)
+            total += float(obs["reward"][0])
+        returns.append(total)
+    return np.array(returns)
+
+
+def measure(run_dir: Path, episodes: int) -> dict[str, np.ndarray]:
+    loaded = load_run(run_dir)
+    try:
+        mean = episode_returns(loaded, episodes, explore=False)
+    finally:
+        loaded.env.close()
+    loaded.env = probe_env(loaded.cfg)  # the same initial states again
+    try:
+        torch.manual_seed(0)
+        sampled = episode_returns(loaded, episodes, explore=True)
+    finally:
+        loaded.env.close()
+    return {"mean": mean, "sampled": sampled}
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("runs", type=Path, nargs="+", help="run folders with a checkpoint")
+    parser.add_argument("--episodes", type=int, default=5, help="episodes per way of acting")
+    args = parser.parse_args()
+    if args.episodes < 2:
+        parser.error(f"--episodes {args.episodes}: need at least 2 for a std")
+    print("| run | policy mean: return | policy samples: return |")
+    print("|---|---|---|")
+    for run_dir in args.runs:
+        out = measure(run_dir, args.episodes)
+        cells = [f"{r.mean():.1f} ± {r.std(ddof=1):.1f}" for r in (out["mean"], out["sampled"])]
+        print(f"| {run_dir} | {' | '.join(cells)} |", flush=True)
+
+
+if __name__ == "__main__":
+    main()
