@@ -6,9 +6,11 @@ Evaluations act with the policy's mean (`explore=False`, as the paper's protocol
 episodes with its samples. For each run folder (with a checkpoint) this plays --episodes
 episodes of the run's task both ways, from the same initial states (two probe envs with one seed,
 `phbench.probes.probe_env`; samples drawn after `torch.manual_seed(0)`), and prints the return of
-each (mean ± sample std over the episodes). A policy whose samples return much more than its mean
-has learnt a behaviour that its deterministic version does not reproduce: the loss is in
-evaluation, not in the world model or in training.
+each (mean ± sample std over the episodes, then every episode's). A policy whose samples return
+much more than its mean has learnt a behaviour that its deterministic version does not
+reproduce: the loss is in evaluation, not in the world model or in training. Returns that split
+into high and low episodes say the policy depends on where an episode starts, which 3
+evaluation episodes cannot estimate.
 """
 
 from __future__ import annotations
@@ -58,11 +60,13 @@ def main() -> None:
     args = parser.parse_args()
     if args.episodes < 2:
         parser.error(f"--episodes {args.episodes}: need at least 2 for a std")
-    print("| run | policy mean: return | policy samples: return |")
-    print("|---|---|---|")
+    print("| run | policy mean: return | policy samples: return | mean, per episode | samples |")
+    print("|---|---|---|---|---|")
     for run_dir in args.runs:
         out = measure(run_dir, args.episodes)
-        cells = [f"{r.mean():.1f} ± {r.std(ddof=1):.1f}" for r in (out["mean"], out["sampled"])]
+        ways = (out["mean"], out["sampled"])
+        cells = [f"{r.mean():.1f} ± {r.std(ddof=1):.1f}" for r in ways]
+        cells += [" ".join(f"{x:.0f}" for x in r) for r in ways]
         print(f"| {run_dir} | {' | '.join(cells)} |", flush=True)
 
 
