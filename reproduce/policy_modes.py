@@ -5,7 +5,8 @@
 Evaluations act with the policy's mean (`explore=False`, as the paper's protocol), training
 episodes with its samples. For each run folder (with a checkpoint) this plays --episodes
 episodes of the run's task both ways, from the same initial states (two probe envs with one seed,
-`phbench.probes.probe_env`; samples drawn after `torch.manual_seed(0)`), and prints the return of
+`phbench.probes.probe_env`; `torch.manual_seed(0)` before each way, since the posterior's latent
+is sampled whichever way the policy acts), and prints the return of
 each (mean ± sample std over the episodes, then every episode's). A policy whose samples return
 much more than its mean has learnt a behaviour that its deterministic version does not
 reproduce: the loss is in evaluation, not in the world model or in training. Returns that split
@@ -41,6 +42,7 @@ def episode_returns(loaded: LoadedRun, episodes: int, explore: bool) -> np.ndarr
 def measure(run_dir: Path, episodes: int) -> dict[str, np.ndarray]:
     loaded = load_run(run_dir)
     try:
+        torch.manual_seed(0)
         mean = episode_returns(loaded, episodes, explore=False)
     finally:
         loaded.env.close()
