@@ -2,16 +2,15 @@
 
     python reproduce/policy_modes.py results/runs/cpu_study/dreamerv3/walker_stand/seed0 [...]
 
-Evaluations act with the policy's mean (`explore=False`, as the paper's protocol), training
-episodes with its samples. For each run folder (with a checkpoint) this plays --episodes
-episodes of the run's task both ways, from the same initial states (two probe envs with one seed,
-`phbench.probes.probe_env`; `torch.manual_seed(0)` before each way, since the posterior's latent
-is sampled whichever way the policy acts), and prints the return of
-each (mean ± sample std over the episodes, then every episode's). A policy whose samples return
-much more than its mean has learnt a behaviour that its deterministic version does not
-reproduce: the loss is in evaluation, not in the world model or in training. Returns that split
-into high and low episodes say the policy depends on where an episode starts, which 3
-evaluation episodes cannot estimate.
+Evaluations act with the policy's mean (`explore=False`, as the paper's protocol), training episodes
+with its samples. For each run folder (with a checkpoint) this plays --episodes episodes of the
+run's task both ways, from the same initial states (two probe envs with one seed,
+`phbench.probes.probe_env`; `torch.manual_seed(0)` before each way, since the posterior's latent is
+sampled whichever way the policy acts), and prints the return of each (mean ± sample std over the
+episodes, then every episode's). A policy whose samples return much more than its mean has learnt a
+behaviour that its deterministic version does not reproduce: the loss is in evaluation, not in the
+world model or in training. Returns that split into high and low episodes say the policy depends on
+where an episode starts, which 3 evaluation episodes cannot estimate.
 """
 
 from __future__ import annotations
