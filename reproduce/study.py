@@ -11,8 +11,9 @@ output goes to ``<runs-root>/<experiment_name>/logs/``. As soon as a run complet
 scores are written to results/scores (ready to commit). At the end every table and figure of the
 experiment is written (reproduce/report.py); a failed run is reported and the artefacts are
 written from what is complete, with exit status 1. SIGTERM is passed on to the runs in progress,
-which checkpoint where they are (phbench.loop); no new run starts, no artefact is written, and
-the script exits with status 143: the same command resumes.
+which checkpoint where they are (phbench.loop); no new run starts, no table or figure is written
+(a run that completes meanwhile still gets its compact scores), and the script exits with status
+143: the same command resumes.
 """
 
 from __future__ import annotations
@@ -127,13 +128,15 @@ def train(args: argparse.Namespace, experiment: catalog.Experiment) -> list[str]
                     command(args, experiment, job), stdout=log, stderr=subprocess.STDOUT, env=env
                 )
                 running[job] = (process, log)
+                if stopping:  # SIGTERM came while this job was starting: stop it too
+                    process.send_signal(signal.SIGTERM)
             time.sleep(5)
             for job, (process, log) in list(running.items()):
                 if process.poll() is None:
                     continue
                 log.close()
                 del running[job]
-                if not ended(args, experiment, job, process.returncode):
+                if not ended(args, experiment, job, process.returncode, bool(stopping)):
                     failed.append(f"{job[0]}/{job[1]}/seed{job[2]}")
     finally:
         signal.signal(signal.SIGTERM, previous)
@@ -143,9 +146,15 @@ def train(args: argparse.Namespace, experiment: catalog.Experiment) -> list[str]
     return failed
 
 
-def ended(args: argparse.Namespace, experiment: catalog.Experiment, job, returncode: int) -> bool:
-    """Report a job that ended and write its compact scores if it completed; False if it failed
-    (a run SIGTERM stopped once checkpointed has not failed: it resumes on the next start)."""
+def ended(
+    args: argparse.Namespace, experiment: catalog.Experiment, job, returncode: int, stopping: bool
+) -> bool:
+    """Report a job that ended and write its compact scores if it completed; False if it failed.
+
+    While the study stops, a run that exits 143 (checkpointed) or dies of SIGTERM (signalled
+    before Lightning's handler was installed, i.e. still starting) has not failed: it resumes on
+    the next start. A run that exits 143 on its own is a failure: the study would otherwise write
+    tables without it and exit 0."""
     run_dir = args.runs_root / experiment.experiment_name / job[0] / job[1] / f"seed{job[2]}"
     name = f"{job[0]}/{job[1]}/seed{job[2]}"
     if returncode == 0 and records.is_complete(run_dir):
@@ -156,7 +165,7 @@ def ended(args: argparse.Namespace, experiment: catalog.Experiment, job, returnc
         )
         print(f"done {name}; scores {folder}", flush=True)
         return True
-    if returncode == records.STOPPED_EXIT:
+    if stopping and returncode in (records.STOPPED_EXIT, -signal.SIGTERM):
         print(f"stopped {name}; checkpointed, resumes on the next start", flush=True)
         return True
     print(f"FAILED {name} (exit {returncode})", flush=True)

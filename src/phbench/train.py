@@ -438,6 +438,7 @@ def train_locked(cfg: DictConfig, run_dir: Path) -> Path:
                 "over (the old records then go to discarded/)"
             )
         except SIGTERMException:
+            # At or after the final update the run is complete: it ends as one (exit 0).
             if not loop.finished:
                 fail(
                     f"stopped by SIGTERM at {loop.env_frames} env frames, checkpointed in "

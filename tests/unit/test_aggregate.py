@@ -426,10 +426,14 @@ def test_study_passes_sigterm_to_its_runs_and_starts_no_more(tmp_path, monkeypat
         [f"--{kind}-{'root' if kind == 'runs' else 'dir'}={tmp_path / kind}" for kind in OUTPUTS]
     )
 
+    late = []
+
     def term_once_both_started() -> None:
         deadline = time.monotonic() + 60
         while len(list((tmp_path / "jobs").glob("*/started"))) < 2:
-            assert time.monotonic() < deadline
+            if time.monotonic() > deadline:  # stop the study anyway; the test fails below
+                late.append(True)
+                break
             time.sleep(0.1)
         os.kill(os.getpid(), signal.SIGTERM)
 
@@ -439,12 +443,26 @@ def test_study_passes_sigterm_to_its_runs_and_starts_no_more(tmp_path, monkeypat
     with pytest.raises(SystemExit) as stopped:
         study.run(args)  # two jobs at once; the third of the grid never starts
     sender.join()
+    assert not late, "the study did not start two jobs within 60 s"
     assert stopped.value.code == records.STOPPED_EXIT
     jobs = sorted(p.name for p in (tmp_path / "jobs").iterdir())
     assert len(jobs) == 2  # the study's first two jobs, and no other
     assert all((tmp_path / "jobs" / job / "termed").exists() for job in jobs)
     assert signal.getsignal(signal.SIGTERM) == before  # the handler is the study's only
     assert not any((tmp_path / kind).exists() for kind in OUTPUTS[1:])  # nothing written
+
+
+def test_a_run_that_exits_143_unasked_is_a_failed_run(tmp_path, monkeypatch) -> None:
+    """Only a study that is stopping takes exit 143 for a checkpointed stop; otherwise the study
+    would write tables without that run and exit 0."""
+    study = _study()
+    monkeypatch.setattr(study, "command", lambda *a: [sys.executable, "-c", "exit(143)"])
+    args = study.parser().parse_args(
+        [f"--{kind}-{'root' if kind == 'runs' else 'dir'}={tmp_path / kind}" for kind in OUTPUTS]
+        + ["--methods", "r2dreamer", "--seeds", "0"]
+    )
+    failed = study.train(args, catalog.experiment("cpu_study"))
+    assert failed == ["r2dreamer/walker_stand/seed0"]
 
 
 def test_study_no_run_writes_every_table_and_figure_of_the_study(tmp_path) -> None:
