@@ -67,6 +67,8 @@ def main(argv: list[str] | None = None) -> Path:
     try:
         study.run(args)
     except SystemExit as error:  # failed runs: the pilot is still read from what completed
+        if error.code == records.STOPPED_EXIT:  # stopped by SIGTERM: nothing is written
+            raise
         failed = error
     try:
         path = write_pilot(args)
