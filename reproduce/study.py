@@ -46,6 +46,12 @@ def parser() -> argparse.ArgumentParser:
     return p
 
 
+def folder(root: Path, job: tuple[str, str, int]) -> Path:
+    """The folder of one (method, task, seed) under a runs or scores root."""
+    method, task, seed = job
+    return root / method / task / f"seed{seed}"
+
+
 def todo(
     experiment: catalog.Experiment,
     runs_dir: Path,
@@ -64,10 +70,6 @@ def todo(
     seeds = [s for s in experiment.seeds if seeds is None or s in seeds]
     grid = [(m, t, s) for s in seeds for t in experiment.tasks for m in methods]
     scored = scores_dir / experiment.experiment_name / experiment.budget if scores_dir else None
-
-    def folder(root: Path, job: tuple[str, str, int]) -> Path:
-        method, task, seed = job
-        return root / method / task / f"seed{seed}"
 
     missing = [
         job
@@ -137,7 +139,7 @@ def train(args: argparse.Namespace, experiment: catalog.Experiment) -> list[str]
                 log.close()
                 del running[job]
                 if not ended(args, experiment, job, process.returncode, bool(stopping)):
-                    failed.append(f"{job[0]}/{job[1]}/seed{job[2]}")
+                    failed.append(str(folder(Path(), job)))
     finally:
         signal.signal(signal.SIGTERM, previous)
     if stopping:
@@ -155,15 +157,15 @@ def ended(
     before Lightning's handler was installed, i.e. still starting) has not failed: it resumes on
     the next start. A run that exits 143 on its own is a failure: the study would otherwise write
     tables without it and exit 0."""
-    run_dir = args.runs_root / experiment.experiment_name / job[0] / job[1] / f"seed{job[2]}"
-    name = f"{job[0]}/{job[1]}/seed{job[2]}"
+    run_dir = folder(args.runs_root / experiment.experiment_name, job)
+    name = str(folder(Path(), job))
     if returncode == 0 and records.is_complete(run_dir):
         summary = records.read_run(run_dir).summary
-        folder = scores.write(
+        scored = scores.write(
             scores.extract(run_dir),
             scores.score_folder(args.scores_dir, summary, experiment.experiment_name),
         )
-        print(f"done {name}; scores {folder}", flush=True)
+        print(f"done {name}; scores {scored}", flush=True)
         return True
     if stopping and returncode in (records.STOPPED_EXIT, -signal.SIGTERM):
         print(f"stopped {name}; checkpointed, resumes on the next start", flush=True)
