@@ -50,7 +50,7 @@ def write_pilot(args: argparse.Namespace) -> Path:
     out = report.out_dir(args.tables_dir, experiment.experiment_name, chosen.budget)
     out.mkdir(parents=True, exist_ok=True)
     path = out / "pilot.csv"
-    records.atomic_write_text(path, table.to_csv(index=False, float_format="%.6g"))
+    records.atomic_write_text(path, pilot.to_csv(table))
     print(pilot.markdown(table))
     print(pilot.decision(table))
     for task in table.loc[table["random_return"].isna(), "task"]:

@@ -22,7 +22,18 @@ import pandas as pd
 import pytest
 
 from phbench.metrics import imagination, phase_volume
-from phbench.results import aggregate, catalog, figures, records, report, scores, selection, tables
+from phbench.results import (
+    aggregate,
+    baselines,
+    catalog,
+    figures,
+    pilot,
+    records,
+    report,
+    scores,
+    selection,
+    tables,
+)
 from phbench.results.selection import SelectionError
 from tests.fixtures import runs as fixture
 
@@ -243,7 +254,8 @@ def test_ablation_rows_come_from_the_method_configs() -> None:
 
 
 def test_committed_tables_regenerate_identically_from_the_committed_scores(tmp_path) -> None:
-    """Every results/tables/<experiment>/<budget>/ rebuilt from results/scores alone."""
+    """Every results/tables/<experiment>/<budget>/ rebuilt from results/scores alone (and the
+    pilot's pilot.csv from them and results/baselines)."""
     committed = sorted(
         p for p in (REPO / "results" / "tables").glob("*/*") if p.is_dir() and any(p.glob("*.csv"))
     )
@@ -255,6 +267,13 @@ def test_committed_tables_regenerate_identically_from_the_committed_scores(tmp_p
         built = report.build_tables(chosen, reference_dir=REFERENCE)
         out = tmp_path / experiment / budget
         report.write_tables(built, out)
+        if (folder / "pilot.csv").exists():
+            tasks = catalog.experiment(experiment).tasks
+            base = baselines.load_baselines(REPO / "results" / "baselines", tasks)
+            table = pilot.pilot_table(
+                selection.load(REPO / "results" / "scores", experiment, budget, tasks), base, tasks
+            )
+            (out / "pilot.csv").write_text(pilot.to_csv(table))
         for path in folder.glob("*.csv"):
             assert (out / path.name).read_text() == path.read_text(), path
         for path in folder.glob("*.tex"):

@@ -71,6 +71,11 @@ def pilot_table(
     return table
 
 
+def to_csv(table: pd.DataFrame) -> str:
+    """pilot.csv's text: six significant digits, so a rebuild from the scores is byte-equal."""
+    return table.to_csv(index=False, float_format="%.6g")
+
+
 def choice(table: pd.DataFrame) -> str | None:
     """The task of the largest multiple if it is at least MIN_MULTIPLE, else None."""
     candidates = table.dropna(subset=["multiple"])
