@@ -6,7 +6,6 @@ numbers or files, not a copy of an expected output.
 
 from __future__ import annotations
 
-import importlib.util
 import json
 import os
 import shutil
@@ -36,6 +35,7 @@ from phbench.results import (
 )
 from phbench.results.selection import SelectionError
 from tests.fixtures import runs as fixture
+from tests.scripts import load_script
 
 REPO = Path(__file__).resolve().parents[2]
 REFERENCE = REPO / "results" / "reference"
@@ -361,15 +361,8 @@ def test_phase_space_panels_of_one_task_share_one_basis_and_limits(scores_root) 
 # -- the study ----------------------------------------------------------------------------------
 
 
-def _study():
-    spec = importlib.util.spec_from_file_location("study", REPO / "reproduce" / "study.py")
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
-
-
 def test_study_trains_only_what_is_not_complete(tmp_path) -> None:
-    study = _study()
+    study = load_script("study")
     experiment = catalog.experiment("cpu_study")
     runs_dir = tmp_path / experiment.experiment_name
     fixture._write_run(tmp_path, "r2dreamer", "walker_stand", 0, "cpu", complete=True)
@@ -433,7 +426,7 @@ time.sleep(120)
 
 
 def test_study_passes_sigterm_to_its_runs_and_starts_no_more(tmp_path, monkeypatch) -> None:
-    study = _study()
+    study = load_script("study")
 
     def command(args, experiment, job):
         folder = tmp_path / "jobs" / f"{job[0]}_seed{job[2]}"
@@ -474,7 +467,7 @@ def test_study_passes_sigterm_to_its_runs_and_starts_no_more(tmp_path, monkeypat
 def test_a_run_that_exits_143_unasked_is_a_failed_run(tmp_path, monkeypatch) -> None:
     """Only a study that is stopping takes exit 143 for a checkpointed stop; otherwise the study
     would write tables without that run and exit 0."""
-    study = _study()
+    study = load_script("study")
     monkeypatch.setattr(study, "command", lambda *a: [sys.executable, "-c", "exit(143)"])
     args = study.parser().parse_args(
         [f"--{kind}-{'root' if kind == 'runs' else 'dir'}={tmp_path / kind}" for kind in OUTPUTS]
@@ -494,7 +487,7 @@ def test_study_no_run_writes_every_table_and_figure_of_the_study(tmp_path) -> No
     argv = ["--no-run", "--runs-root", str(runs)]
     argv += ["--scores-dir", str(roots["scores"]), "--tables-dir", str(roots["tables"])]
     argv += ["--figures-dir", str(roots["figures"])]
-    _study().main(argv)
+    load_script("study").main(argv)
     out = roots["tables"] / "cpu_study" / "cpu"
     assert sorted(p.stem for p in out.glob("*.csv")) == sorted(report.TABLES)
     returns = (out / "table1_returns.csv").read_text()

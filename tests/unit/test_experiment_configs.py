@@ -1,13 +1,13 @@
 """Experiment configs compose with every budget, and the reproduce scripts sweep what exists."""
 
-import importlib.util
-import sys
 from argparse import Namespace
 from pathlib import Path
 
 import pytest
 from hydra import compose, initialize_config_dir
 from omegaconf import OmegaConf
+
+from tests.scripts import load_script
 
 REPO = Path(__file__).resolve().parents[2]
 CONFIGS = REPO / "configs"
@@ -37,13 +37,7 @@ PAPER_TASKS = [
 
 @pytest.fixture(scope="module")
 def sweep():
-    sys.path.insert(0, str(REPO / "reproduce"))
-    spec = importlib.util.spec_from_file_location("_sweep", REPO / "reproduce" / "_sweep.py")
-    module = importlib.util.module_from_spec(spec)
-    sys.modules.setdefault("_sweep", module)  # its dataclass resolves names through sys.modules
-    spec.loader.exec_module(module)
-    yield module
-    sys.path.remove(str(REPO / "reproduce"))
+    return load_script("_sweep")
 
 
 def _compose(overrides: list[str]):

@@ -1,7 +1,5 @@
 """reproduce/learning_check.py on the fixture runs: curves, final rows and the energy probe."""
 
-import importlib.util
-import sys
 from pathlib import Path
 
 import numpy as np
@@ -9,21 +7,13 @@ import pytest
 
 from phbench.metrics.alignment import alignment_metrics
 from phbench.results import records
+from tests.fixtures import runs as fixture
+from tests.scripts import load_script
 
 REPO = Path(__file__).resolve().parents[2]
 
 
-def _load(name: str, path: Path):
-    spec = importlib.util.spec_from_file_location(name, path)
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
-
-
-fixture = _load("fixture_runs", REPO / "tests/fixtures/runs.py")
-sys.path.insert(0, str(REPO / "reproduce"))  # learning_check imports its sibling baseline_policies
-learning_check = _load("learning_check", REPO / "reproduce/learning_check.py")
-sys.path.remove(str(REPO / "reproduce"))
+learning_check = load_script("learning_check")  # it imports its sibling baseline_policies
 
 
 @pytest.fixture(scope="module")

@@ -2,10 +2,8 @@
 
 from __future__ import annotations
 
-import importlib.util
 import math
 import shutil
-import sys
 from pathlib import Path
 
 import pandas as pd
@@ -14,6 +12,7 @@ import pytest
 from phbench.results import baselines, pilot
 from phbench.results.selection import ScoreRecord, Selection
 from tests.fixtures import runs as fixture
+from tests.scripts import load_script
 
 REPO = Path(__file__).resolve().parents[2]
 TASKS = ("cheetah_run", "walker_walk", "reacher_easy")
@@ -107,19 +106,6 @@ def test_a_task_whose_random_policy_scores_zero_or_nothing_has_no_multiple() -> 
     assert "| reacher_easy | -- |" in pilot.markdown(nothing)
 
 
-def _pilot_script():
-    sys.path.insert(0, str(REPO / "reproduce"))
-    try:
-        spec = importlib.util.spec_from_file_location(
-            "pilot_script", REPO / "reproduce" / "pilot.py"
-        )
-        module = importlib.util.module_from_spec(spec)
-        spec.loader.exec_module(module)
-    finally:
-        sys.path.remove(str(REPO / "reproduce"))
-    return module
-
-
 def test_pilot_script_writes_the_pilot_table_beside_the_pilots_artefacts(tmp_path, capsys) -> None:
     runs = tmp_path / "runs"
     for task in ("cheetah_run", "walker_walk"):  # reacher_easy not trained yet
@@ -132,7 +118,7 @@ def test_pilot_script_writes_the_pilot_table_beside_the_pilots_artefacts(tmp_pat
     argv = ["--no-run", "--runs-root", str(runs), "--baselines-dir", str(base_dir)]
     for name, root in roots.items():
         argv += [f"--{name}-dir", str(root)]
-    path = _pilot_script().main(argv)
+    path = load_script("pilot").main(argv)
     assert path == roots["tables"] / "cpu_pilot" / "cpu" / "pilot.csv"
     table = pd.read_csv(path)
     # fixture final returns: R2-Dreamer 400 + task level (cheetah 0, walker_walk 200)

@@ -2,21 +2,10 @@
 
 from __future__ import annotations
 
-import importlib.util
-
 import numpy as np
 
 from phbench.probes import LoadedRun
-from tests.helpers import REPO
-
-
-def _script():
-    spec = importlib.util.spec_from_file_location(
-        "policy_modes", REPO / "reproduce" / "policy_modes.py"
-    )
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
+from tests.scripts import load_script
 
 
 class CountingEnv:
@@ -46,7 +35,7 @@ class TwoWayAgent:
 
 
 def test_returns_sum_an_episodes_rewards_for_each_way_of_acting() -> None:
-    script = _script()
+    script = load_script("policy_modes")
     loaded = LoadedRun(agent=TwoWayAgent(), cfg=None, env=CountingEnv(length=4))
     np.testing.assert_array_equal(script.episode_returns(loaded, 3, explore=False), [4.0] * 3)
     np.testing.assert_array_equal(script.episode_returns(loaded, 2, explore=True), [12.0] * 2)

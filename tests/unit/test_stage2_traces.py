@@ -1,16 +1,12 @@
 """reproduce/stage2_traces.py on a constructed train.csv: landmarks, windows, episode returns."""
 
-import importlib.util
-from pathlib import Path
-
 import numpy as np
 import pandas as pd
 import pytest
 
-PATH = Path(__file__).resolve().parents[2] / "reproduce" / "stage2_traces.py"
-spec = importlib.util.spec_from_file_location("stage2_traces", PATH)
-stage2_traces = importlib.util.module_from_spec(spec)
-spec.loader.exec_module(stage2_traces)
+from tests.scripts import load_script
+
+stage2_traces = load_script("stage2_traces")
 C = stage2_traces.C
 
 

@@ -1,6 +1,5 @@
 """Aggregation of fixture runs into tables, compared with golden CSV/LaTeX files."""
 
-import importlib.util
 import io
 import sys
 from pathlib import Path
@@ -10,6 +9,7 @@ import pytest
 
 from phbench.results import catalog, records, report, tables
 from tests.fixtures import runs as fixture
+from tests.scripts import load_script
 
 REPO = Path(__file__).resolve().parents[2]
 GOLDEN = REPO / "tests" / "golden"
@@ -144,10 +144,7 @@ def test_figures_written_as_png_and_pdf(chosen, tmp_path: Path) -> None:
 def test_reproduce_table1_no_run_matches_golden(
     runs_root: Path, tmp_path: Path, monkeypatch
 ) -> None:
-    monkeypatch.syspath_prepend(str(REPO / "reproduce"))
-    spec = importlib.util.spec_from_file_location("reproduce_table1", REPO / "reproduce/table1.py")
-    script = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(script)
+    script = load_script("table1")
     argv = [
         "--no-run",
         "--experiment",
