@@ -21,21 +21,14 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from phbench.probes import LoadedRun, load_run, probe_env
+from phbench.probes import LoadedRun, collect_trajectories, load_run, probe_env
 
 
-@torch.no_grad()
 def episode_returns(loaded: LoadedRun, episodes: int, explore: bool) -> np.ndarray:
-    """(episodes,) returns of the loaded policy in its env, acting with samples if `explore`."""
-    returns = []
-    for _ in range(episodes):
-        obs, state, total = loaded.env.reset(), None, 0.0
-        while not bool(obs["is_last"][0]):
-            action, state = loaded.agent.act(obs, state, explore=explore)
-            obs = loaded.env.step(action)
-            total += float(obs["reward"][0])
-        returns.append(total)
-    return np.array(returns)
+    """(episodes,) returns of the loaded policy in its env, acting with samples if `explore`
+    (a reset's observation carries reward 0, so an episode's return is its rewards' sum)."""
+    rewards = collect_trajectories(loaded, episodes, explore=explore)["reward"]
+    return rewards.astype(np.float64).sum(axis=1)
 
 
 def measure(run_dir: Path, episodes: int) -> dict[str, np.ndarray]:

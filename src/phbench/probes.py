@@ -102,14 +102,18 @@ def load_run(run_dir: Path | str, device: str = "cpu") -> LoadedRun:
 
 @torch.no_grad()
 def collect_trajectories(
-    loaded: LoadedRun, episodes: int = EPISODES, max_steps: int | None = None
+    loaded: LoadedRun,
+    episodes: int = EPISODES,
+    max_steps: int | None = None,
+    explore: bool = False,
 ) -> dict[str, np.ndarray]:
-    """Evaluation-mode episodes of a loaded policy: observations and executed actions.
+    """Episodes of a loaded policy: observations and executed actions.
 
     Args:
         loaded: The policy and its env.
         episodes: E, episodes to record.
         max_steps: If set, cut every episode after this many agent steps (smoke budgets).
+        explore: Act with the policy's samples instead of its mode (evaluation's way).
 
     Shapes:
         -> image (E, T, C, H, W) uint8, action (E, T, A) float32, is_first (E, T) bool,
@@ -128,7 +132,7 @@ def collect_trajectories(
             if bool(obs["is_last"][0]) or (max_steps is not None and steps >= max_steps):
                 trace["action"].append(np.zeros(loaded.env.act_dim, dtype=np.float32))
                 break
-            action, state = loaded.agent.act(obs, state, explore=False)
+            action, state = loaded.agent.act(obs, state, explore=explore)
             trace["action"].append(np.asarray(action[0], dtype=np.float32))
             obs = loaded.env.step(action)
             steps += 1

@@ -12,11 +12,20 @@ class CountingEnv:
     """Episodes of `length` steps; the reward of a step is its action's value, the first
     observation of an episode has reward 0 and is never last."""
 
+    act_dim = 1
+
     def __init__(self, length: int) -> None:
         self.length, self.t = length, 0
 
     def obs(self, reward: float) -> dict[str, np.ndarray]:
-        return {"reward": np.array([reward]), "is_last": np.array([self.t == self.length])}
+        return {
+            "reward": np.array([reward]),
+            "is_last": np.array([self.t == self.length]),
+            "is_first": np.array([self.t == 0]),
+            "image": np.zeros((1, 3, 2, 2), np.uint8),
+            "qpos": np.zeros((1, 2)),
+            "energy": np.zeros((1, 2)),
+        }
 
     def reset(self) -> dict[str, np.ndarray]:
         self.t = 0
