@@ -178,14 +178,19 @@ class OnlineLoop(L.Callback):
         stops it when the failed update was undone (else the last checkpoint is that state)."""
         from phbench.agent import NonFiniteLossError
 
+        self._close_bar()  # the stop's one line starts on a line of its own
         if isinstance(exception, SIGTERMException) and not self.finished:
             self.save_checkpoint()
         if isinstance(exception, NonFiniteLossError) and exception.state_restored:
             self.save_checkpoint()
 
     def on_train_end(self, trainer, pl_module) -> None:
+        self._close_bar()
+
+    def _close_bar(self) -> None:
         if self._bar is not None:
             self._bar.close()
+            self._bar = None
 
     # -- collection ----------------------------------------------------------------------------
     def collect_step(self) -> None:

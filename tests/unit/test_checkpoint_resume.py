@@ -3,10 +3,12 @@ and the interrupted episodes are closed as truncations."""
 
 from __future__ import annotations
 
+import io
 from pathlib import Path
 
 import numpy as np
 import pytest
+from tqdm import tqdm
 
 from phbench.data.replay import Replay
 from phbench.envs import VectorEnv
@@ -97,3 +99,14 @@ def test_close_open_episodes_marks_a_truncation_only_where_an_episode_is_open() 
     # The stream whose last step already ends an episode is left as it was.
     np.testing.assert_array_equal(ended_stream["is_last"], before["is_last"][1])
     np.testing.assert_array_equal(ended_stream["action"], before["action"][1])
+
+
+def test_an_exception_closes_the_progress_bar_first(tmp_path: Path, env) -> None:
+    """So the one line a stopped or failed run prints is not appended to the bar's line."""
+    loop = loop_for(tmp_path / "run", env, Replay(1, 100))
+    console = io.StringIO()
+    loop._bar = bar = tqdm(total=100, file=console)
+    bar.update(10)
+    loop.on_exception(None, None, RuntimeError("update failed"))
+    assert loop._bar is None and bar.disable  # tqdm's mark of a closed bar
+    assert console.getvalue().endswith("\n")
