@@ -151,7 +151,8 @@ def train(args: argparse.Namespace, experiment: catalog.Experiment) -> list[str]
 def ended(
     args: argparse.Namespace, experiment: catalog.Experiment, job, returncode: int, stopping: bool
 ) -> bool:
-    """Report a job that ended and write its compact scores if it completed; False if it failed.
+    """Report a job that ended and write its score folder (`scores.export_run`) if it completed;
+    False if it failed.
 
     While the study stops, a run that exits 143 (checkpointed) or dies of SIGTERM (signalled
     before Lightning's handler was installed, i.e. still starting) has not failed: it resumes on
@@ -160,11 +161,7 @@ def ended(
     run_dir = folder(args.runs_root / experiment.experiment_name, job)
     name = str(folder(Path(), job))
     if returncode == 0 and records.is_complete(run_dir):
-        summary = records.read_run(run_dir).summary
-        scored = scores.write(
-            scores.extract(run_dir),
-            scores.score_folder(args.scores_dir, summary, experiment.experiment_name),
-        )
+        scored = scores.export_run(run_dir, args.scores_dir, experiment.experiment_name)
         print(f"done {name}; scores {scored}", flush=True)
         return True
     if stopping and returncode in (records.STOPPED_EXIT, -signal.SIGTERM):

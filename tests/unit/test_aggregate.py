@@ -405,6 +405,28 @@ def test_study_trains_only_what_is_not_complete(tmp_path) -> None:
     assert narrowed == [("ph_dreamer", "walker_stand", 1)]
 
 
+def test_a_run_the_study_sees_complete_is_committed_whole(runs_root, tmp_path) -> None:
+    """What a fresh clone needs of a completed run is written when it ends, not by a later
+    `--no-run`: the same folder `scores.export_runs` writes."""
+    study = load_script("study")
+    experiment = catalog.experiment("cpu_study")
+    runs = tmp_path / "runs" / experiment.experiment_name / "r2dreamer" / "walker_stand"
+    shutil.copytree(_run(runs_root, "r2dreamer", "walker_walk", 0), runs / "seed0")
+    args = study.parser().parse_args(
+        ["--runs-root", str(tmp_path / "runs"), "--scores-dir", str(tmp_path / "scores")]
+    )
+    job = ("r2dreamer", "walker_stand", 0)
+    assert study.ended(args, experiment, job, 0, stopping=False)
+    exported = scores.export_runs(tmp_path / "runs" / experiment.experiment_name, tmp_path / "b")
+    written = tmp_path / "scores" / exported[0].relative_to(tmp_path / "b")
+    assert sorted(p.name for p in written.iterdir()) == sorted(
+        p.name for p in exported[0].iterdir()
+    )
+    assert {"manifest.json", "summary.json", scores.TRAIN_TRACE_FILE} <= {
+        p.name for p in written.iterdir()
+    }
+
+
 OUTPUTS = ("runs", "scores", "tables", "figures")
 
 # A stand-in for phbench-train: marks that it started, then waits; SIGTERM makes it mark that and

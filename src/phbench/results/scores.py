@@ -359,6 +359,20 @@ def write_in_run(run_dir: Path | str) -> Path:
     return write(extract(run_dir), Path(run_dir) / IN_RUN_DIR)
 
 
+def export_run(run_dir: Path | str, scores_root: Path | str, experiment: str) -> Path:
+    """One complete run's folder in the scores layout: its compact score and, beside it, its run
+    records (`write_run_records`), as a study writes it when the run completes."""
+    return _export(extract(run_dir), run_dir, scores_root, experiment)
+
+
+def _export(
+    compact: CompactScore, run_dir: Path | str, scores_root: Path | str, experiment: str
+) -> Path:
+    folder = write(compact, score_folder(scores_root, compact.score, experiment))
+    write_run_records(run_dir, folder)
+    return folder
+
+
 def export_runs(
     runs_dir: Path | str, scores_root: Path | str, experiment: str | None = None
 ) -> list[Path]:
@@ -391,7 +405,5 @@ def export_runs(
                 "move one of them away",
             )
         seen[key] = run_dir
-        folder = write(compact, score_folder(scores_root, compact.score, experiment))
-        write_run_records(run_dir, folder)
-        written.append(folder)
+        written.append(_export(compact, run_dir, scores_root, experiment))
     return sorted(written)
