@@ -6,7 +6,7 @@
 
 Trains `configs/experiment/cpu_pilot.yaml` (one R2-Dreamer seed per candidate task at
 budget=cpu) through reproduce/study.py, with its options (complete runs skipped, interrupted ones
-resumed, each run's compact scores written as it completes), writes the pilot's tables and
+resumed, each run's score folder written as it completes), writes the pilot's tables and
 learning curves, then `results/tables/cpu_pilot/<budget>/pilot.csv`: per task the final return,
 the random and zero-action policies' returns on the same task (`results/baselines/`) and the
 multiple of random; `chosen` marks the task that joins cpu_study (`phbench.results.pilot`: the

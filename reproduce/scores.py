@@ -27,11 +27,7 @@ def main(argv: list[str] | None = None) -> list[Path]:
     try:
         for path in args.runs:
             if records.is_complete(path):
-                compact = scores.extract(path)
-                experiment = str(compact.score["experiment"])
-                folder = scores.score_folder(args.scores_dir, compact.score, experiment)
-                written.append(scores.write(compact, folder))
-                scores.write_run_records(path, folder)
+                written.append(scores.export_run(path, args.scores_dir))
             elif not path.is_dir():
                 raise records.RecordError(path, "no such folder")
             else:

@@ -7,12 +7,13 @@ python reproduce/study.py --no-run                        # only tables and figu
 Every run of the grid without summary.json is trained with ``phbench-train
 experiment=<name> method=<m> env.task=<t> seed=<s> torch_threads=<threads>`` (complete runs are
 skipped, interrupted ones resume from their last checkpoint), at most --jobs at once; each job's
-output goes to ``<runs-root>/<experiment_name>/logs/``. As soon as a run completes its compact
-scores are written to results/scores (ready to commit). At the end every table and figure of the
+output goes to ``<runs-root>/<experiment_name>/logs/``. As soon as a run completes its score
+folder (compact scores, manifest, summary, train trace) is written to results/scores (ready to
+commit). At the end every table and figure of the
 experiment is written (reproduce/report.py); a failed run is reported and the artefacts are
 written from what is complete, with exit status 1. SIGTERM is passed on to the runs in progress,
 which checkpoint where they are (phbench.loop); no new run starts, no table or figure is written
-(a run that completes meanwhile still gets its compact scores), and the script exits with status
+(a run that completes meanwhile still gets its score folder), and the script exits with status
 143: the same command resumes.
 """
 

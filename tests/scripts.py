@@ -19,6 +19,9 @@ def load_script(name: str) -> ModuleType:
     sys.path.insert(0, str(REPRODUCE))
     try:
         spec.loader.exec_module(module)
+    except BaseException:
+        del sys.modules[spec.name]  # as a failed import leaves no module behind
+        raise
     finally:
         sys.path.remove(str(REPRODUCE))
     return module

@@ -113,7 +113,7 @@ def collect_trajectories(
         loaded: The policy and its env.
         episodes: E, episodes to record.
         max_steps: If set, cut every episode after this many agent steps (smoke budgets).
-        explore: Act with the policy's samples instead of its mode (evaluation's way).
+        explore: Act with the policy's samples instead of its mean (evaluation's way).
 
     Shapes:
         -> image (E, T, C, H, W) uint8, action (E, T, A) float32, is_first (E, T) bool,

@@ -23,10 +23,8 @@ import pytest
 from phbench.metrics import imagination, phase_volume
 from phbench.results import (
     aggregate,
-    baselines,
     catalog,
     figures,
-    pilot,
     records,
     report,
     scores,
@@ -39,6 +37,7 @@ from tests.scripts import load_script
 
 REPO = Path(__file__).resolve().parents[2]
 REFERENCE = REPO / "results" / "reference"
+BASELINES = REPO / "results" / "baselines"
 
 
 @pytest.fixture(scope="module")
@@ -267,13 +266,14 @@ def test_committed_tables_regenerate_identically_from_the_committed_scores(tmp_p
         built = report.build_tables(chosen, reference_dir=REFERENCE)
         out = tmp_path / experiment / budget
         report.write_tables(built, out)
-        if (folder / "pilot.csv").exists():
-            tasks = catalog.experiment(experiment).tasks
-            base = baselines.load_baselines(REPO / "results" / "baselines", tasks)
-            table = pilot.pilot_table(
-                selection.load(REPO / "results" / "scores", experiment, budget, tasks), base, tasks
+        if (folder / "pilot.csv").exists():  # the pilot script's own table, from the scores
+            script = load_script("pilot")
+            script.write_pilot(
+                script.parser().parse_args(
+                    ["--experiment", experiment, "--scores-dir", str(REPO / "results" / "scores")]
+                    + ["--tables-dir", str(tmp_path), "--baselines-dir", str(BASELINES)]
+                )
             )
-            (out / "pilot.csv").write_text(pilot.to_csv(table))
         for path in folder.glob("*.csv"):
             assert (out / path.name).read_text() == path.read_text(), path
         for path in folder.glob("*.tex"):

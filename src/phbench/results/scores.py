@@ -359,10 +359,12 @@ def write_in_run(run_dir: Path | str) -> Path:
     return write(extract(run_dir), Path(run_dir) / IN_RUN_DIR)
 
 
-def export_run(run_dir: Path | str, scores_root: Path | str, experiment: str) -> Path:
+def export_run(run_dir: Path | str, scores_root: Path | str, experiment: str | None = None) -> Path:
     """One complete run's folder in the scores layout: its compact score and, beside it, its run
-    records (`write_run_records`), as a study writes it when the run completes."""
-    return _export(extract(run_dir), run_dir, scores_root, experiment)
+    records (`write_run_records`), as a study writes it when the run completes. `experiment`:
+    the folder below `scores_root`; default the run's own experiment name."""
+    compact = extract(run_dir)
+    return _export(compact, run_dir, scores_root, experiment or str(compact.score["experiment"]))
 
 
 def _export(
