@@ -12,6 +12,21 @@ callbacks, so the state saved is as consistent as a scheduled checkpoint's and a
 command loses no frames. The stop waits for the update in progress (a signal during the initial
 collection: for update 0) and any evaluation due in its collection; before `fit` starts and after
 it ends SIGTERM ends the process as usual.
+
+Order of events. Lightning's data fetcher draws each batch one step ahead (it fetches batch n+1
+before it runs update n), so the order is::
+
+    initial collection (ensure_ready), sample batch 0, sample batch 1,
+    collect for update 0 (on_train_batch_start), update 0 on batch 0, write back its latents
+    (on_train_batch_end), sample batch 2, collect for update 1, update 1 on batch 1, write back,
+    sample batch 3, ...
+
+Batch n (n >= 2) is thus drawn right after update n-2's write-back: it does not contain the
+steps collected for updates n-1 and n (2 B T / train_ratio agent steps) and reads the latents
+update n-1 has not yet written back. The reference collects, samples, updates and writes back in
+that order (batch n after update n-1's write-back and update n's collection), i.e. one update
+fresher. Every run of this code uses the order above, which tests/unit/test_replay_alignment.py
+pins.
 """
 
 from __future__ import annotations
