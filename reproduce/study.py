@@ -3,6 +3,7 @@
 python reproduce/study.py                                 # cpu_study: 2 jobs, 1 thread each
 python reproduce/study.py --experiment cpu_study --jobs 2 --threads 1
 python reproduce/study.py --no-run                        # only tables and figures
+python reproduce/study.py --status                        # each run's state, core-hours left
 
 Every run of the grid without summary.json is trained with ``phbench-train
 experiment=<name> method=<m> env.task=<t> seed=<s> torch_threads=<threads>`` (complete runs are
@@ -27,7 +28,7 @@ import sys
 import time
 from pathlib import Path
 
-from phbench.results import catalog, records, report, scores
+from phbench.results import catalog, progress, records, report, scores
 from phbench.results.selection import SelectionError
 
 
@@ -37,6 +38,11 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--jobs", type=int, default=2, help="training jobs at once")
     p.add_argument("--threads", type=int, default=1, help="torch threads per job")
     p.add_argument("--no-run", action="store_true", help="only write tables and figures")
+    p.add_argument(
+        "--status",
+        action="store_true",
+        help="only print each run's state and the core-hours left (phbench.results.progress)",
+    )
     p.add_argument("--methods", type=lambda v: v.split(","), help="train only these, e.g. a,b")
     p.add_argument("--seeds", type=lambda v: [int(x) for x in v.split(",")], help="e.g. 1,2")
     p.add_argument("--runs-root", type=Path, default=report.RUNS_ROOT)
@@ -49,8 +55,7 @@ def parser() -> argparse.ArgumentParser:
 
 def folder(root: Path, job: tuple[str, str, int]) -> Path:
     """The folder of one (method, task, seed) under a runs or scores root."""
-    method, task, seed = job
-    return root / method / task / f"seed{seed}"
+    return progress.run_folder(root, *job)
 
 
 def todo(
@@ -182,6 +187,10 @@ def run(args: argparse.Namespace) -> list[Path]:
         experiment = catalog.experiment(args.experiment)
     except ValueError as error:
         raise SystemExit(f"study.py: {error}") from None
+    if args.status:
+        grid = progress.cells(experiment, args.runs_root, args.scores_dir)
+        print(progress.render(experiment, grid))
+        return []
     failed = [] if args.no_run else train(args, experiment)
     try:
         paths = report.report(

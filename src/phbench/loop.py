@@ -48,7 +48,7 @@ from phbench.animation import write_episode_animation
 from phbench.data.replay import Replay
 from phbench.envs import VectorEnv
 from phbench.metrics.energy import EpisodePhysics
-from phbench.results.records import CHECKPOINT_FILE, EvalLog, write_summary
+from phbench.results.records import CHECKPOINT_FILE, LOOP_STATE_KEY, EvalLog, write_summary
 
 REPLAY_FILE = "replay.npz"  # the snapshot of checkpoints written before they named one
 
@@ -393,6 +393,11 @@ class OnlineLoop(L.Callback):
         for stale in folder.glob("replay*.npz"):
             if stale.name != self.replay_file:
                 stale.unlink()
+
+    @property
+    def state_key(self) -> str:
+        # Lightning's default (the class name), pinned: `records.loop_counters` reads it back.
+        return LOOP_STATE_KEY
 
     def state_dict(self) -> dict[str, Any]:
         return {

@@ -46,6 +46,7 @@ from phbench.results.records import (
     RecordError,
     config_changes,
     is_complete,
+    loop_counters,
     recorded_config,
     set_aside_attempt,
     write_manifest,
@@ -404,8 +405,7 @@ def train_locked(cfg: DictConfig, run_dir: Path) -> Path:
         )
         logger = TrainCSVLogger(run_dir)
         if checkpoint is not None:
-            frames = torch.load(checkpoint, map_location="cpu", weights_only=False)
-            logger.truncate_after(frames["callbacks"][loop.state_key]["env_frames"])
+            logger.truncate_after(loop_counters(checkpoint)["env_frames"])
         trainer = L.Trainer(
             accelerator="gpu" if device == "cuda" else "cpu",
             devices=1,

@@ -16,6 +16,8 @@ import numpy as np
 import pandas as pd
 import pytest
 
+from tests.scripts import load_script
+
 REPO = Path(__file__).resolve().parents[2]
 PYTHON = sys.executable
 METHODS = ("r2dreamer", "dreamerv3")
@@ -130,11 +132,7 @@ def test_reduced_table1_through_submitit_local(swept: dict) -> None:
 def test_shared_probe_trajectories_feed_every_model(swept: dict) -> None:
     """docs/metrics.md §3 on real checkpoints: one fixture per task, the same inputs to each."""
     sweep_dir = swept["runs"] / "ci_smoke"
-    sys.path.insert(0, str(REPO / "reproduce"))
-    try:
-        import phase_trajectories
-    finally:
-        sys.path.remove(str(REPO / "reproduce"))
+    phase_trajectories = load_script("phase_trajectories")
     written = phase_trajectories.build(sweep_dir, ["walker_walk"], episodes=2, max_steps=20)
     source, *probed = written["walker_walk"]
     assert source == sweep_dir / "probe_trajectories" / "walker_walk.npz"

@@ -14,8 +14,8 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 import pytest
-import torch
 
+from phbench.results import records
 from tests.helpers import REPO
 
 pytestmark = pytest.mark.slow
@@ -91,7 +91,7 @@ def run(args: list[str], run_dir: Path) -> subprocess.CompletedProcess:
 
 
 def loop_state(checkpoint: Path) -> dict:
-    return torch.load(checkpoint, map_location="cpu", weights_only=False)["callbacks"]["OnlineLoop"]
+    return records.loop_counters(checkpoint)
 
 
 def stream0(replay_file: Path, key: str) -> np.ndarray:

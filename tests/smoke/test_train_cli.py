@@ -17,7 +17,7 @@ import pandas as pd
 import pytest
 
 from phbench.metrics.energy import mean_squared_jerk, tec_terms
-from phbench.results.records import EVAL_COLUMNS
+from phbench.results.records import EVAL_COLUMNS, loop_counters
 from tests.helpers import METHODS, REPO
 
 pytestmark = pytest.mark.slow
@@ -261,11 +261,8 @@ def test_resume_continues_frame_count(tmp_path: Path) -> None:
     checkpoint = run_dir / "checkpoints" / "last.ckpt"
     kill_when(run_dir, overrides, checkpoint.exists)
     assert checkpoint.exists() and not (run_dir / "summary.json").exists()
-    import torch
-
-    saved = torch.load(checkpoint, map_location="cpu", weights_only=False)
-    frames_at_checkpoint = saved["callbacks"]["OnlineLoop"]["env_frames"]
-    updates_at_checkpoint = saved["callbacks"]["OnlineLoop"]["updates"]
+    saved = loop_counters(checkpoint)
+    frames_at_checkpoint, updates_at_checkpoint = saved["env_frames"], saved["updates"]
     assert 300 <= frames_at_checkpoint < 600
     killed = json.loads((run_dir / "run.lock").read_text())["pid"]  # SIGKILL left its lock file
     rerun = run_train(run_dir, *overrides)

@@ -155,6 +155,19 @@ def experiment(name: str, config_dir: Path = CONFIG_DIR) -> Experiment:
     )
 
 
+def budget_frames(budget: str, config_dir: Path = CONFIG_DIR) -> int:
+    """Env frames one run trains at `budget` (configs/budget/<budget>.yaml ``budget.env_frames``).
+
+    Raises:
+        ValueError: Naming the valid budgets, if there is no such config.
+    """
+    path = Path(config_dir) / "budget" / f"{budget}.yaml"
+    if not path.exists():
+        valid = sorted(p.stem for p in (Path(config_dir) / "budget").glob("*.yaml"))
+        raise ValueError(f"unknown budget '{budget}'; valid: {', '.join(valid)}")
+    return int(_yaml(path)["budget"]["env_frames"])
+
+
 def experiment_for_folder(experiment_name: str, config_dir: Path = CONFIG_DIR) -> Experiment | None:
     """The experiment config whose runs folder is `experiment_name` and that lists the most
     methods (several paper tables share one folder), else None."""

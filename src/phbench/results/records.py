@@ -18,7 +18,8 @@ A run folder is ``results/runs/<experiment>/<method>/<task>/seed<k>/`` with::
 
 Every write goes through `atomic_write_text`: a crash or preemption leaves either the old file or
 the new one, never a truncated file, so a resumed run and the aggregation can always trust what
-they read. Nothing here imports torch: records are read on machines that never train.
+they read. Nothing here imports torch at import time: records are read on machines that never
+train (only `loop_counters`, which opens a checkpoint, needs it).
 """
 
 from __future__ import annotations
@@ -85,6 +86,7 @@ PHASE_PROBES_FILE = "phase_probes.npz"
 ACTION_EFFECTS_FILE = "action_effects.csv"  # added after training by reproduce/action_effects.py
 EVAL_ANIMATION_FILE = "eval_episode.gif"  # phbench.animation
 CHECKPOINT_FILE = "checkpoints/last.ckpt"  # phbench.loop: the state a rerun resumes from
+LOOP_STATE_KEY = "OnlineLoop"  # a checkpoint's entry under "callbacks" holding the loop's counters
 STOPPED_EXIT = 143  # exit status of a run SIGTERM stopped once checkpointed (128 + SIGTERM)
 HYDRA_CONFIG = Path(".hydra") / "config.yaml"
 
@@ -426,6 +428,12 @@ def _read_json(path: Path) -> dict[str, Any]:
     return content
 
 
+def read_summary(run_dir: Path | str) -> dict[str, Any]:
+    """summary.json of a run folder (or of a score folder, which holds a copy); RecordError if it
+    is missing or unreadable."""
+    return _read_json(Path(run_dir) / SUMMARY_FILE)
+
+
 def is_complete(run_dir: Path | str) -> bool:
     """Whether the run finished: summary.json exists, parses, and has status "complete"."""
     path = Path(run_dir) / SUMMARY_FILE
@@ -435,6 +443,20 @@ def is_complete(run_dir: Path | str) -> bool:
         return _read_json(path).get("status") == "complete"
     except RecordError:
         return False
+
+
+def loop_counters(checkpoint: Path | str) -> dict[str, Any]:
+    """The training loop's counters saved in a checkpoint (`phbench.loop.OnlineLoop.state_dict`:
+    env_frames, updates, wall_s, ...): where a resumed run starts from and how long it has
+    trained. Raises RecordError naming the file if it is unreadable or holds no loop state."""
+    import torch  # here only: reading records needs no torch
+
+    path = Path(checkpoint)
+    try:
+        state = torch.load(path, map_location="cpu", weights_only=False, mmap=True)
+        return dict(state["callbacks"][LOOP_STATE_KEY])
+    except Exception as error:  # noqa: BLE001 - any unreadable checkpoint is reported the same way
+        raise RecordError(path, f"no loop state ({type(error).__name__}: {error})") from None
 
 
 # Records of a training attempt (not the run's identity: manifest and config stay in place).
