@@ -87,7 +87,8 @@ scores: install
 
 # The cpu-budget study (configs/experiment/cpu_study.yaml): trains what is missing, STUDY_JOBS
 # runs at a time with THREADS torch threads each (complete runs skipped, interrupted ones
-# resumed first, then seed by seed; each run's compact scores go to results/scores/cpu_study/cpu/ as it completes), then
+# resumed first, then task by task and seed by seed; each run's compact scores go to
+# results/scores/cpu_study/cpu/ as it completes), then
 # writes every table and figure of the study to results/tables|figures/cpu_study/cpu/.
 # Detached: nohup make study > study.log 2>&1 &
 STUDY_JOBS ?= 2

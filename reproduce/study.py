@@ -69,12 +69,13 @@ def todo(
     its compact scores are committed (a fresh clone has the scores of the runs finished
     elsewhere, not their folders); `methods` and `seeds` narrow the grid.
 
-    Order: runs with a checkpoint first (their training resumes instead of waiting), then seed by
-    seed, each seed in the experiment's method order, so a study interrupted at any point has a
+    Order: runs with a checkpoint first (their training resumes instead of waiting), then task by
+    task in the experiment's order (the first task's table fills before a second task starts),
+    each seed by seed in the experiment's method order, so a study interrupted at any point has a
     first seed of every method before a third of any."""
     methods = [m for m in experiment.methods if not methods or m in methods]
     seeds = [s for s in experiment.seeds if seeds is None or s in seeds]
-    grid = [(m, t, s) for s in seeds for t in experiment.tasks for m in methods]
+    grid = [(m, t, s) for t in experiment.tasks for s in seeds for m in methods]
     scored = scores_dir / experiment.experiment_name / experiment.budget if scores_dir else None
 
     missing = [

@@ -405,6 +405,15 @@ def test_study_trains_only_what_is_not_complete(tmp_path) -> None:
     assert narrowed == [("ph_dreamer", "walker_stand", 1)]
 
 
+def test_the_study_fills_its_first_task_before_it_starts_a_second(tmp_path) -> None:
+    study = load_script("study")
+    experiment = catalog.Experiment("two", "two", ("a", "b"), ("t1", "t2"), (0, 1), "cpu")
+    assert study.todo(experiment, tmp_path) == [
+        ("a", "t1", 0), ("b", "t1", 0), ("a", "t1", 1), ("b", "t1", 1),
+        ("a", "t2", 0), ("b", "t2", 0), ("a", "t2", 1), ("b", "t2", 1),
+    ]  # fmt: skip
+
+
 def test_a_run_the_study_sees_complete_is_committed_whole(runs_root, tmp_path) -> None:
     """What a fresh clone needs of a completed run is written when it ends, not by a later
     `--no-run`: the same folder `scores.export_runs` writes."""

@@ -77,14 +77,15 @@ def cell(method: str, task: str, seed: int, run_dir: Path, score_dir: Path, targ
 
 
 def cells(experiment: catalog.Experiment, runs_root: Path, scores_root: Path) -> list[Cell]:
-    """Every run of the experiment's grid, seed by seed in the experiment's method order."""
+    """Every run of the experiment's grid, task by task, each seed by seed in the experiment's
+    method order (the order `reproduce/study.py` trains them in)."""
     target = catalog.budget_frames(experiment.budget)
     runs_dir = Path(runs_root) / experiment.experiment_name
     scored_dir = Path(scores_root) / experiment.experiment_name / experiment.budget
     return [
         cell(m, t, s, run_folder(runs_dir, m, t, s), run_folder(scored_dir, m, t, s), target)
-        for s in experiment.seeds
         for t in experiment.tasks
+        for s in experiment.seeds
         for m in experiment.methods
     ]
 
