@@ -4,6 +4,13 @@
 # frames, size12M, train ratio 512): its tables say so in their captions. An untrained agent
 # scores ~130 on walker_stand, a random policy 140.4 and a zero-action one 114.7; R2-Dreamer's
 # seeds end between ~110 and ~450 at 20k frames (README, "Results at the cpu budget").
+# The second task is cheetah_run (cpu_pilot.yaml: R2-Dreamer's final return 24.4x a random
+# policy's, against 2.8x on walker_walk and 0 on reacher_easy). It joins env.task below once the
+# walker_stand grid is complete, so that the tables' task averages (Table 3, the ablations) are
+# not blank for every method until its cheetah_run runs exist. Its R2-Dreamer seed 0 is then the
+# pilot's run (same config: `experiment_name` is a runtime key): copy
+# results/scores/cpu_pilot/cpu/r2dreamer/cheetah_run/seed0/ to the same path under cpu_study/
+# (what scores.export_run of the pilot's run folder writes there, byte for byte).
 #   make study                                # trains what is missing, then every table/figure
 #   phbench-train experiment=cpu_study method=ph_dreamer seed=0   # one cell
 defaults:
