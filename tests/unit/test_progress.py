@@ -3,12 +3,13 @@
 from __future__ import annotations
 
 import json
+from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
 import torch
 
-from phbench.results import catalog, progress, records, scores
+from phbench.results import catalog, lock, progress, records, scores
 from tests.scripts import load_script
 
 TARGET = 20_000  # configs/budget/cpu.yaml
@@ -21,10 +22,11 @@ def _summary(folder: Path, wall_s: float, frames: int = TARGET) -> None:
 
 
 @pytest.fixture
-def roots(tmp_path: Path) -> dict[str, Path]:
+def roots(tmp_path: Path) -> Iterator[dict[str, Path]]:
     """cpu_study with two scored runs of R2-Dreamer (one score folder without its summary, as
     exported before summaries were copied: the run folder's is read), one of PH-Dreamer, a
-    complete DreamerV3 run not yet scored, and HRSSM seed 0 checkpointed at 5k frames."""
+    complete DreamerV3 run not yet scored, HRSSM seed 0 checkpointed at 5k frames and HRSSM seed 1
+    training before its first checkpoint."""
     runs = tmp_path / "runs" / "cpu_study"
     scored = tmp_path / "scores" / "cpu_study" / "cpu"
     for method, seed, wall_s, summary_in_scores in (
@@ -44,7 +46,10 @@ def roots(tmp_path: Path) -> dict[str, Path]:
     checkpoint.parent.mkdir(parents=True)
     loop_state = {"env_frames": 5000, "updates": 1250, "wall_s": 2500.0}
     torch.save({"state_dict": {}, "callbacks": {records.LOOP_STATE_KEY: loop_state}}, checkpoint)
-    return {"runs": tmp_path / "runs", "scores": tmp_path / "scores"}
+    # HRSSM seed 1 is training (this process holds its lock) and has no checkpoint yet.
+    held = lock.acquire(progress.run_folder(runs, "hrssm", "walker_stand", 1))
+    yield {"runs": tmp_path / "runs", "scores": tmp_path / "scores"}
+    held.release()
 
 
 def test_each_run_is_found_in_its_state_with_its_frames_and_training_time(roots) -> None:
@@ -62,8 +67,9 @@ def test_each_run_is_found_in_its_state_with_its_frames_and_training_time(roots)
         "hrssm", "walker_stand", 0, "started", 5000, TARGET, 2500.0
     )
     assert grid["hrssm", 1] == progress.Cell(
-        "hrssm", "walker_stand", 1, "not started", 0, TARGET, 0.0
+        "hrssm", "walker_stand", 1, "not started", 0, TARGET, 0.0, training=True
     )
+    assert not grid["hrssm", 0].training and not grid["hrssm", 2].training
 
 
 def test_the_time_left_uses_the_method_then_its_base_then_the_median_rate(roots) -> None:
@@ -82,7 +88,7 @@ def test_the_time_left_uses_the_method_then_its_base_then_the_median_rate(roots)
     # By hand: R2 s2 5000; V3 s1-2 20000; InfoNCE and DreamerPro 3 x 7500 each; HRSSM s0 7500,
     # s1-2 20000; PH s1-2 4000; 4 variants x 3 seeds x 2000: 125,500 s
     text = progress.render(experiment, grid)
-    assert "30 runs: 3 scored, 1 complete, 1 started, 25 not started" in text
+    assert "30 runs: 3 scored, 1 complete, 1 started, 25 not started; 1 training now" in text
     assert "left: 34.9 core-hours" in text
 
 

@@ -90,6 +90,26 @@ def describe_holder(info: dict | None) -> str:
     )
 
 
+def training_here(run_dir: Path | str) -> bool:
+    """Whether a live process on this host is named as the holder of `run_dir`'s lock: a read of
+    the lock file and the process table, which takes no lock (a probe that took the flock, even
+    for a moment, could make a starting trainer refuse). Advisory: a reused pid reads as live."""
+    path = Path(run_dir) / LOCK_FILE
+    try:
+        holder = _holder(path.read_text(encoding="utf-8"))
+    except OSError:
+        return False
+    if not holder or holder.get("host") != socket.gethostname():
+        return False
+    try:
+        os.kill(int(holder["pid"]), 0)
+    except (KeyError, ValueError, TypeError, ProcessLookupError):
+        return False
+    except PermissionError:
+        return True  # alive, owned by another user
+    return True
+
+
 def acquire(run_dir: Path | str) -> RunLock:
     """Lock `run_dir` for this process (creating the folder), or raise `RunLocked`.
 

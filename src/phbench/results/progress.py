@@ -7,6 +7,9 @@ Each (method, task, seed) cell is in one of four states:
     started       its run folder has a checkpoint: the next start resumes from that frame
     not started
 
+and, apart from its state, a run may be training now (a live process on this host holds its
+lock: it is ahead of its checkpoint, or before its first).
+
 The time a cell still needs is its frames left times a rate in seconds per env frame: the
 method's recorded training time over frames (summary.json ``wall_s``, summed over every segment
 of the run) in this experiment's finished runs, or while none has finished, in its started runs
@@ -22,7 +25,7 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
-from phbench.results import catalog, records, scores
+from phbench.results import catalog, lock, records, scores
 
 STATES = ("scored", "complete", "started", "not started")
 
@@ -38,6 +41,8 @@ class Cell:
             run, 0 otherwise.
         target: Env frames the run trains in all.
         wall_s: Seconds of training recorded so far (0 for a run not started).
+        training: A live process on this host holds the run's lock (`lock.training_here`): a
+            started run is ahead of its checkpoint, a "not started" one before its first.
     """
 
     method: str
@@ -47,6 +52,7 @@ class Cell:
     frames: int
     target: int
     wall_s: float
+    training: bool = False
 
     @property
     def finished(self) -> bool:
@@ -68,12 +74,13 @@ def cell(method: str, task: str, seed: int, run_dir: Path, score_dir: Path, targ
         frames = int(summary.get("env_frames", target))
         wall_s = float(summary.get("wall_s", 0.0))
         return Cell(method, task, seed, "scored" if scored else "complete", frames, frames, wall_s)
+    training = lock.training_here(run_dir)
     checkpoint = run_dir / records.CHECKPOINT_FILE
     if checkpoint.exists():
         counters = records.loop_counters(checkpoint)
         frames, wall_s = int(counters["env_frames"]), float(counters["wall_s"])
-        return Cell(method, task, seed, "started", frames, target, wall_s)
-    return Cell(method, task, seed, "not started", 0, target, 0.0)
+        return Cell(method, task, seed, "started", frames, target, wall_s, training)
+    return Cell(method, task, seed, "not started", 0, target, 0.0, training)
 
 
 def cells(experiment: catalog.Experiment, runs_root: Path, scores_root: Path) -> list[Cell]:
@@ -123,7 +130,7 @@ def render(experiment: catalog.Experiment, grid: Sequence[Cell]) -> str:
     width = max(len(c.method) for c in grid)
     lines = [
         f"{'method':<{width}}  {'task':<14} seed  {'state':<11} {'frames':>13}  "
-        f"{'trained h':>9}  {'left h':>6}  rate of"
+        f"{'trained h':>9}  {'left h':>6}  {'rate of':<{width}}  now"
     ]
     total = 0.0
     for c in grid:
@@ -131,9 +138,11 @@ def render(experiment: catalog.Experiment, grid: Sequence[Cell]) -> str:
         total += left
         lines.append(
             f"{c.method:<{width}}  {c.task:<14} {c.seed:>4}  {c.state:<11} "
-            f"{c.frames:>6}/{c.target:<6}  {c.wall_s / 3600:>9.2f}  {left / 3600:>6.2f}  {source}"
+            f"{c.frames:>6}/{c.target:<6}  {c.wall_s / 3600:>9.2f}  {left / 3600:>6.2f}  "
+            f"{source:<{width}}  {'training' if c.training else ''}".rstrip()
         )
     counts = ", ".join(f"{sum(c.state == s for c in grid)} {s}" for s in STATES)
+    counts += f"; {sum(c.training for c in grid)} training now"
     lines += [
         "",
         f"{experiment.name} at budget {experiment.budget}: {len(grid)} runs: {counts}",
