@@ -136,7 +136,7 @@ class Plan:
     def run_dirs(self) -> list[Path]:
         """Run folders of every job of the sweep (the train.yaml ``run_name`` layout)."""
         return [
-            self.runs_dir / method / task / f"seed{seed}"
+            records.run_folder(self.runs_dir, method, task, seed)
             for method, task, seed in itertools.product(self.swept_methods, self.tasks, self.seeds)
         ]
 

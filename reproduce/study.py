@@ -53,11 +53,6 @@ def parser() -> argparse.ArgumentParser:
     return p
 
 
-def folder(root: Path, job: tuple[str, str, int]) -> Path:
-    """The folder of one (method, task, seed) under a runs or scores root."""
-    return progress.run_folder(root, *job)
-
-
 def todo(
     experiment: catalog.Experiment,
     runs_dir: Path,
@@ -69,22 +64,29 @@ def todo(
     its compact scores are committed (a fresh clone has the scores of the runs finished
     elsewhere, not their folders); `methods` and `seeds` narrow the grid.
 
-    Order: runs with a checkpoint first (their training resumes instead of waiting), then task by
-    task in the experiment's order (the first task's table fills before a second task starts),
-    each seed by seed in the experiment's method order, so a study interrupted at any point has a
-    first seed of every method before a third of any."""
-    methods = [m for m in experiment.methods if not methods or m in methods]
-    seeds = [s for s in experiment.seeds if seeds is None or s in seeds]
-    grid = [(m, t, s) for t in experiment.tasks for s in seeds for m in methods]
-    scored = scores_dir / experiment.experiment_name / experiment.budget if scores_dir else None
+    Order: runs with a checkpoint first (their training resumes instead of waiting), then
+    `progress.grid`'s: task by task in the experiment's order (the first task's table fills
+    before a second task starts), each seed by seed in the experiment's method order, so a study
+    interrupted at any point has, on each task, a first seed of every method before a third of
+    any."""
+    grid = [
+        (m, t, s)
+        for m, t, s in progress.grid(experiment)
+        if (not methods or m in methods) and (seeds is None or s in seeds)
+    ]
+    scored = progress.scores_dir(scores_dir, experiment) if scores_dir else None
 
     missing = [
         job
         for job in grid
-        if not records.is_complete(folder(runs_dir, job))
-        and not (scored and (folder(scored, job) / scores.SCORE_FILE).exists())
+        if not records.is_complete(records.run_folder(runs_dir, *job))
+        and not (scored and (records.run_folder(scored, *job) / scores.SCORE_FILE).exists())
     ]
-    started = [job for job in missing if (folder(runs_dir, job) / records.CHECKPOINT_FILE).exists()]
+    started = [
+        job
+        for job in missing
+        if (records.run_folder(runs_dir, *job) / records.CHECKPOINT_FILE).exists()
+    ]
     return started + [job for job in missing if job not in started]
 
 
@@ -146,7 +148,7 @@ def train(args: argparse.Namespace, experiment: catalog.Experiment) -> list[str]
                 log.close()
                 del running[job]
                 if not ended(args, experiment, job, process.returncode, bool(stopping)):
-                    failed.append(str(folder(Path(), job)))
+                    failed.append(str(records.run_folder(Path(), *job)))
     finally:
         signal.signal(signal.SIGTERM, previous)
     if stopping:
@@ -165,8 +167,8 @@ def ended(
     before Lightning's handler was installed, i.e. still starting) has not failed: it resumes on
     the next start. A run that exits 143 on its own is a failure: the study would otherwise write
     tables without it and exit 0."""
-    run_dir = folder(args.runs_root / experiment.experiment_name, job)
-    name = str(folder(Path(), job))
+    run_dir = records.run_folder(args.runs_root / experiment.experiment_name, *job)
+    name = str(records.run_folder(Path(), *job))
     if returncode == 0 and records.is_complete(run_dir):
         scored = scores.export_run(run_dir, args.scores_dir, experiment.experiment_name)
         print(f"done {name}; scores {scored}", flush=True)
@@ -189,8 +191,11 @@ def run(args: argparse.Namespace) -> list[Path]:
     except ValueError as error:
         raise SystemExit(f"study.py: {error}") from None
     if args.status:
-        grid = progress.cells(experiment, args.runs_root, args.scores_dir)
-        print(progress.render(experiment, grid))
+        try:
+            cells = progress.cells(experiment, args.runs_root, args.scores_dir)
+        except (ValueError, records.RecordError) as error:
+            raise SystemExit(f"study.py: {error}") from None
+        print(progress.render(experiment, cells))
         return []
     failed = [] if args.no_run else train(args, experiment)
     try:

@@ -14,25 +14,23 @@ it is safe beside runs in progress.
 from __future__ import annotations
 
 import argparse
-import json
-import os
 import sys
 from dataclasses import dataclass
 from pathlib import Path
 
 import pandas as pd
 
-from phbench.results.lock import LOCK_FILE
+from phbench.results import lock
 from phbench.results.records import (
     CHECKPOINT_FILE,
     EVAL_FILE,
     HYDRA_CONFIG,
-    SUMMARY_FILE,
     TRAIN_FILE,
     RecordError,
     find_runs,
     is_complete,
     read_eval,
+    read_summary,
 )
 
 RUNS_ROOT = Path("results/runs")
@@ -71,8 +69,8 @@ def _config(run_dir: Path) -> dict:
 
 def _summary(run_dir: Path) -> dict:
     try:
-        return json.loads((run_dir / SUMMARY_FILE).read_text())
-    except (OSError, ValueError):
+        return read_summary(run_dir)
+    except RecordError:
         return {}
 
 
@@ -90,29 +88,6 @@ def _train_progress(run_dir: Path) -> tuple[int | None, int | None]:
     return (int(frames.iloc[-1]) if len(frames) else None), (
         int(updates) if updates is not None else None
     )
-
-
-def lock_holder(run_dir: Path) -> dict | None:
-    """The lock file's contents (pid, host, start) if a live process holds the run's
-    `run.lock` (phbench.results.lock), else None. Read from /proc/locks, so the report takes no
-    lock itself and cannot make a starting phbench-train find the folder busy; elsewhere than
-    Linux a run always reads as not running."""
-    path = run_dir / LOCK_FILE
-    try:
-        stat = os.stat(path)
-        locks = Path("/proc/locks").read_text()
-    except OSError:
-        return None
-    key = f"{os.major(stat.st_dev):02x}:{os.minor(stat.st_dev):02x}:{stat.st_ino}"
-    if not any(
-        line.split()[1:2] == ["FLOCK"] and key in line.split() for line in locks.splitlines()
-    ):
-        return None
-    try:
-        info = json.loads(path.read_text())
-    except (OSError, ValueError):
-        info = None
-    return info if isinstance(info, dict) else {}
 
 
 def run_status(run_dir: Path) -> RunStatus:
@@ -139,7 +114,7 @@ def run_status(run_dir: Path) -> RunStatus:
         summary = _summary(run_dir)
         status = status or "complete"
         frames, updates = summary.get("env_frames", frames), summary.get("updates", updates)
-    elif status is None and (holder := lock_holder(run_dir)) is not None:
+    elif status is None and (holder := lock.holder(run_dir)) is not None:
         status = f"running (pid {holder.get('pid', '?')} on {holder.get('host', '?')})"
     elif status is None:
         resumable = (run_dir / CHECKPOINT_FILE).exists()

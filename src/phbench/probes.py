@@ -37,7 +37,7 @@ import torch
 from omegaconf import DictConfig, OmegaConf
 
 from phbench.envs import VectorEnv
-from phbench.results.records import CHECKPOINT_FILE, PHASE_PROBES_FILE, is_complete
+from phbench.results.records import CHECKPOINT_FILE, PHASE_PROBES_FILE, is_complete, run_folder
 
 TRAJECTORIES_DIR = "probe_trajectories"
 SOURCE_METHOD = "r2dreamer"  # docs/metrics.md §3: the final R2-Dreamer seed-0 policy drives them
@@ -231,7 +231,7 @@ def build_trajectories(
     Kept if already newer than that run's checkpoint (unless `force`). Returns the fixture's
     path, or None when the source run is missing or incomplete.
     """
-    source = Path(runs_dir) / SOURCE_METHOD / task / f"seed{SOURCE_SEED}"
+    source = run_folder(runs_dir, SOURCE_METHOD, task, SOURCE_SEED)
     if not is_complete(source):
         return None
     path = trajectories_path(Path(runs_dir), task)

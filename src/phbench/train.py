@@ -42,6 +42,7 @@ from phbench.results.lock import RunLocked, describe_holder
 from phbench.results.lock import acquire as lock_run_dir
 from phbench.results.records import (
     CHECKPOINT_FILE,
+    LOOP_STATE_KEY,
     STOPPED_EXIT,
     RecordError,
     config_changes,
@@ -300,6 +301,7 @@ def checkpoint_to_resume(run_dir: Path, resume: bool) -> Path | None:
     try:
         state = torch.load(path, map_location="cpu", weights_only=False)
         assert isinstance(state, dict) and "state_dict" in state, "no state_dict in checkpoint"
+        assert LOOP_STATE_KEY in state.get("callbacks", {}), "no training-loop state in checkpoint"
     except Exception as error:  # noqa: BLE001 - any unreadable file is reported the same way
         sys.exit(
             f"phbench-train: corrupt checkpoint {path} ({type(error).__name__}: {error}); "

@@ -15,7 +15,8 @@ from pathlib import Path
 import pandas as pd
 import pytest
 
-from phbench.results.lock import LOCK_FILE, RunLocked, acquire, training_here
+from phbench.results import lock
+from phbench.results.lock import LOCK_FILE, RunLocked, acquire
 from tests.helpers import REPO
 from tests.smoke.test_train_cli import train_command
 
@@ -46,10 +47,7 @@ def test_lock_names_its_holder_and_refuses_a_second_process(tmp_path: Path) -> N
             acquire(tmp_path)
         assert str(tmp_path) in str(refused.value)
         assert f"process {holder.pid} on {socket.gethostname()}" in str(refused.value)
-        assert training_here(tmp_path)  # read without taking the lock: the holder keeps it
-        assert json.loads((tmp_path / LOCK_FILE).read_text())["pid"] == holder.pid
-        (tmp_path / LOCK_FILE).write_text(json.dumps({**info, "host": "elsewhere"}))
-        assert not training_here(tmp_path)  # a pid on another host is not this host's process
+        assert lock.holder(tmp_path) == info  # read from /proc/locks, no lock taken
     finally:
         holder.kill()
         holder.wait()
@@ -59,16 +57,16 @@ def test_lock_of_a_killed_process_is_taken_over(tmp_path: Path) -> None:
     holder = start_holder(tmp_path)
     holder.send_signal(signal.SIGKILL)
     holder.wait()
-    assert not training_here(tmp_path)  # its details are still in the file, its process is gone
-    with acquire(tmp_path) as lock:
-        assert lock.previous["pid"] == holder.pid  # the dead holder, reported
+    assert not lock.holder(tmp_path)  # its details are still in the file, its flock died with it
+    with acquire(tmp_path) as taken:
+        assert taken.previous["pid"] == holder.pid  # the dead holder, reported
         assert json.loads((tmp_path / LOCK_FILE).read_text())["pid"] == os.getpid()
         with pytest.raises(RunLocked):  # held again: by this process now
             acquire(tmp_path)
     assert not (tmp_path / LOCK_FILE).exists()  # a clean release removes the file
-    assert not training_here(tmp_path)
-    with acquire(tmp_path) as lock:
-        assert lock.previous is None  # nothing to take over after a clean release
+    assert lock.holder(tmp_path) is None
+    with acquire(tmp_path) as taken:
+        assert taken.previous is None  # nothing to take over after a clean release
 
 
 @pytest.mark.slow
@@ -105,5 +103,5 @@ def test_second_phbench_train_on_a_live_run_is_refused_at_once(tmp_path: Path) -
         evals = pd.read_csv(run_dir / "eval.csv")
         assert not evals.duplicated(["env_frames", "episode"]).any()
     # the killed trainer's lock is free and says who held it
-    with acquire(run_dir) as lock:
-        assert lock.previous["pid"] == first.pid
+    with acquire(run_dir) as taken:
+        assert taken.previous["pid"] == first.pid

@@ -90,24 +90,27 @@ def describe_holder(info: dict | None) -> str:
     )
 
 
-def training_here(run_dir: Path | str) -> bool:
-    """Whether a live process on this host is named as the holder of `run_dir`'s lock: a read of
-    the lock file and the process table, which takes no lock (a probe that took the flock, even
-    for a moment, could make a starting trainer refuse). Advisory: a reused pid reads as live."""
+def holder(run_dir: Path | str) -> dict | None:
+    """The lock file's contents (pid, host, start) if a live process holds the run's lock, else
+    None. Read from /proc/locks, so the caller takes no lock itself and cannot make a starting
+    trainer find the folder busy (a flock dies with its process, so a stale file left by a killed
+    one reads as free); elsewhere than Linux a run always reads as not held."""
     path = Path(run_dir) / LOCK_FILE
     try:
-        holder = _holder(path.read_text(encoding="utf-8"))
+        stat = os.stat(path)
+        locks = Path("/proc/locks").read_text()
     except OSError:
-        return False
-    if not holder or holder.get("host") != socket.gethostname():
-        return False
+        return None
+    key = f"{os.major(stat.st_dev):02x}:{os.minor(stat.st_dev):02x}:{stat.st_ino}"
+    if not any(
+        line.split()[1:2] == ["FLOCK"] and key in line.split() for line in locks.splitlines()
+    ):
+        return None
     try:
-        os.kill(int(holder["pid"]), 0)
-    except (KeyError, ValueError, TypeError, ProcessLookupError):
-        return False
-    except PermissionError:
-        return True  # alive, owned by another user
-    return True
+        info = json.loads(path.read_text())
+    except (OSError, ValueError):
+        info = None
+    return info if isinstance(info, dict) else {}
 
 
 def acquire(run_dir: Path | str) -> RunLock:

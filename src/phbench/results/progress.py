@@ -1,33 +1,38 @@
 """Where an experiment's grid stands, and the compute it still needs.
 
-Each (method, task, seed) cell is in one of four states:
+Each (method, task, seed) cell of the grid is in one of these states:
 
-    scored        its score folder is in the scores root (committed, or ready to commit)
-    complete      its run folder has summary.json, its score folder is not written yet
-    started       its run folder has a checkpoint: the next start resumes from that frame
+    scored                 its score folder is in the scores root (committed, or ready to be)
+    complete               its run folder has summary.json; its score folder is not written yet
+    started                its run folder has a checkpoint: the next start resumes from its frame
+    checkpoint unreadable  its checkpoint cannot be read (phbench-train refuses to resume it)
     not started
 
-and, apart from its state, a run may be training now (a live process on this host holds its
-lock: it is ahead of its checkpoint, or before its first).
+and a cell not finished may be training now (a live process holds its run.lock,
+`lock.holder`): ahead of its checkpoint, or before its first. `phbench-report` shows the records
+of the run folders that exist; this is the grid's view, with the cells that have no folder here
+(scored elsewhere, or not started).
 
 The time a cell still needs is its frames left times a rate in seconds per env frame: the
-method's recorded training time over frames (summary.json ``wall_s``, summed over every segment
-of the run) in this experiment's finished runs, or while none has finished, in its started runs
-(checkpoint ``wall_s`` so far over frames so far); else the rate of the method config it builds
-on (an ablation's base); else the median of the methods' rates. Rates are whatever machine
-trained the records, one job per core, so the total is in core-hours of those machines.
+method's recorded training time over frames (``wall_s``, summed over every segment of a run) in
+this experiment's finished runs, or while none has finished, in its started runs (the
+checkpoint's ``wall_s`` and frames so far); else the rate of the method config it builds on (an
+ablation's base); else the median of the methods' rates. Rates are those of whichever machines
+and thread counts trained the records, so the total is in hours of one such training job.
 """
 
 from __future__ import annotations
 
+import json
+import math
 import statistics
-from collections.abc import Sequence
+from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
 from phbench.results import catalog, lock, records, scores
 
-STATES = ("scored", "complete", "started", "not started")
+STATES = ("scored", "complete", "started", "checkpoint unreadable", "not started")
 
 
 @dataclass(frozen=True)
@@ -40,9 +45,8 @@ class Cell:
         frames: Env frames trained: the run's total once finished, the checkpoint's for a started
             run, 0 otherwise.
         target: Env frames the run trains in all.
-        wall_s: Seconds of training recorded so far (0 for a run not started).
-        training: A live process on this host holds the run's lock (`lock.training_here`): a
-            started run is ahead of its checkpoint, a "not started" one before its first.
+        wall_s: Seconds of training recorded so far (0 where nothing is recorded).
+        training: A live process holds the run's lock (always False for a finished run).
     """
 
     method: str
@@ -59,49 +63,87 @@ class Cell:
         return self.state in ("scored", "complete")
 
 
-def run_folder(root: Path, method: str, task: str, seed: int) -> Path:
-    """The folder of one run below a runs or scores root (``<method>/<task>/seed<k>``)."""
-    return Path(root) / method / task / f"seed{seed}"
+def grid(experiment: catalog.Experiment) -> list[tuple[str, str, int]]:
+    """(method, task, seed) of every run, task by task, each seed by seed in the experiment's
+    method order: the order `reproduce/study.py` trains them in (after resuming started ones)."""
+    return [
+        (m, t, s) for t in experiment.tasks for s in experiment.seeds for m in experiment.methods
+    ]
+
+
+def scores_dir(scores_root: Path | str, experiment: catalog.Experiment) -> Path:
+    """``<scores root>/<experiment_name>/<budget>``: where the experiment's score folders go."""
+    return Path(scores_root) / experiment.experiment_name / str(experiment.budget)
 
 
 def cell(method: str, task: str, seed: int, run_dir: Path, score_dir: Path, target: int) -> Cell:
     """The state of one run from its run folder and its score folder."""
-    scored = (score_dir / scores.SCORE_FILE).exists()
-    if scored or records.is_complete(run_dir):
-        # A score folder exported before summary.json was copied beside it has none.
-        folders = [f for f in (score_dir, run_dir) if (f / records.SUMMARY_FILE).exists()]
-        summary = records.read_summary(folders[0]) if folders else {}
-        frames = int(summary.get("env_frames", target))
-        wall_s = float(summary.get("wall_s", 0.0))
-        return Cell(method, task, seed, "scored" if scored else "complete", frames, frames, wall_s)
-    training = lock.training_here(run_dir)
+    finished = _finished(score_dir, run_dir)
+    if finished is not None:
+        state, frames, wall_s = finished
+        return Cell(method, task, seed, state, frames, frames, wall_s)
+    training = lock.holder(run_dir) is not None
     checkpoint = run_dir / records.CHECKPOINT_FILE
-    if checkpoint.exists():
+    if not checkpoint.exists():
+        return Cell(method, task, seed, "not started", 0, target, 0.0, training)
+    try:
         counters = records.loop_counters(checkpoint)
-        frames, wall_s = int(counters["env_frames"]), float(counters["wall_s"])
-        return Cell(method, task, seed, "started", frames, target, wall_s, training)
-    return Cell(method, task, seed, "not started", 0, target, 0.0, training)
+    except records.RecordError:
+        return Cell(method, task, seed, "checkpoint unreadable", 0, target, 0.0, training)
+    frames, wall_s = int(counters.get("env_frames", 0)), float(counters.get("wall_s", 0.0))
+    return Cell(method, task, seed, "started", frames, target, wall_s, training)
+
+
+def _finished(score_dir: Path, run_dir: Path) -> tuple[str, int, float] | None:
+    """(state, env frames, wall_s) of a scored or complete run, else None. Both records hold the
+    frames and training time (score.json copies them from summary.json); an unreadable one is
+    read as 0 frames of unknown time, which leaves it out of the rates."""
+    score = score_dir / scores.SCORE_FILE
+    if score.exists():
+        try:
+            content = json.loads(score.read_text(encoding="utf-8"))
+        except (OSError, ValueError):
+            content = {}
+        return "scored", int(content.get("env_frames", 0)), float(content.get("wall_s", 0.0))
+    if records.is_complete(run_dir):
+        summary = records.read_summary(run_dir)
+        return "complete", int(summary.get("env_frames", 0)), float(summary.get("wall_s", 0.0))
+    return None
 
 
 def cells(experiment: catalog.Experiment, runs_root: Path, scores_root: Path) -> list[Cell]:
-    """Every run of the experiment's grid, task by task, each seed by seed in the experiment's
-    method order (the order `reproduce/study.py` trains them in)."""
+    """Every run of the experiment's grid (`grid` order).
+
+    Raises:
+        ValueError: If the experiment names no budget of its own (its target frames are unknown).
+    """
+    if experiment.budget is None:
+        raise ValueError(
+            f"experiment {experiment.name} names no budget of its own (no override /budget), so "
+            "its runs' frames are unknown"
+        )
     target = catalog.budget_frames(experiment.budget)
     runs_dir = Path(runs_root) / experiment.experiment_name
-    scored_dir = Path(scores_root) / experiment.experiment_name / experiment.budget
+    scored = scores_dir(scores_root, experiment)
     return [
-        cell(m, t, s, run_folder(runs_dir, m, t, s), run_folder(scored_dir, m, t, s), target)
-        for t in experiment.tasks
-        for s in experiment.seeds
-        for m in experiment.methods
+        cell(
+            m,
+            t,
+            s,
+            records.run_folder(runs_dir, m, t, s),
+            records.run_folder(scored, m, t, s),
+            target,
+        )
+        for m, t, s in grid(experiment)
     ]
 
 
-def rates(grid: Sequence[Cell]) -> dict[str, float]:
+def rates(cells: Iterable[Cell]) -> dict[str, float]:
     """Seconds per env frame of each method that has trained: its finished runs' training time
     over their frames, or while none has finished, that of its started runs so far."""
-    rate = {}
-    for pool in ([c for c in grid if c.finished], [c for c in grid if c.state == "started"]):
+    cells = list(cells)
+    rate: dict[str, float] = {}
+    for pool in ([c for c in cells if c.finished], [c for c in cells if c.state == "started"]):
         for method in dict.fromkeys(c.method for c in pool if c.method not in rate):
             trained = [c for c in pool if c.method == method and c.frames > 0 and c.wall_s > 0]
             if trained:
@@ -115,38 +157,45 @@ def seconds_left(c: Cell, method_rates: dict[str, float]) -> tuple[float, str]:
     for a finished cell, (nan, "") when no rate is known at all."""
     if c.finished:
         return 0.0, ""
-    left = c.target - c.frames
+    left = max(c.target - c.frames, 0)
     for method in (c.method, *catalog.method_parents(c.method)):
         if method in method_rates:
             return left * method_rates[method], method
     if method_rates:
         return left * statistics.median(method_rates.values()), "median"
-    return float("nan"), ""
+    return math.nan, ""
 
 
-def render(experiment: catalog.Experiment, grid: Sequence[Cell]) -> str:
-    """The grid as a text table, then the count of each state and the core-hours left."""
-    method_rates = rates(grid)
-    width = max(len(c.method) for c in grid)
+def _hours(seconds: float) -> str:
+    return "?" if math.isnan(seconds) else f"{seconds / 3600:.2f}"
+
+
+def render(experiment: catalog.Experiment, cells: Sequence[Cell]) -> str:
+    """The grid as a text table, then the count of each state and the hours of training left."""
+    method_rates = rates(cells)
+    width = max([len("method"), *(len(c.method) for c in cells)])
+    state_width = max([len("state"), *(len(c.state) for c in cells)])
     lines = [
-        f"{'method':<{width}}  {'task':<14} seed  {'state':<11} {'frames':>13}  "
+        f"{'method':<{width}}  {'task':<14} seed  {'state':<{state_width}} {'frames':>13}  "
         f"{'trained h':>9}  {'left h':>6}  {'rate of':<{width}}  now"
     ]
     total = 0.0
-    for c in grid:
+    for c in cells:
         left, source = seconds_left(c, method_rates)
         total += left
         lines.append(
-            f"{c.method:<{width}}  {c.task:<14} {c.seed:>4}  {c.state:<11} "
-            f"{c.frames:>6}/{c.target:<6}  {c.wall_s / 3600:>9.2f}  {left / 3600:>6.2f}  "
+            f"{c.method:<{width}}  {c.task:<14} {c.seed:>4}  {c.state:<{state_width}} "
+            f"{c.frames:>6}/{c.target:<6}  {c.wall_s / 3600:>9.2f}  {_hours(left):>6}  "
             f"{source:<{width}}  {'training' if c.training else ''}".rstrip()
         )
-    counts = ", ".join(f"{sum(c.state == s for c in grid)} {s}" for s in STATES)
-    counts += f"; {sum(c.training for c in grid)} training now"
+    counts = ", ".join(f"{sum(c.state == s for c in cells)} {s}" for s in STATES)
+    counts += f"; {sum(c.training for c in cells)} training now"
+    known = "" if math.isnan(total) else f"{total / 3600:.1f} h"
     lines += [
         "",
-        f"{experiment.name} at budget {experiment.budget}: {len(grid)} runs: {counts}",
-        f"left: {total / 3600:.1f} core-hours, one job per core",
+        f"{experiment.name} at budget {experiment.budget}: {len(cells)} runs: {counts}",
+        f"left: {known or 'unknown (no run has trained yet)'} of training for one job at a time "
+        "(divide by the jobs run at once)",
         "(s per env frame: the recorded training time of the method's finished runs, else of its "
         "started ones, else its base method's, else the median method's, on whichever machines "
         "trained them)",

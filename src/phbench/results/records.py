@@ -445,6 +445,12 @@ def is_complete(run_dir: Path | str) -> bool:
         return False
 
 
+def run_folder(root: Path | str, method: str, task: str, seed: int) -> Path:
+    """``<root>/<method>/<task>/seed<k>``: a run's folder below ``<runs root>/<experiment>`` (the
+    layout above), and its score folder below ``<scores root>/<experiment>/<budget>``."""
+    return Path(root) / method / task / f"seed{int(seed)}"
+
+
 def loop_counters(checkpoint: Path | str) -> dict[str, Any]:
     """The training loop's counters saved in a checkpoint (`phbench.loop.OnlineLoop.state_dict`:
     env_frames, updates, wall_s, ...): where a resumed run starts from and how long it has

@@ -311,13 +311,11 @@ def arrays_of(folder: Path | str) -> dict[str, np.ndarray]:
 
 def score_folder(scores_root: Path | str, score: Mapping[str, Any], experiment: str) -> Path:
     """``<scores root>/<experiment>/<budget>/<method>/<task>/seed<k>``."""
-    return (
-        Path(scores_root)
-        / experiment
-        / str(score["budget"])
-        / str(score["method"])
-        / str(score["task"])
-        / f"seed{int(score['seed'])}"
+    return records.run_folder(
+        Path(scores_root) / experiment / str(score["budget"]),
+        str(score["method"]),
+        str(score["task"]),
+        int(score["seed"]),
     )
 
 
