@@ -45,8 +45,10 @@ def roots(tmp_path: Path) -> Iterator[dict[str, Path]]:
         ("r2dreamer", 1, 6000.0),
         ("ph_dreamer", 0, 2000.0),
     ):
-        score = {"env_frames": TARGET, "wall_s": wall_s}
-        _write(records.run_folder(scored, method, WALKER, seed), scores.SCORE_FILE, score)
+        folder = records.run_folder(scored, method, WALKER, seed)
+        score = {"format": scores.FORMAT, "env_frames": TARGET, "wall_s": wall_s}
+        _write(folder, scores.SCORE_FILE, score)
+        (folder / scores.EVAL_FILE).write_text(",".join(records.EVAL_COLUMNS) + "\n")
     summary = {"status": "complete", "env_frames": TARGET, "wall_s": 10000.0}
     _write(records.run_folder(runs, "dreamerv3", WALKER, 0), records.SUMMARY_FILE, summary)
     _checkpoint(

@@ -23,7 +23,6 @@ and thread counts trained the records, so the total is in hours of one such trai
 
 from __future__ import annotations
 
-import json
 import math
 import statistics
 from collections.abc import Iterable, Sequence
@@ -98,11 +97,10 @@ def _finished(score_dir: Path, run_dir: Path) -> tuple[str, int, float] | None:
     """(state, env frames, wall_s) of a scored or complete run, else None. Both records hold the
     frames and training time (score.json copies them from summary.json); an unreadable one is
     read as 0 frames of unknown time, which leaves it out of the rates."""
-    score = score_dir / scores.SCORE_FILE
-    if score.exists():
+    if (score_dir / scores.SCORE_FILE).exists():
         try:
-            content = json.loads(score.read_text(encoding="utf-8"))
-        except (OSError, ValueError):
+            content = scores.read(score_dir).score
+        except records.RecordError:
             content = {}
         return "scored", int(content.get("env_frames", 0)), float(content.get("wall_s", 0.0))
     if records.is_complete(run_dir):
