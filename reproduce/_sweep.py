@@ -306,7 +306,7 @@ def _overridden(args: argparse.Namespace, key: str) -> bool:
 
 
 def write_tables(args: argparse.Namespace, plan: Plan, built: Sequence[TableData]) -> list[Path]:
-    """Write each table's CSV and LaTeX and report its missing cells."""
+    """Write each table's CSV, LaTeX and Markdown and report its missing cells."""
     budget = built[0].budget if built else plan.budget
     out = args.out or report.out_dir(report.TABLES_ROOT, plan.experiment_name, budget)
     for data in built:

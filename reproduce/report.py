@@ -5,7 +5,7 @@ python reproduce/report.py                          # every experiment folder wi
 python reproduce/report.py --experiment cpu_study   # one (a config name or a runs folder name)
 python reproduce/report.py --experiment table1 --budget paper --seeds 0,1
 
-Writes results/tables/<experiment_name>/<budget>/*.csv|tex and
+Writes results/tables/<experiment_name>/<budget>/*.csv|tex|md and
 results/figures/<experiment_name>/<budget>/*.png|pdf. Nothing to build from, several budgets
 without --budget, duplicate runs, or a table that would hold fewer numbers than the file it
 replaces: one line on stderr, exit status 1, nothing written.

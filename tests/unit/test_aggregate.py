@@ -263,7 +263,7 @@ def test_committed_tables_regenerate_identically_from_the_committed_scores(tmp_p
     for folder in committed:
         experiment, budget = folder.parent.name, folder.name
         chosen = selection.load(REPO / "results" / "scores", experiment, budget)
-        built = report.build_tables(chosen, reference_dir=REFERENCE)
+        built = report.build_tables(chosen, reference_dir=REFERENCE, baselines_dir=BASELINES)
         out = tmp_path / experiment / budget
         report.write_tables(built, out)
         if (folder / "pilot.csv").exists():  # the pilot script's own table, from the scores
@@ -274,10 +274,9 @@ def test_committed_tables_regenerate_identically_from_the_committed_scores(tmp_p
                     + ["--tables-dir", str(tmp_path), "--baselines-dir", str(BASELINES)]
                 )
             )
-        for path in folder.glob("*.csv"):
-            assert (out / path.name).read_text() == path.read_text(), path
-        for path in folder.glob("*.tex"):
-            assert (out / path.name).read_text() == path.read_text(), path
+        for suffix in tables.FORMATS:
+            for path in folder.glob(f"*.{suffix}"):
+                assert (out / path.name).read_text() == path.read_text(), path
 
 
 def test_tables_rebuilt_from_scores_alone_equal_those_from_the_runs(runs_root, tmp_path) -> None:
@@ -289,7 +288,7 @@ def test_tables_rebuilt_from_scores_alone_equal_those_from_the_runs(runs_root, t
     )
     report.write_tables(report.build_tables(alone, tasks=fixture.TASKS), tmp_path / "b")
     names = sorted(p.name for p in (tmp_path / "a").iterdir())
-    assert len(names) == 2 * len(report.TABLES)
+    assert len(names) == len(tables.FORMATS) * len(report.TABLES)
     for name in names:
         assert (tmp_path / "a" / name).read_bytes() == (tmp_path / "b" / name).read_bytes()
 
@@ -582,3 +581,46 @@ def test_figure3_zoom_is_where_the_energy_moves() -> None:
     first, last = figures.zoom_window(energy)
     assert last - first == figures.INSET_STEPS and first <= 300 and 319 <= last
     assert figures.zoom_window(np.arange(10.0)) == (0, 9)  # shorter than a window: all of it
+
+
+def test_runs_table_holds_every_run_of_the_grid_and_names_the_untrained(scores_root) -> None:
+    chosen = selection.load(scores_root, fixture.EXPERIMENT, "smoke")
+    base = pd.DataFrame(
+        {
+            "task": ["cheetah_run"] * 3,
+            "policy": ["random", "random", "zero"],
+            "episode": [0, 1, 0],
+            "return": [1.0, 3.0, 0.5],
+        }
+    )
+    data = aggregate.runs(chosen, list(fixture.METHODS), list(fixture.TASKS), (0, 1), base)
+    assert data.stats == [f"{t}/seed{s}" for t in fixture.TASKS for s in (0, 1)]
+    # Fixture episodes are final_return -+ 5: mean final_return, sample std sqrt(50); the
+    # evaluation before the last (500 of 1000 frames) is at half the level.
+    level = fixture.final_return("r2dreamer", "cheetah_run", 1)
+    final = data.cell("r2dreamer", "cheetah_run/seed1", "final")
+    assert final["value"] == pytest.approx(level) and final["std"] == pytest.approx(50**0.5)
+    assert data.cell("r2dreamer", "cheetah_run/seed1", "previous")["value"] == pytest.approx(
+        level / 2
+    )
+    # TEC work 60 x energy + seed, heat 40 x energy - seed, MSJ 8 x energy x (1, 1.1) by episode.
+    assert data.cell("r2dreamer", "cheetah_run/seed1", "tec_work")["value"] == pytest.approx(61.0)
+    assert data.cell("r2dreamer", "cheetah_run/seed1", "tec_heat")["value"] == pytest.approx(39.0)
+    assert data.cell("r2dreamer", "cheetah_run/seed1", "msj")["value"] == pytest.approx(8.4)
+    # Energy r only where there is an energy model, and then the run's own.
+    assert data.cell("r2dreamer", "cheetah_run/seed1", "r_next")["status"] == "n/a"
+    ph = next(r for r in chosen.cell("ph_dreamer", "cheetah_run") if r.seed == 0)
+    got = data.cell("ph_dreamer", "cheetah_run/seed0", "r_next")["value"]
+    assert got == pytest.approx(ph.score["alignment"]["r_next"])
+    # Runs that are not complete are --, and the caption names them.
+    assert data.cell("ph_dreamer", "walker_walk/seed1", "final")["status"] == "missing"
+    assert data.cell("dreamerv3", "walker_walk/seed0", "final")["status"] == "missing"
+    text = tables.caption(data)
+    assert "No complete run: DreamerV3: Walker-W seeds 0, 1; PH-Dreamer: Walker-W seed 1." in text
+    baselines = "Baselines on Cheetah-Run: random actions 2.0 ± 1.4 (2 episodes), zero action 0.5"
+    assert baselines in text
+    markdown = tables.to_markdown(data)
+    rows = tables.markdown_rows(data)
+    assert len(rows) == 2 + len(data.rows) * len(data.stats)
+    assert rows[2].startswith("| DreamerV3 | Cheetah-Run seed 0 |") and rows[3].startswith("|  |")
+    assert "n/a: does not apply" in markdown and "n/a" in tables.to_csv(data)

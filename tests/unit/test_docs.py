@@ -1,6 +1,7 @@
 """The repository's documentation matches the repository: every method config has a card that
 states each of its keys with the value the config holds, the backbone page's values are those a
-paper-budget run composes, and every `docs/...` path cited anywhere exists."""
+paper-budget run composes, every `docs/...` path cited anywhere exists, and the README's table of
+study runs is the one the report wrote."""
 
 from __future__ import annotations
 
@@ -168,3 +169,15 @@ def test_nothing_cites_documents_outside_the_repository() -> None:
         if NOT_IN_REPOSITORY.search(line)
     ]
     assert not cited, "cites a document users do not have (cite docs/ instead): " + ", ".join(cited)
+
+
+def test_the_readmes_table_of_runs_is_the_committed_runs_table() -> None:
+    """The README shows every study run as the report last wrote it (runs.md), not a hand copy
+    that falls behind the committed scores."""
+    written = REPO / "results" / "tables" / "cpu_study" / "cpu" / "runs.md"
+    if not written.exists():
+        pytest.skip("no committed cpu study tables")
+    table = [line for line in written.read_text().splitlines() if line.startswith("|")]
+    readme = (REPO / "README.md").read_text().splitlines()
+    start = readme.index(table[0])
+    assert readme[start : start + len(table)] == table

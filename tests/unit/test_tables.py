@@ -35,10 +35,12 @@ def _read(csv_text: str) -> pd.DataFrame:
     ["table1_returns", "table1_imagined", "table2_phase_volume", "table3_energy", "ablations"],
 )
 def test_table_matches_golden(rendered: dict, tmp_path: Path, name: str) -> None:
-    csv_path, tex_path = tables.write_table(rendered[name], tmp_path)
-    assert csv_path.read_text() == (GOLDEN / f"{name}.csv").read_text()
-    assert tex_path.read_text() == (GOLDEN / f"{name}.tex").read_text()
-    assert sorted(p.name for p in tmp_path.iterdir()) == [f"{name}.csv", f"{name}.tex"]
+    paths = tables.write_table(rendered[name], tmp_path)
+    for path in paths:
+        assert path.read_text() == (GOLDEN / path.name).read_text(), path.name
+    assert sorted(p.name for p in tmp_path.iterdir()) == sorted(
+        f"{name}.{suffix}" for suffix in tables.FORMATS
+    )
 
 
 def test_missing_cells_are_marked_not_averaged(rendered: dict) -> None:
@@ -67,6 +69,12 @@ def test_fewer_than_three_seeds_print_the_count_not_an_interval(rendered: dict) 
         interval=True,
     )
     assert three == "1.0 [0.5, 1.5]"
+
+
+def test_a_value_that_rounds_to_zero_prints_without_a_sign() -> None:
+    tiny = {"status": "ok", "value": -1e-12, "std": float("nan"), "low": -0.004, "high": 0.3}
+    assert tables.format_cell({**tiny, "n": 3}, 2) == "0.00 [0.00, 0.30]"
+    assert tables.format_cell({**tiny, "value": -0.006, "n": 3}, 2) == "-0.01 [0.00, 0.30]"
 
 
 def test_paper_numbers_in_paper_rows(rendered: dict) -> None:

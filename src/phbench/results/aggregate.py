@@ -705,3 +705,127 @@ def differences(
             "differences."
         ],
     )
+
+
+_RUN_COLUMNS = ["previous", "final", "tec_work", "tec_heat", "msj", "r_current", "r_next"]
+
+
+def _run_cells(record, stat: str) -> list[dict[str, Any]]:
+    """One run's cells in `runs`: its last two evaluations (mean ± sample std over episodes),
+    the final evaluation's TEC work, heat and MSJ, and its energy r where it has an energy
+    model (``n/a`` otherwise)."""
+    frame = record.eval
+    frames = sorted(frame["env_frames"].unique())
+    row = record.method
+
+    def returns_at(column: str, index: int) -> dict[str, Any]:
+        if len(frames) < -index:
+            return cell(row, stat, column, status="n/a")
+        values = frame.loc[frame["env_frames"] == frames[index], "return"].to_numpy(float)
+        spread = float(values.std(ddof=1)) if values.size > 1 else np.nan
+        return cell(row, stat, column, float(values.mean()), std=spread, n=int(values.size))
+
+    last = frame[frame["env_frames"] == frames[-1]]
+    out = [returns_at("previous", -2), returns_at("final", -1)]
+    out += [cell(row, stat, c, float(last[c].mean())) for c in ("tec_work", "tec_heat", "msj")]
+    fit = record.score.get("alignment")
+    for column in ("r_current", "r_next"):
+        value = fit.get(column) if fit else None
+        status = "n/a" if value is None else None
+        out.append(cell(row, stat, column, np.nan if value is None else value, status=status))
+    return out
+
+
+def runs(
+    selection: Selection,
+    methods: Sequence[str],
+    tasks: Sequence[str],
+    seeds: Sequence[int],
+    baseline_returns: pd.DataFrame,
+) -> TableData:
+    """Every run of the grid on its own: one sub-row per (task, seed), the numbers the tables
+    above aggregate over seeds, so a reader sees which seed moves a mean. The caption gives the
+    random and zero-action policies' returns on the same tasks (`baselines`)."""
+    sub_rows = [f"{task}/seed{seed}" for task in tasks for seed in seeds]
+    labels = {
+        f"{task}/seed{seed}": f"{catalog.task_label(task)} seed {seed}"
+        for task in tasks
+        for seed in seeds
+    }
+    cells: list[dict[str, Any]] = []
+    absent: list[str] = []  # "DreamerV3: Walker-S seeds 1, 2"
+    for method in methods:
+        untrained = []
+        for task in tasks:
+            done = {r.seed: r for r in selection.cell(method, task)}
+            for seed in seeds:
+                if seed in done:
+                    cells += _run_cells(done[seed], f"{task}/seed{seed}")
+                else:
+                    cells += [cell(method, f"{task}/seed{seed}", c) for c in _RUN_COLUMNS]
+            if missing := [str(s) for s in seeds if s not in done]:
+                word = "seed" if len(missing) == 1 else "seeds"
+                untrained.append(f"{catalog.task_label(task)} {word} {', '.join(missing)}")
+        if untrained:
+            absent.append(f"{catalog.display_name(method)}: {'; '.join(untrained)}")
+    frames = sorted(
+        {
+            int(sorted(r.eval["env_frames"].unique())[-2])
+            for r in selection.of(methods)
+            if r.eval["env_frames"].nunique() > 1
+        }
+    )
+    notes = [
+        "Previous / final: the return of the run's last evaluation but one "
+        f"({' / '.join(f'{f:,}' for f in frames) or 'none'} env frames) and of its last, "
+        "mean ± sample std over its episodes; TEC work, TEC heat and MSJ: the final "
+        "evaluation's means over episodes; r: Pearson r of the predicted against MuJoCo's "
+        "energy along the final evaluation episode (current: H_t against E_t; post-action: "
+        "the prediction made at t against E_{t+1})."
+    ]
+    policies = {"random": "random actions", "zero": "zero action"}
+    for task in tasks:
+        found = baseline_returns[baseline_returns["task"] == task]
+        parts = []
+        for policy, text in policies.items():
+            values = found.loc[found["policy"] == policy, "return"].to_numpy(float)
+            if values.size:
+                spread = f" ± {values.std(ddof=1):.1f}" if values.size > 1 else ""
+                parts.append(f"{text} {values.mean():.1f}{spread} ({values.size} episodes)")
+        if parts:
+            notes.append(f"Baselines on {catalog.task_label(task)}: " + ", ".join(parts) + ".")
+    if absent:
+        notes.append("No complete run: " + "; ".join(absent) + ".")
+    return TableData(
+        name="runs",
+        title="Every run: return at its last two evaluations, TEC work, TEC heat and MSJ of its "
+        "final evaluation, and energy alignment",
+        protocol=selection.protocol(methods),
+        rows=list(methods),
+        row_labels=_labels(methods),
+        columns=list(_RUN_COLUMNS),
+        column_labels={
+            "previous": "Previous return",
+            "final": "Final return",
+            "tec_work": "TEC work",
+            "tec_heat": "TEC heat",
+            "msj": "MSJ",
+            "r_current": "r (current)",
+            "r_next": "r (post-action)",
+        },
+        cells=cells,
+        higher_is_better={},
+        decimals={
+            "previous": 1,
+            "final": 1,
+            "tec_work": 1,
+            "tec_heat": 1,
+            "msj": 0,
+            "r_current": 2,
+            "r_next": 2,
+        },
+        stats=sub_rows,
+        stat_labels=labels,
+        bold_stat="",
+        notes=notes,
+    )

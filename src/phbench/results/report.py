@@ -17,7 +17,8 @@ The flow of ``make tables-from-records`` and ``make study`` (and of each reprodu
 from __future__ import annotations
 
 import io
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
 from pathlib import Path
 
 import pandas as pd
@@ -32,20 +33,44 @@ TABLES_ROOT = Path("results/tables")
 FIGURES_ROOT = Path("results/figures")
 REFERENCE_DIR = Path("results/reference")
 BASELINES_DIR = baselines.BASELINES_DIR
-# Each table's builder, called as (selection, rows, tasks, reference); the order is the order
+
+
+@dataclass(frozen=True)
+class Inputs:
+    """What the builders read besides the scores: the paper's numbers
+    (`aggregate.load_reference`), the baseline policies' returns (`baselines.load_baselines`)
+    and the seeds of the grid (the `runs` table has a sub-row per seed, trained or not)."""
+
+    reference: dict[str, pd.DataFrame]
+    baselines: pd.DataFrame
+    seeds: tuple[int, ...]
+
+
+# Each table's builder, called as (selection, rows, tasks, inputs); the order is the order
 # they are written in.
-BUILDERS = {
-    "table1_returns": aggregate.table1_returns,
-    "table1_imagined": aggregate.table1_imagined,
-    "table2_phase_volume": lambda chosen, _, tasks, ref: aggregate.table2_phase_volume(
-        chosen, tasks, ref
+BUILDERS: dict[str, Callable[[Selection, tuple[str, ...], tuple[str, ...], Inputs], TableData]] = {
+    "table1_returns": lambda chosen, rows, tasks, inputs: aggregate.table1_returns(
+        chosen, rows, tasks, inputs.reference
     ),
-    "table3_energy": aggregate.table3_energy,
-    "ablations": aggregate.ablations,
+    "table1_imagined": lambda chosen, rows, tasks, inputs: aggregate.table1_imagined(
+        chosen, rows, tasks, inputs.reference
+    ),
+    "table2_phase_volume": lambda chosen, _, tasks, inputs: aggregate.table2_phase_volume(
+        chosen, tasks, inputs.reference
+    ),
+    "table3_energy": lambda chosen, rows, tasks, inputs: aggregate.table3_energy(
+        chosen, rows, tasks, inputs.reference
+    ),
+    "ablations": lambda chosen, rows, tasks, inputs: aggregate.ablations(
+        chosen, rows, tasks, inputs.reference
+    ),
     "energy_alignment": lambda chosen, rows, tasks, _: aggregate.energy_alignment(
         chosen, rows, tasks
     ),
     "differences": lambda chosen, rows, tasks, _: aggregate.differences(chosen, rows, tasks),
+    "runs": lambda chosen, rows, tasks, inputs: aggregate.runs(
+        chosen, rows, tasks, inputs.seeds, inputs.baselines
+    ),
 }
 TABLES = tuple(BUILDERS)
 # The paper experiment whose grid gives a table's rows, where it files runs in the folder.
@@ -112,21 +137,33 @@ def build_tables(
     tasks: Sequence[str] | None = None,
     methods: Sequence[str] | None = None,
     reference_dir: Path | str | None = REFERENCE_DIR,
+    baselines_dir: Path | str | None = BASELINES_DIR,
 ) -> list[TableData]:
     """The named tables of a selection; `methods` replaces every table's rows when given. A table
     without rows (energy alignment when no method has an energy model) is left out."""
-    reference = aggregate.load_reference(reference_dir)
     tasks = tuple(tasks or columns(chosen.experiment, chosen))
     unknown = [name for name in names if name not in BUILDERS]
     if unknown:
         raise ValueError(f"unknown table '{unknown[0]}'; valid: {', '.join(TABLES)}")
+    inputs = Inputs(
+        reference=aggregate.load_reference(reference_dir),
+        baselines=baselines.load_baselines(baselines_dir, tasks),
+        seeds=seeds(chosen),
+    )
     built = [
         BUILDERS[name](
-            chosen, tuple(methods) if methods else rows(name, chosen.experiment), tasks, reference
+            chosen, tuple(methods) if methods else rows(name, chosen.experiment), tasks, inputs
         )
         for name in names
     ]
     return [data for data in built if data.rows]  # e.g. no method with an energy model
+
+
+def seeds(chosen: Selection) -> tuple[int, ...]:
+    """The experiment's grid seeds and any other seed the scores hold, in order."""
+    found = catalog.experiment_for_folder(chosen.experiment)
+    grid = set(found.seeds) if found else set()
+    return tuple(sorted(grid | {r.seed for r in chosen.records}))
 
 
 def filled_cells(csv_text: str) -> int:
@@ -134,11 +171,11 @@ def filled_cells(csv_text: str) -> int:
     frame = pd.read_csv(io.StringIO(csv_text), comment="#", dtype=str, keep_default_na=False)
     ours = frame[~frame["statistic"].str.startswith("paper")]
     body = ours.drop(columns=["id", "row", "statistic"])
-    return int(body.map(lambda text: text not in ("--", "n/r", "")).to_numpy().sum())
+    return int(body.map(lambda text: text not in ("--", "n/r", "n/a", "")).to_numpy().sum())
 
 
 def write_tables(built: Sequence[TableData], out: Path | str, force: bool = False) -> list[Path]:
-    """Write each table's CSV and LaTeX into `out`; refuse to replace a fuller table.
+    """Write each table's CSV, LaTeX and Markdown into `out`; refuse to replace a fuller table.
 
     Raises:
         EmptierTable: If a table has fewer filled cells than the CSV it would replace (nothing
@@ -193,7 +230,7 @@ def report(
 ) -> list[Path]:
     """Every table and figure of one experiment folder and budget; returns the paths written."""
     chosen = collect(experiment, budget, None, seeds, runs_root, scores_root)
-    built = build_tables(chosen, reference_dir=reference_dir)
+    built = build_tables(chosen, reference_dir=reference_dir, baselines_dir=baselines_dir)
     paths = write_tables(built, out_dir(tables_root, experiment, chosen.budget), force)
     paths += write_figures(
         chosen, out_dir(figures_root, experiment, chosen.budget), baselines_dir=baselines_dir

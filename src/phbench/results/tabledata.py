@@ -7,7 +7,9 @@ DataFrame has one row per (row, stat, column) with ``value, std, low, high, n, s
 - ``ok``: a number;
 - ``missing``: no complete run for the cell, or an aggregate (Avg, Table 3) over cells of which
   one has none (never computed from the remaining cells);
-- ``n/r``: the paper reports no number here.
+- ``n/r``: the paper reports no number here;
+- ``n/a``: the quantity does not exist for the run (energy alignment of a method without an
+  energy model).
 """
 
 from __future__ import annotations

@@ -1,13 +1,13 @@
-"""Render `TableData` as CSV and LaTeX, laid out like the paper.
+"""Render `TableData` as CSV, LaTeX and Markdown, laid out like the paper.
 
 Layout (the same for every table): one block of sub-rows per method (or task group), our
 statistics first and the paper's reported numbers last, in a sub-row labelled "paper"; columns in
 the paper's order with an Avg column where the paper has one and the table has several tasks.
 The best value of the primary statistic is bold. Marks: ``--`` = no complete run for the cell (for
 an average: some of its cells have none, so it is not computed from the rest), ``n/r`` = not
-reported by the paper; ``(n=k)`` stands for a confidence interval over fewer than 3 seeds. The
-caption says what was run (env frames, model, train ratio, seeds per cell) and whether that is the
-paper's protocol.
+reported by the paper, ``n/a`` = does not apply to the run; ``(n=k)`` stands for a confidence
+interval over fewer than 3 seeds. The caption says what was run (env frames, model, train ratio,
+seeds per cell) and whether that is the paper's protocol.
 """
 
 from __future__ import annotations
@@ -20,7 +20,7 @@ import pandas as pd
 from phbench.results import catalog, records
 from phbench.results.tabledata import MIN_CI_SEEDS, TableData
 
-_STATUS_TEXT = {"missing": "--", "n/r": "n/r"}
+_STATUS_TEXT = {"missing": "--", "n/r": "n/r", "n/a": "n/a"}
 _LATEX_SPECIAL = {
     "\\": r"\textbackslash{}",
     "&": r"\&",
@@ -41,6 +41,12 @@ def latex_escape(text: str) -> str:
     return escaped.replace("±", r"$\pm$")
 
 
+def _number(value: float, decimals: int) -> str:
+    """`value` at `decimals` digits; a value that rounds to zero prints without a sign."""
+    text = f"{value:.{decimals}f}"
+    return text.lstrip("-") if float(text) == 0 else text
+
+
 def format_cell(cell: dict, decimals: int, interval: bool = False) -> str:
     """Text of one cell: value, ``± std`` and ``[low, high]`` where present, or a status mark.
 
@@ -49,11 +55,11 @@ def format_cell(cell: dict, decimals: int, interval: bool = False) -> str:
     """
     if cell["status"] != "ok":
         return _STATUS_TEXT[cell["status"]]
-    text = f"{cell['value']:.{decimals}f}"
+    text = _number(cell["value"], decimals)
     if np.isfinite(cell["std"]):
-        text += f" ± {cell['std']:.{decimals}f}"
+        text += f" ± {_number(cell['std'], decimals)}"
     if np.isfinite(cell["low"]) and np.isfinite(cell["high"]):
-        text += f" [{cell['low']:.{decimals}f}, {cell['high']:.{decimals}f}]"
+        text += f" [{_number(cell['low'], decimals)}, {_number(cell['high'], decimals)}]"
     elif interval and 0 < cell["n"] < MIN_CI_SEEDS:
         text += f" (n={int(cell['n'])})"
     return text
@@ -102,6 +108,8 @@ def footnote(data: TableData) -> str:
     text += "n/r: not reported in the paper. "
     text += "Where each method departs from its paper and reference code: its card in "
     text += "docs/methods/ (also listed in each run's manifest.json)."
+    if (data.cells["status"] == "n/a").any():
+        text += " n/a: does not apply to the run (no energy model, or a single evaluation)."
     if data.missing:
         names = [
             f"{data.row_labels.get(r, r)} / {data.column_labels.get(c, catalog.task_label(c))}"
@@ -171,10 +179,33 @@ def to_latex(data: TableData) -> str:
     return latex.replace("\\end{tabular}\n", "\\end{tabular}}\n" + note, 1)
 
 
-def write_table(data: TableData, out_dir: Path | str) -> tuple[Path, Path]:
-    """Write ``<name>.csv`` and ``<name>.tex`` atomically; returns their paths."""
-    out_dir = Path(out_dir)
-    csv_path, tex_path = out_dir / f"{data.name}.csv", out_dir / f"{data.name}.tex"
-    records.atomic_write_text(csv_path, to_csv(data))
-    records.atomic_write_text(tex_path, to_latex(data))
-    return csv_path, tex_path
+def markdown_rows(data: TableData) -> list[str]:
+    """The table as Markdown pipe rows (header, rule, body); a row's label only on its first
+    sub-row, as in the LaTeX."""
+    frame = display_frame(data)
+
+    def line(cells: list[str]) -> str:
+        return "| " + " | ".join(text.replace("|", "\\|") for text in cells) + " |"
+
+    out = [line(["", "", *frame.columns]), "|" + "---|" * (len(frame.columns) + 2)]
+    previous = None
+    for (row, stat), values in zip(frame.index, frame.itertuples(index=False), strict=True):
+        out.append(line(["" if row == previous else row, stat, *values]))
+        previous = row
+    return out
+
+
+def to_markdown(data: TableData) -> str:
+    """Markdown: the caption, the pipe table, the legend (what GitHub shows of the table)."""
+    return "\n\n".join([caption(data), "\n".join(markdown_rows(data)), footnote(data)]) + "\n"
+
+
+FORMATS = {"csv": to_csv, "tex": to_latex, "md": to_markdown}  # suffix -> renderer
+
+
+def write_table(data: TableData, out_dir: Path | str) -> tuple[Path, ...]:
+    """Write ``<name>.csv``, ``<name>.tex`` and ``<name>.md`` atomically; returns their paths."""
+    paths = tuple(Path(out_dir) / f"{data.name}.{suffix}" for suffix in FORMATS)
+    for path, render in zip(paths, FORMATS.values(), strict=True):
+        records.atomic_write_text(path, render(data))
+    return paths
