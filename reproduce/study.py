@@ -74,7 +74,11 @@ def todo(
         for m, t, s in progress.grid(experiment)
         if (not methods or m in methods) and (seeds is None or s in seeds)
     ]
-    scored = progress.scores_dir(scores_dir, experiment) if scores_dir else None
+    scored = (
+        scores.budget_folder(scores_dir, experiment.experiment_name, experiment.budget)
+        if scores_dir
+        else None
+    )
 
     missing = [
         job

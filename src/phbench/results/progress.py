@@ -70,11 +70,6 @@ def grid(experiment: catalog.Experiment) -> list[tuple[str, str, int]]:
     ]
 
 
-def scores_dir(scores_root: Path | str, experiment: catalog.Experiment) -> Path:
-    """``<scores root>/<experiment_name>/<budget>``: where the experiment's score folders go."""
-    return Path(scores_root) / experiment.experiment_name / str(experiment.budget)
-
-
 def cell(method: str, task: str, seed: int, run_dir: Path, score_dir: Path, target: int) -> Cell:
     """The state of one run from its run folder and its score folder."""
     finished = _finished(score_dir, run_dir)
@@ -122,7 +117,7 @@ def cells(experiment: catalog.Experiment, runs_root: Path, scores_root: Path) ->
         )
     target = catalog.budget_frames(experiment.budget)
     runs_dir = Path(runs_root) / experiment.experiment_name
-    scored = scores_dir(scores_root, experiment)
+    scored = scores.budget_folder(scores_root, experiment.experiment_name, experiment.budget)
     return [
         cell(
             m,

@@ -309,10 +309,15 @@ def arrays_of(folder: Path | str) -> dict[str, np.ndarray]:
     return _load_npz(path) if path.exists() else {}
 
 
+def budget_folder(scores_root: Path | str, experiment: str, budget: str) -> Path:
+    """``<scores root>/<experiment>/<budget>``: the score folders of one experiment and budget."""
+    return Path(scores_root) / experiment / str(budget)
+
+
 def score_folder(scores_root: Path | str, score: Mapping[str, Any], experiment: str) -> Path:
     """``<scores root>/<experiment>/<budget>/<method>/<task>/seed<k>``."""
     return records.run_folder(
-        Path(scores_root) / experiment / str(score["budget"]),
+        budget_folder(scores_root, experiment, str(score["budget"])),
         str(score["method"]),
         str(score["task"]),
         int(score["seed"]),
