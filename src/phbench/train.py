@@ -14,7 +14,7 @@ import importlib.util
 import os
 import sys
 from pathlib import Path
-from typing import Any, Literal, NoReturn
+from typing import Any, Literal, NamedTuple, NoReturn
 
 os.environ.setdefault("MUJOCO_GL", "egl")  # before anything imports mujoco's GL backends
 
@@ -42,11 +42,11 @@ from phbench.results.lock import RunLocked, describe_holder
 from phbench.results.lock import acquire as lock_run_dir
 from phbench.results.records import (
     CHECKPOINT_FILE,
-    LOOP_STATE_KEY,
     STOPPED_EXIT,
     RecordError,
     config_changes,
     is_complete,
+    loop_counters,
     recorded_config,
     set_aside_attempt,
     write_manifest,
@@ -292,23 +292,25 @@ def require_logger_package(cfg: DictConfig) -> None:
         fail(f"logger={kind} needs the {kind} package: pip install -e '.[{kind}]'")
 
 
-def checkpoint_to_resume(run_dir: Path, resume: bool) -> tuple[Path, dict[str, Any]] | None:
-    """The run's last checkpoint and its loop counters (`records.loop_counters`) if it should be
-    resumed; exits naming it if it is corrupt."""
+class Resume(NamedTuple):
+    """The checkpoint a run resumes from and its loop counters (`records.loop_counters`)."""
+
+    checkpoint: Path
+    counters: dict[str, Any]
+
+
+def checkpoint_to_resume(run_dir: Path, resume: bool) -> Resume | None:
+    """The run's last checkpoint if it should be resumed; exits naming it if it is corrupt."""
     path = run_dir / CHECKPOINT_FILE
     if not (resume and path.exists()):
         return None
     try:
-        state = torch.load(path, map_location="cpu", weights_only=False, mmap=True)
-        assert isinstance(state, dict) and "state_dict" in state, "no state_dict in checkpoint"
-        assert LOOP_STATE_KEY in state.get("callbacks", {}), "no training-loop state in checkpoint"
-    except Exception as error:  # noqa: BLE001 - any unreadable file is reported the same way
+        return Resume(path, loop_counters(path))
+    except RecordError as error:
         sys.exit(
-            f"phbench-train: corrupt checkpoint {path} ({type(error).__name__}: {error}); "
-            "it was left untouched - move it away, or pass resume=false to start this run over "
-            "(the old records then go to discarded/)"
+            f"phbench-train: corrupt checkpoint {error}; it was left untouched - move it away, "
+            "or pass resume=false to start this run over (the old records then go to discarded/)"
         )
-    return path, dict(state["callbacks"][LOOP_STATE_KEY])
 
 
 def check_same_run(run_dir: Path, config: dict) -> None:
@@ -369,7 +371,7 @@ def train_locked(cfg: DictConfig, run_dir: Path) -> Path:
     if bf16_kernels is not None:
         cpu_bf16.configure(bf16_kernels)
     resumed = checkpoint_to_resume(run_dir, cfg.resume)
-    checkpoint = resumed[0] if resumed else None
+    checkpoint = resumed.checkpoint if resumed else None
     if checkpoint is None and (moved := set_aside_attempt(run_dir)) is not None:
         print(f"phbench-train: starting over from frame 0; the earlier records are in {moved}")
     write_manifest(
@@ -408,7 +410,7 @@ def train_locked(cfg: DictConfig, run_dir: Path) -> Path:
         )
         logger = TrainCSVLogger(run_dir)
         if resumed is not None:
-            logger.truncate_after(resumed[1]["env_frames"])
+            logger.truncate_after(resumed.counters["env_frames"])
         trainer = L.Trainer(
             accelerator="gpu" if device == "cuda" else "cpu",
             devices=1,

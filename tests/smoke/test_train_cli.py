@@ -302,6 +302,8 @@ def test_corrupt_checkpoint_is_reported_and_kept(tmp_path: Path) -> None:
     proc = run_train(run_dir, "method=r2dreamer", "env.task=walker_walk", check=False)
     assert proc.returncode != 0
     assert str(corrupt) in proc.stderr and "corrupt checkpoint" in proc.stderr
+    said = [line for line in proc.stderr.splitlines() if line.startswith("phbench-train:")]
+    assert len(said) == 1 and "not a torch.save archive" in said[0]
     assert corrupt.read_bytes() == b"not a checkpoint"
 
 

@@ -585,15 +585,9 @@ def test_figure3_zoom_is_where_the_energy_moves() -> None:
 
 def test_runs_table_holds_every_run_of_the_grid_and_names_the_untrained(scores_root) -> None:
     chosen = selection.load(scores_root, fixture.EXPERIMENT, "smoke")
-    base = pd.DataFrame(
-        {
-            "task": ["cheetah_run"] * 3,
-            "policy": ["random", "random", "zero"],
-            "episode": [0, 1, 0],
-            "return": [1.0, 3.0, 0.5],
-        }
+    data = aggregate.runs(
+        chosen, list(fixture.METHODS), list(fixture.TASKS), (0, 1), fixture.BASELINES
     )
-    data = aggregate.runs(chosen, list(fixture.METHODS), list(fixture.TASKS), (0, 1), base)
     assert data.stats == [f"{t}/seed{s}" for t in fixture.TASKS for s in (0, 1)]
     # Fixture episodes are final_return -+ 5: mean final_return, sample std sqrt(50); the
     # evaluation before the last (500 of 1000 frames) is at half the level.
@@ -606,7 +600,8 @@ def test_runs_table_holds_every_run_of_the_grid_and_names_the_untrained(scores_r
     # TEC work 60 x energy + seed, heat 40 x energy - seed, MSJ 8 x energy x (1, 1.1) by episode.
     assert data.cell("r2dreamer", "cheetah_run/seed1", "tec_work")["value"] == pytest.approx(61.0)
     assert data.cell("r2dreamer", "cheetah_run/seed1", "tec_heat")["value"] == pytest.approx(39.0)
-    assert data.cell("r2dreamer", "cheetah_run/seed1", "msj")["value"] == pytest.approx(8.4)
+    msj = data.cell("r2dreamer", "cheetah_run/seed1", "msj")["value"]
+    assert msj == pytest.approx(8.4 / aggregate.MSJ_UNIT)
     # Energy r only where there is an energy model, and then the run's own.
     assert data.cell("r2dreamer", "cheetah_run/seed1", "r_next")["status"] == "n/a"
     ph = next(r for r in chosen.cell("ph_dreamer", "cheetah_run") if r.seed == 0)
@@ -618,9 +613,36 @@ def test_runs_table_holds_every_run_of_the_grid_and_names_the_untrained(scores_r
     text = tables.caption(data)
     assert "No complete run: DreamerV3: Walker-W seeds 0, 1; PH-Dreamer: Walker-W seed 1." in text
     baselines = "Baselines on Cheetah-Run: random actions 2.0 ± 1.4 (2 episodes), zero action 0.5"
-    assert baselines in text
-    markdown = tables.to_markdown(data)
+    assert baselines in text and "Baselines on Walker-W" not in text
     rows = tables.markdown_rows(data)
     assert len(rows) == 2 + len(data.rows) * len(data.stats)
     assert rows[2].startswith("| DreamerV3 | Cheetah-Run seed 0 |") and rows[3].startswith("|  |")
-    assert "n/a: does not apply" in markdown and "n/a" in tables.to_csv(data)
+    legend = tables.footnote(data)
+    assert "n/a: does not apply" in legend and "nan:" not in legend  # no undefined r here
+
+
+def test_runs_table_marks_what_a_run_lacks_apart_from_what_is_undefined(scores_root) -> None:
+    chosen = selection.load(scores_root, fixture.EXPERIMENT, "smoke")  # its own copies: edited
+    ph = next(r for r in chosen.cell("ph_dreamer", "cheetah_run") if r.seed == 0)
+    ph.score["alignment"] = {**ph.score["alignment"], "r_next": None}  # a constant energy's r
+    one = next(r for r in chosen.cell("r2dreamer", "cheetah_run") if r.seed == 0)
+    one.eval = one.eval[one.eval["env_frames"] == one.eval["env_frames"].max()]
+    no_baselines = pd.DataFrame(columns=["task", "policy", "episode", "return"])
+    data = aggregate.runs(chosen, ["r2dreamer", "ph_dreamer"], ["cheetah_run"], (0,), no_baselines)
+    assert data.cell("ph_dreamer", "cheetah_run/seed0", "r_next")["status"] == "nan"
+    assert data.cell("ph_dreamer", "cheetah_run/seed0", "r_current")["status"] == "ok"
+    assert data.cell("r2dreamer", "cheetah_run/seed0", "previous")["status"] == "n/a"
+    assert data.cell("r2dreamer", "cheetah_run/seed0", "final")["status"] == "ok"
+    legend = tables.footnote(data)
+    assert "nan: undefined for the run" in legend and "n/a: does not apply" in legend
+    assert "Baselines" not in tables.caption(data)
+
+
+def test_the_runs_table_shows_the_seeds_asked_for(scores_root) -> None:
+    every = selection.load(scores_root, fixture.EXPERIMENT, "smoke")
+    assert report.grid_seeds(every) == fixture.SEEDS  # no grid config: the seeds found
+    only = selection.load(scores_root, fixture.EXPERIMENT, "smoke", seeds=[1])
+    assert only.seeds == (1,) and report.grid_seeds(only) == (1,)
+    [data] = report.build_tables(only, ["runs"], fixture.TASKS, baselines_dir=None)
+    assert data.stats == ["cheetah_run/seed1", "walker_walk/seed1"]
+    assert "seed 0" not in tables.to_csv(data)

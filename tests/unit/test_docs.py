@@ -175,9 +175,10 @@ def test_the_readmes_table_of_runs_is_the_committed_runs_table() -> None:
     """The README shows every study run as the report last wrote it (runs.md), not a hand copy
     that falls behind the committed scores."""
     written = REPO / "results" / "tables" / "cpu_study" / "cpu" / "runs.md"
-    if not written.exists():
-        pytest.skip("no committed cpu study tables")
     table = [line for line in written.read_text().splitlines() if line.startswith("|")]
     readme = (REPO / "README.md").read_text().splitlines()
+    assert table[0] in readme, f"the README has no table headed {table[0]!r}"
     start = readme.index(table[0])
-    assert readme[start : start + len(table)] == table
+    shown = readme[start:]
+    shown = shown[: next((i for i, line in enumerate(shown) if not line.startswith("|")), None)]
+    assert shown == table, "README's table of runs differs from runs.md: paste its rows again"

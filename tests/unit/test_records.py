@@ -207,3 +207,29 @@ def test_set_aside_attempt_moves_only_attempt_records(tmp_path: Path) -> None:
     assert records.set_aside_attempt(run) is None  # nothing left to move
     (run / "eval.csv").write_text("new evals")
     assert records.find_runs(tmp_path) == [run]  # a discarded attempt is not a run
+
+
+@pytest.mark.parametrize(
+    ("content", "reason"),
+    [
+        (b"not a checkpoint", "not a torch.save archive"),
+        ({"callbacks": {}}, "no state_dict"),
+        ({"state_dict": {}, "callbacks": {}}, "no training-loop state"),
+    ],
+)
+def test_a_checkpoint_without_loop_counters_is_one_error_naming_it(
+    tmp_path: Path, content, reason: str
+) -> None:
+    import torch
+
+    path = tmp_path / "last.ckpt"
+    if isinstance(content, bytes):
+        path.write_bytes(content)
+    else:
+        torch.save(content, path)
+    with pytest.raises(RecordError, match=reason) as caught:
+        records.loop_counters(path)
+    assert str(path) in str(caught.value) and "\n" not in str(caught.value)
+    state = {"state_dict": {}, "callbacks": {records.LOOP_STATE_KEY: {"env_frames": 4000}}}
+    torch.save(state, path)
+    assert records.loop_counters(path) == {"env_frames": 4000}

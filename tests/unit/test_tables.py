@@ -32,7 +32,14 @@ def _read(csv_text: str) -> pd.DataFrame:
 
 @pytest.mark.parametrize(
     "name",
-    ["table1_returns", "table1_imagined", "table2_phase_volume", "table3_energy", "ablations"],
+    [
+        "table1_returns",
+        "table1_imagined",
+        "table2_phase_volume",
+        "table3_energy",
+        "ablations",
+        "runs",
+    ],
 )
 def test_table_matches_golden(rendered: dict, tmp_path: Path, name: str) -> None:
     paths = tables.write_table(rendered[name], tmp_path)

@@ -9,6 +9,7 @@ complete run is ``missing``, never filled or averaged over what remains.
 from __future__ import annotations
 
 from collections.abc import Sequence
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -557,6 +558,13 @@ def ablations(
 
 
 _ALIGNMENT_COLUMNS = ["r_current", "nrmse_current", "r_next", "nrmse_next"]
+_ALIGNMENT_LABELS = {
+    "r_current": "r (current)",
+    "nrmse_current": "NRMSE (current)",
+    "r_next": "r (post-action)",
+    "nrmse_next": "NRMSE (post-action)",
+}
+_ALIGNMENT_NOTE = "Current: H_t against E_t; post-action: the prediction made at t against E_{t+1}."
 
 
 def energy_alignment(
@@ -591,19 +599,13 @@ def energy_alignment(
         rows=rows,
         row_labels=_labels(rows),
         columns=list(_ALIGNMENT_COLUMNS),
-        column_labels={
-            "r_current": "r (current)",
-            "nrmse_current": "NRMSE (current)",
-            "r_next": "r (post-action)",
-            "nrmse_next": "NRMSE (post-action)",
-        },
+        column_labels=dict(_ALIGNMENT_LABELS),
         cells=cells,
         higher_is_better={"r_current": True, "r_next": True},
         decimals=dict.fromkeys(_ALIGNMENT_COLUMNS, 3),
         stat_labels={"ours": "ours: mean ± std over seeds", "paper": "paper"},
         notes=[
-            "Current: H_t against E_t; post-action: the prediction made at t against E_{t+1}. "
-            "NRMSE = RMSE / std(E). Steps without a full q-history are left out."
+            _ALIGNMENT_NOTE + " NRMSE = RMSE / std(E). Steps without a full q-history are left out."
         ],
     )
 
@@ -707,33 +709,92 @@ def differences(
     )
 
 
-_RUN_COLUMNS = ["previous", "final", "tec_work", "tec_heat", "msj", "r_current", "r_next"]
+@dataclass(frozen=True)
+class _RunColumn:
+    label: str
+    decimals: int
+
+
+MSJ_UNIT = 1e6  # the runs table prints MSJ in millions (walker's is 1e7-1e9)
+_RUN_COLUMNS = {
+    "previous": _RunColumn("Previous return", 1),
+    "final": _RunColumn("Final return", 1),
+    "tec_work": _RunColumn("TEC work", 1),
+    "tec_heat": _RunColumn("TEC heat", 1),
+    "msj": _RunColumn("MSJ (1e6)", 1),
+    "r_current": _RunColumn(_ALIGNMENT_LABELS["r_current"], 2),
+    "r_next": _RunColumn(_ALIGNMENT_LABELS["r_next"], 2),
+}
+
+
+def _run_stat(task: str, seed: int) -> str:
+    """The runs table's sub-row id of one run."""
+    return f"{task}/seed{seed}"
+
+
+def _evaluation_frames(record) -> list[int]:
+    """The env frames of a run's evaluations, in order."""
+    return sorted(int(f) for f in record.eval["env_frames"].unique())
+
+
+def _number_cell(row: str, stat: str, column: str, value: float | None, **extra):
+    """A run's quantity: ``n/a`` if the run has none (None), ``nan`` if it is not finite."""
+    if value is None:
+        return cell(row, stat, column, status="n/a")
+    value = float(value)
+    return cell(row, stat, column, value, status=None if np.isfinite(value) else "nan", **extra)
 
 
 def _run_cells(record, stat: str) -> list[dict[str, Any]]:
     """One run's cells in `runs`: its last two evaluations (mean ± sample std over episodes),
-    the final evaluation's TEC work, heat and MSJ, and its energy r where it has an energy
-    model (``n/a`` otherwise)."""
-    frame = record.eval
-    frames = sorted(frame["env_frames"].unique())
-    row = record.method
+    the final evaluation's TEC work, heat and MSJ (means over episodes), and its energy r where
+    it has an energy model."""
+    frame, frames, row = record.eval, _evaluation_frames(record), record.method
 
-    def returns_at(column: str, index: int) -> dict[str, Any]:
-        if len(frames) < -index:
-            return cell(row, stat, column, status="n/a")
-        values = frame.loc[frame["env_frames"] == frames[index], "return"].to_numpy(float)
+    def returns_at(column: str, frames_at: int | None) -> dict[str, Any]:
+        if frames_at is None:
+            return _number_cell(row, stat, column, None)
+        values = frame.loc[frame["env_frames"] == frames_at, "return"].to_numpy(float)
         spread = float(values.std(ddof=1)) if values.size > 1 else np.nan
-        return cell(row, stat, column, float(values.mean()), std=spread, n=int(values.size))
+        return _number_cell(row, stat, column, values.mean(), std=spread, n=int(values.size))
 
     last = frame[frame["env_frames"] == frames[-1]]
-    out = [returns_at("previous", -2), returns_at("final", -1)]
-    out += [cell(row, stat, c, float(last[c].mean())) for c in ("tec_work", "tec_heat", "msj")]
-    fit = record.score.get("alignment")
+    out = [
+        returns_at("previous", frames[-2] if len(frames) > 1 else None),
+        returns_at("final", frames[-1]),
+        _number_cell(row, stat, "tec_work", last["tec_work"].mean()),
+        _number_cell(row, stat, "tec_heat", last["tec_heat"].mean()),
+        _number_cell(row, stat, "msj", last["msj"].mean() / MSJ_UNIT),
+    ]
+    fit = record.score.get("alignment")  # None: no energy model
     for column in ("r_current", "r_next"):
-        value = fit.get(column) if fit else None
-        status = "n/a" if value is None else None
-        out.append(cell(row, stat, column, np.nan if value is None else value, status=status))
+        value = None if fit is None else fit.get(column)
+        out.append(_number_cell(row, stat, column, np.nan if fit and value is None else value))
     return out
+
+
+def _untrained(selection: Selection, method: str, tasks, seeds) -> str | None:
+    """ "DreamerV3: Walker-S seeds 1, 2": the runs of a method without a complete one."""
+    parts = []
+    for task in tasks:
+        done = {r.seed for r in selection.cell(method, task)}
+        if missing := [str(s) for s in seeds if s not in done]:
+            word = "seed" if len(missing) == 1 else "seeds"
+            parts.append(f"{catalog.task_label(task)} {word} {', '.join(missing)}")
+    return f"{catalog.display_name(method)}: {'; '.join(parts)}" if parts else None
+
+
+def _baselines_note(baseline_returns: pd.DataFrame, task: str) -> str | None:
+    """The random and zero-action policies' returns on a task, as a caption sentence."""
+    found = baseline_returns[baseline_returns["task"] == task]
+    parts = []
+    for policy, text in (("random", "random actions"), ("zero", "zero action")):
+        values = found.loc[found["policy"] == policy, "return"].to_numpy(float)
+        if values.size:
+            spread = f" ± {values.std(ddof=1):.1f}" if values.size > 1 else ""
+            episodes = f"{values.size} episode{'s' if values.size > 1 else ''}"
+            parts.append(f"{text} {values.mean():.1f}{spread} ({episodes})")
+    return f"Baselines on {catalog.task_label(task)}: {', '.join(parts)}." if parts else None
 
 
 def runs(
@@ -743,59 +804,44 @@ def runs(
     seeds: Sequence[int],
     baseline_returns: pd.DataFrame,
 ) -> TableData:
-    """Every run of the grid on its own: one sub-row per (task, seed), the numbers the tables
-    above aggregate over seeds, so a reader sees which seed moves a mean. The caption gives the
-    random and zero-action policies' returns on the same tasks (`baselines`)."""
-    sub_rows = [f"{task}/seed{seed}" for task in tasks for seed in seeds]
+    """Every run of the grid on its own, one sub-row per (task, seed): the numbers that the
+    other tables aggregate over seeds, so a reader sees which seed moves a mean. The caption
+    gives the random and zero-action policies' returns on the same tasks and names the runs
+    without a complete record."""
+    sub_rows = [_run_stat(task, seed) for task in tasks for seed in seeds]
     labels = {
-        f"{task}/seed{seed}": f"{catalog.task_label(task)} seed {seed}"
+        _run_stat(task, seed): f"{catalog.task_label(task)} seed {seed}"
         for task in tasks
         for seed in seeds
     }
     cells: list[dict[str, Any]] = []
-    absent: list[str] = []  # "DreamerV3: Walker-S seeds 1, 2"
     for method in methods:
-        untrained = []
+        done = {(r.task, r.seed): r for r in selection.of([method]) if r.task in tasks}
         for task in tasks:
-            done = {r.seed: r for r in selection.cell(method, task)}
             for seed in seeds:
-                if seed in done:
-                    cells += _run_cells(done[seed], f"{task}/seed{seed}")
+                stat = _run_stat(task, seed)
+                if (task, seed) in done:
+                    cells += _run_cells(done[(task, seed)], stat)
                 else:
-                    cells += [cell(method, f"{task}/seed{seed}", c) for c in _RUN_COLUMNS]
-            if missing := [str(s) for s in seeds if s not in done]:
-                word = "seed" if len(missing) == 1 else "seeds"
-                untrained.append(f"{catalog.task_label(task)} {word} {', '.join(missing)}")
-        if untrained:
-            absent.append(f"{catalog.display_name(method)}: {'; '.join(untrained)}")
-    frames = sorted(
+                    cells += [cell(method, stat, column) for column in _RUN_COLUMNS]
+    previous = sorted(
         {
-            int(sorted(r.eval["env_frames"].unique())[-2])
+            _evaluation_frames(r)[-2]
             for r in selection.of(methods)
-            if r.eval["env_frames"].nunique() > 1
+            if r.task in tasks and len(_evaluation_frames(r)) > 1
         }
     )
     notes = [
         "Previous / final: the return of the run's last evaluation but one "
-        f"({' / '.join(f'{f:,}' for f in frames) or 'none'} env frames) and of its last, "
-        "mean ± sample std over its episodes; TEC work, TEC heat and MSJ: the final "
-        "evaluation's means over episodes; r: Pearson r of the predicted against MuJoCo's "
-        "energy along the final evaluation episode (current: H_t against E_t; post-action: "
-        "the prediction made at t against E_{t+1})."
+        f"({' / '.join(f'{f:,}' for f in previous) or 'none'} env frames) and of its last, "
+        "mean ± sample std over its episodes; TEC work, TEC heat and MSJ (in millions): the "
+        "final evaluation's means over episodes; r: Pearson r of the predicted against "
+        "MuJoCo's energy along the first final-evaluation episode. " + _ALIGNMENT_NOTE
     ]
-    policies = {"random": "random actions", "zero": "zero action"}
-    for task in tasks:
-        found = baseline_returns[baseline_returns["task"] == task]
-        parts = []
-        for policy, text in policies.items():
-            values = found.loc[found["policy"] == policy, "return"].to_numpy(float)
-            if values.size:
-                spread = f" ± {values.std(ddof=1):.1f}" if values.size > 1 else ""
-                parts.append(f"{text} {values.mean():.1f}{spread} ({values.size} episodes)")
-        if parts:
-            notes.append(f"Baselines on {catalog.task_label(task)}: " + ", ".join(parts) + ".")
-    if absent:
-        notes.append("No complete run: " + "; ".join(absent) + ".")
+    notes += [n for task in tasks if (n := _baselines_note(baseline_returns, task))]
+    untrained = [u for m in methods if (u := _untrained(selection, m, tasks, seeds))]
+    if untrained:
+        notes.append("No complete run: " + "; ".join(untrained) + ".")
     return TableData(
         name="runs",
         title="Every run: return at its last two evaluations, TEC work, TEC heat and MSJ of its "
@@ -804,28 +850,14 @@ def runs(
         rows=list(methods),
         row_labels=_labels(methods),
         columns=list(_RUN_COLUMNS),
-        column_labels={
-            "previous": "Previous return",
-            "final": "Final return",
-            "tec_work": "TEC work",
-            "tec_heat": "TEC heat",
-            "msj": "MSJ",
-            "r_current": "r (current)",
-            "r_next": "r (post-action)",
-        },
+        column_labels={c: spec.label for c, spec in _RUN_COLUMNS.items()},
         cells=cells,
-        higher_is_better={},
-        decimals={
-            "previous": 1,
-            "final": 1,
-            "tec_work": 1,
-            "tec_heat": 1,
-            "msj": 0,
-            "r_current": 2,
-            "r_next": 2,
-        },
+        higher_is_better={},  # single runs: nothing is bold
+        decimals={c: spec.decimals for c, spec in _RUN_COLUMNS.items()},
         stats=sub_rows,
         stat_labels=labels,
+        # No sub-row is the bold one, so no cell is bold and `missing` stays empty: the caption
+        # names the untrained runs by seed instead of one entry per cell.
         bold_stat="",
         notes=notes,
     )

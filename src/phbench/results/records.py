@@ -33,6 +33,7 @@ import math
 import os
 import subprocess
 import uuid
+import zipfile
 from collections.abc import Iterable, Mapping
 from dataclasses import dataclass
 from datetime import UTC, datetime
@@ -458,11 +459,18 @@ def loop_counters(checkpoint: Path | str) -> dict[str, Any]:
     import torch  # here only: reading records needs no torch
 
     path = Path(checkpoint)
+    if not zipfile.is_zipfile(path):  # torch.save's format; anything else is no checkpoint
+        raise RecordError(path, "not a torch.save archive (truncated or overwritten?)")
     try:
         state = torch.load(path, map_location="cpu", weights_only=False, mmap=True)
-        return dict(state["callbacks"][LOOP_STATE_KEY])
     except Exception as error:  # noqa: BLE001 - any unreadable checkpoint is reported the same way
-        raise RecordError(path, f"no loop state ({type(error).__name__}: {error})") from None
+        raise RecordError(path, f"unreadable ({type(error).__name__}: {error})") from None
+    if not isinstance(state, dict) or "state_dict" not in state:
+        raise RecordError(path, "no state_dict in the checkpoint")
+    loop_state = state.get("callbacks", {}).get(LOOP_STATE_KEY)
+    if not isinstance(loop_state, dict):
+        raise RecordError(path, "no training-loop state in the checkpoint")
+    return dict(loop_state)
 
 
 # Records of a training attempt (not the run's identity: manifest and config stay in place).

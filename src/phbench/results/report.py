@@ -148,7 +148,7 @@ def build_tables(
     inputs = Inputs(
         reference=aggregate.load_reference(reference_dir),
         baselines=baselines.load_baselines(baselines_dir, tasks),
-        seeds=seeds(chosen),
+        seeds=grid_seeds(chosen),
     )
     built = [
         BUILDERS[name](
@@ -159,8 +159,11 @@ def build_tables(
     return [data for data in built if data.rows]  # e.g. no method with an energy model
 
 
-def seeds(chosen: Selection) -> tuple[int, ...]:
-    """The experiment's grid seeds and any other seed the scores hold, in order."""
+def grid_seeds(chosen: Selection) -> tuple[int, ...]:
+    """The seeds a table of single runs shows: those the selection was loaded for, else the
+    experiment's grid seeds and any other seed the scores hold, in order."""
+    if chosen.seeds is not None:
+        return chosen.seeds
     found = catalog.experiment_for_folder(chosen.experiment)
     grid = set(found.seeds) if found else set()
     return tuple(sorted(grid | {r.seed for r in chosen.records}))
@@ -171,7 +174,8 @@ def filled_cells(csv_text: str) -> int:
     frame = pd.read_csv(io.StringIO(csv_text), comment="#", dtype=str, keep_default_na=False)
     ours = frame[~frame["statistic"].str.startswith("paper")]
     body = ours.drop(columns=["id", "row", "statistic"])
-    return int(body.map(lambda text: text not in ("--", "n/r", "n/a", "")).to_numpy().sum())
+    marks = {*tables.MARKS.values(), ""}
+    return int(body.map(lambda text: text not in marks).to_numpy().sum())
 
 
 def write_tables(built: Sequence[TableData], out: Path | str, force: bool = False) -> list[Path]:

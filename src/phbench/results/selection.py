@@ -113,6 +113,7 @@ class Selection:
     budget: str
     records: list[ScoreRecord]
     root: Path
+    seeds: tuple[int, ...] | None = None  # the seeds asked for (None: every seed found)
 
     def cell(self, method: str, task: str) -> list[ScoreRecord]:
         """Runs of one (method, task), by seed."""
@@ -253,4 +254,10 @@ def load(
             f"for {' and '.join(w for w in wanted if w)}: nothing written"
         )
     check_cells(chosen)
-    return Selection(experiment=experiment, budget=budget, records=chosen, root=root)
+    return Selection(
+        experiment=experiment,
+        budget=budget,
+        records=chosen,
+        root=root,
+        seeds=tuple(sorted(int(s) for s in seeds)) if seeds is not None else None,
+    )

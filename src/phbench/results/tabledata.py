@@ -9,7 +9,8 @@ DataFrame has one row per (row, stat, column) with ``value, std, low, high, n, s
   one has none (never computed from the remaining cells);
 - ``n/r``: the paper reports no number here;
 - ``n/a``: the quantity does not exist for the run (energy alignment of a method without an
-  energy model).
+  energy model; the evaluation before the last of a run with one evaluation);
+- ``nan``: the run has the quantity, but it is undefined (a Pearson r of a constant series).
 """
 
 from __future__ import annotations

@@ -5,9 +5,9 @@ statistics first and the paper's reported numbers last, in a sub-row labelled "p
 the paper's order with an Avg column where the paper has one and the table has several tasks.
 The best value of the primary statistic is bold. Marks: ``--`` = no complete run for the cell (for
 an average: some of its cells have none, so it is not computed from the rest), ``n/r`` = not
-reported by the paper, ``n/a`` = does not apply to the run; ``(n=k)`` stands for a confidence
-interval over fewer than 3 seeds. The caption says what was run (env frames, model, train ratio,
-seeds per cell) and whether that is the paper's protocol.
+reported by the paper, ``n/a`` = does not apply to the run, ``nan`` = undefined for the run;
+``(n=k)`` stands for a confidence interval over fewer than 3 seeds. The caption says what was run
+(env frames, model, train ratio, seeds per cell) and whether that is the paper's protocol.
 """
 
 from __future__ import annotations
@@ -20,7 +20,15 @@ import pandas as pd
 from phbench.results import catalog, records
 from phbench.results.tabledata import MIN_CI_SEEDS, TableData
 
-_STATUS_TEXT = {"missing": "--", "n/r": "n/r", "n/a": "n/a"}
+# Status of a cell that holds no number -> its mark, and the legend of each mark.
+MARKS = {"missing": "--", "n/r": "n/r", "n/a": "n/a", "nan": "nan"}
+_LEGEND = {
+    "missing": "no complete run for the cell (for an average: for one of its cells)",
+    "n/r": "not reported in the paper",
+    "n/a": "does not apply to the run (no energy model; no evaluation before the last)",
+    "nan": "undefined for the run (e.g. the Pearson r of a constant energy)",
+}
+_ALWAYS_IN_LEGEND = ("missing", "n/r")
 _LATEX_SPECIAL = {
     "\\": r"\textbackslash{}",
     "&": r"\&",
@@ -54,7 +62,7 @@ def format_cell(cell: dict, decimals: int, interval: bool = False) -> str:
     seeds the seed count ``(n=k)`` is printed in its place.
     """
     if cell["status"] != "ok":
-        return _STATUS_TEXT[cell["status"]]
+        return MARKS[cell["status"]]
     text = _number(cell["value"], decimals)
     if np.isfinite(cell["std"]):
         text += f" ± {_number(cell['std'], decimals)}"
@@ -104,12 +112,11 @@ def caption(data: TableData) -> str:
 
 def footnote(data: TableData) -> str:
     """Legend of the marks and the list of cells without a complete run."""
-    text = "--: no complete run for the cell (for an average: for one of its cells); "
-    text += "n/r: not reported in the paper. "
+    present = set(data.cells["status"])
+    marks = [s for s in MARKS if s in _ALWAYS_IN_LEGEND or s in present]
+    text = "; ".join(f"{MARKS[s]}: {_LEGEND[s]}" for s in marks) + ". "
     text += "Where each method departs from its paper and reference code: its card in "
     text += "docs/methods/ (also listed in each run's manifest.json)."
-    if (data.cells["status"] == "n/a").any():
-        text += " n/a: does not apply to the run (no energy model, or a single evaluation)."
     if data.missing:
         names = [
             f"{data.row_labels.get(r, r)} / {data.column_labels.get(c, catalog.task_label(c))}"
