@@ -768,20 +768,27 @@ def _run_cells(record, stat: str) -> list[dict[str, Any]]:
     ]
     fit = record.score.get("alignment")  # None: no energy model
     for column in ("r_current", "r_next"):
-        value = None if fit is None else fit.get(column)
-        out.append(_number_cell(row, stat, column, np.nan if fit and value is None else value))
+        if fit is None:
+            out.append(_number_cell(row, stat, column, None))
+        else:  # an r stored as null was NaN (a constant series)
+            value = fit.get(column)
+            out.append(_number_cell(row, stat, column, np.nan if value is None else value))
     return out
 
 
-def _untrained(selection: Selection, method: str, tasks, seeds) -> str | None:
-    """ "DreamerV3: Walker-S seeds 1, 2": the runs of a method without a complete one."""
-    parts = []
-    for task in tasks:
-        done = {r.seed for r in selection.cell(method, task)}
-        if missing := [str(s) for s in seeds if s not in done]:
-            word = "seed" if len(missing) == 1 else "seeds"
-            parts.append(f"{catalog.task_label(task)} {word} {', '.join(missing)}")
-    return f"{catalog.display_name(method)}: {'; '.join(parts)}" if parts else None
+def _untrained_note(missing: dict[str, dict[str, list[int]]]) -> str | None:
+    """ "No complete run: DreamerV3: Walker-S seeds 1, 2." from method -> task -> seeds."""
+
+    def seeds_text(task: str, seeds: list[int]) -> str:
+        word = "seed" if len(seeds) == 1 else "seeds"
+        return f"{catalog.task_label(task)} {word} {', '.join(map(str, seeds))}"
+
+    parts = [
+        f"{catalog.display_name(method)}: "
+        + "; ".join(seeds_text(task, seeds) for task, seeds in per_task.items())
+        for method, per_task in missing.items()
+    ]
+    return f"No complete run: {'; '.join(parts)}." if parts else None
 
 
 def _baselines_note(baseline_returns: pd.DataFrame, task: str) -> str | None:
@@ -815,33 +822,29 @@ def runs(
         for seed in seeds
     }
     cells: list[dict[str, Any]] = []
+    missing: dict[str, dict[str, list[int]]] = {}  # method -> task -> seeds without a run
+    previous: set[int] = set()  # frames of the evaluations before the last
     for method in methods:
         done = {(r.task, r.seed): r for r in selection.of([method]) if r.task in tasks}
         for task in tasks:
             for seed in seeds:
                 stat = _run_stat(task, seed)
-                if (task, seed) in done:
-                    cells += _run_cells(done[(task, seed)], stat)
+                if (record := done.get((task, seed))) is not None:
+                    cells += _run_cells(record, stat)
+                    previous.update(_evaluation_frames(record)[-2:-1])
                 else:
                     cells += [cell(method, stat, column) for column in _RUN_COLUMNS]
-    previous = sorted(
-        {
-            _evaluation_frames(r)[-2]
-            for r in selection.of(methods)
-            if r.task in tasks and len(_evaluation_frames(r)) > 1
-        }
-    )
+                    missing.setdefault(method, {}).setdefault(task, []).append(seed)
     notes = [
         "Previous / final: the return of the run's last evaluation but one "
-        f"({' / '.join(f'{f:,}' for f in previous) or 'none'} env frames) and of its last, "
-        "mean ± sample std over its episodes; TEC work, TEC heat and MSJ (in millions): the "
-        "final evaluation's means over episodes; r: Pearson r of the predicted against "
+        f"({' / '.join(f'{f:,}' for f in sorted(previous)) or 'none'} env frames) and of its "
+        "last, mean ± sample std over its episodes; TEC work, TEC heat and MSJ (in millions): "
+        "the final evaluation's means over episodes; r: Pearson r of the predicted against "
         "MuJoCo's energy along the first final-evaluation episode. " + _ALIGNMENT_NOTE
     ]
     notes += [n for task in tasks if (n := _baselines_note(baseline_returns, task))]
-    untrained = [u for m in methods if (u := _untrained(selection, m, tasks, seeds))]
-    if untrained:
-        notes.append("No complete run: " + "; ".join(untrained) + ".")
+    if untrained := _untrained_note(missing):
+        notes.append(untrained)
     return TableData(
         name="runs",
         title="Every run: return at its last two evaluations, TEC work, TEC heat and MSJ of its "
