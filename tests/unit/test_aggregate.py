@@ -552,7 +552,7 @@ def test_energy_alignment_table_holds_each_runs_r_and_nrmse(runs_root, scores_ro
     assert got["value"] == pytest.approx(np.mean(expected))
 
 
-def test_differences_to_r2dreamer_with_bootstrap_cis(tmp_path) -> None:
+def test_differences_to_r2dreamer_with_bootstrap_and_welch_cis(tmp_path) -> None:
     runs = tmp_path / "runs"
     for method in ("r2dreamer", "ph_dreamer"):
         for seed in range(3):
@@ -561,18 +561,39 @@ def test_differences_to_r2dreamer_with_bootstrap_cis(tmp_path) -> None:
     chosen = report.collect(fixture.EXPERIMENT, None, None, None, runs, tmp_path / "scores")
     data = aggregate.differences(chosen, ["r2dreamer", "ph_dreamer", "dreamerv3"], ["cheetah_run"])
     assert data.rows == ["ph_dreamer", "dreamerv3"]
-    ph = data.cell("ph_dreamer", "ours", "return")
+    ph = data.cell("ph_dreamer", "bootstrap", "return")
     gap = fixture.final_return("ph_dreamer", "cheetah_run", 0) - fixture.final_return(
         "r2dreamer", "cheetah_run", 0
     )
     assert ph["value"] == pytest.approx(gap) and ph["low"] < gap < ph["high"]
-    assert data.cell("ph_dreamer", "ours", "tec_work")["value"] < 0  # 0.9 x R2's energy
-    one = data.cell("dreamerv3", "ours", "return")  # one seed: no interval, its count instead
-    assert one["n"] == 1 and np.isnan(one["low"])
+    welch = data.cell("ph_dreamer", "welch", "return")
+    assert welch["value"] == ph["value"] and welch["low"] < gap < welch["high"]
+    assert data.cell("ph_dreamer", "bootstrap", "tec_work")["value"] < 0  # 0.9 x R2's energy
+    # MSJ in millions, as in the runs table.
+    msj = data.cell("ph_dreamer", "bootstrap", "msj")["value"]
+    runs_of = {m: chosen.cell(m, "cheetah_run") for m in ("ph_dreamer", "r2dreamer")}
+    last = {
+        m: np.mean(
+            [r.eval[r.eval["env_frames"] == r.eval["env_frames"].max()]["msj"].mean() for r in rs]
+        )
+        for m, rs in runs_of.items()
+    }
+    assert msj == pytest.approx((last["ph_dreamer"] - last["r2dreamer"]) / aggregate.MSJ_UNIT)
+    assert aggregate.MSJ_LABEL in tables.to_csv(data)
+    for stat in ("bootstrap", "welch"):  # one seed: no interval, its count instead
+        one = data.cell("dreamerv3", stat, "return")
+        assert one["n"] == 1 and np.isnan(one["low"])
     assert "(n=1)" in tables.to_csv(data)
     # Identical seeds on both sides: the interval collapses onto the difference.
     point, low, high = aggregate.difference_ci([np.full(4, 3.0)], [np.full(5, 1.0)])
     assert point == low == high == 2.0
+    # Three seeds: Table 1's caption says what its IQM and interval reduce to, and they do.
+    returns = aggregate.table1_returns(chosen, ["r2dreamer", "dreamerv3"], ["cheetah_run"])
+    assert "trims none (it is the mean)" in tables.caption(returns)
+    finals = [fixture.final_return("r2dreamer", "cheetah_run", s) for s in range(3)]
+    iqm = returns.cell("r2dreamer", "iqm", "cheetah_run")
+    assert iqm["value"] == pytest.approx(np.mean(finals))
+    assert (iqm["low"], iqm["high"]) == pytest.approx((min(finals), max(finals)))
 
 
 def test_figure3_zoom_is_where_the_energy_moves() -> None:

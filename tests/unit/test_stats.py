@@ -62,3 +62,41 @@ def test_batched_bootstrap_equals_per_replicate(statistic) -> None:
         scores, lambda tasks: statistic(tasks), reps=300, random_state=2
     )
     assert batched == pytest.approx(looped, rel=1e-12)
+
+
+def test_welch_interval_by_hand_and_as_scipy_computes_it() -> None:
+    from scipy import stats as scipy_stats
+
+    ours, base = np.array([1.0, 2.0, 3.0]), np.array([0.0, 0.0, 3.0])
+    # Means 2 and 1, sample variances 1 and 3: Var(D) = 1/3 + 3/3 = 4/3;
+    # dof = (4/3)^2 / ((1/3)^2 / 2 + 1^2 / 2) = 3.2.
+    low, high = stats.welch_difference_ci([ours], [base])
+    half = scipy_stats.t.ppf(0.975, 3.2) * np.sqrt(4 / 3)
+    assert (low, high) == pytest.approx((1 - half, 1 + half))
+    expected = scipy_stats.ttest_ind(ours, base, equal_var=False).confidence_interval(0.95)
+    assert (low, high) == pytest.approx((expected.low, expected.high))
+    # The same task twice: D unchanged, Var(D) = 2 (4/3) / 4 = 2/3, dof = (4/9) / (5/72) = 6.4.
+    low, high = stats.welch_difference_ci([ours, ours], [base, base])
+    half = scipy_stats.t.ppf(0.975, 6.4) * np.sqrt(2 / 3)
+    assert (low, high) == pytest.approx((1 - half, 1 + half))
+    assert stats.welch_difference_ci([np.full(3, 2.0)], [np.full(4, 1.0)]) == (1.0, 1.0)
+    with pytest.raises(ValueError, match="at least 2 seeds"):
+        stats.welch_difference_ci([ours], [np.array([1.0])])
+
+
+def test_with_three_seeds_welch_covers_and_the_percentile_bootstrap_does_not() -> None:
+    """Normal seeds, equal means: the Welch interval holds 0 about 95% of the time, the
+    percentile bootstrap of the same difference far less (it never reaches past the seeds)."""
+    from phbench.results.aggregate import difference_ci
+
+    rng = np.random.default_rng(1)
+    trials = 600
+    welch = boot = 0
+    for _ in range(trials):
+        a, b = rng.normal(0.0, 1.0, 3), rng.normal(0.0, 2.0, 3)
+        low, high = stats.welch_difference_ci([a], [b])
+        welch += low <= 0 <= high
+        _, low, high = difference_ci([a], [b], reps=400)
+        boot += low <= 0 <= high
+    assert welch / trials > 0.92  # binomial sd at 95%: 0.9%
+    assert boot / trials < 0.88

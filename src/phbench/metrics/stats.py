@@ -7,6 +7,10 @@ independently within each task. Implemented here without the rliable package.
 
 A "score matrix" is ``(R, T)``: R runs (seeds) of each of T tasks. Where tasks have different
 numbers of runs, pass a sequence of T one-dimensional arrays instead; every function accepts both.
+
+`welch_difference_ci` is the parametric companion of a bootstrap over few seeds: with 3 seeds a
+percentile bootstrap cannot reach past the seeds' extremes and under-states the spread, a Welch
+t interval does neither.
 """
 
 from __future__ import annotations
@@ -108,6 +112,38 @@ def stratified_bootstrap_ci(
     alpha = 100 * (1 - confidence) / 2
     low, high = np.percentile(replicates, [alpha, 100 - alpha])
     return float(low), float(high)
+
+
+def welch_difference_ci(
+    ours: Sequence[np.ndarray], base: Sequence[np.ndarray], confidence: float = CONFIDENCE
+) -> tuple[float, float]:
+    """Welch t interval of D = mean over tasks of (mean of `ours` - mean of `base`).
+
+    The groups are independent samples per task: Var(D) = sum_t (s_a^2/n_a + s_b^2/n_b) / T^2
+    (sample variances, ddof 1), with Welch-Satterthwaite degrees of freedom
+    Var(D)^2 / sum_i (c_i^2 / (n_i - 1)) over the 2T terms c_i = s_i^2 / (n_i T^2). With one task
+    this is `scipy.stats.ttest_ind(..., equal_var=False).confidence_interval()`.
+
+    Args:
+        ours, base: One array of per-seed values per task (same task order), each of >= 2.
+
+    Returns:
+        (low, high); both equal D when every sample is constant.
+    """
+    samples = [np.asarray(a, dtype=np.float64) for a in (*ours, *base)]
+    if len(ours) != len(base) or not ours:
+        raise ValueError("need one array of seeds per task on both sides")
+    if any(a.size < 2 for a in samples):
+        raise ValueError("a Welch interval needs at least 2 seeds per method and task")
+    tasks = len(ours)
+    point = float(np.mean([np.mean(a) - np.mean(b) for a, b in zip(ours, base, strict=True)]))
+    terms = np.array([a.var(ddof=1) / a.size / tasks**2 for a in samples])  # the c_i
+    variance = float(terms.sum())
+    if variance == 0.0:
+        return point, point
+    dof = variance**2 / float(np.sum(terms**2 / np.array([a.size - 1 for a in samples])))
+    half = float(scipy_stats.t.ppf((1 + confidence) / 2, dof)) * np.sqrt(variance)
+    return point - half, point + half
 
 
 def summarize(

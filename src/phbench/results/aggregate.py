@@ -186,8 +186,20 @@ def table1_returns(
             "Final return: mean over the episodes of a run's last evaluation. IQM interval: "
             "95% stratified bootstrap over seeds; (n=k) in its place when a cell has fewer "
             f"than {MIN_CI_SEEDS} seeds."
+            + _few_seeds_note([c for c in cells if c["stat"] == "iqm" and c["column"] != "avg"])
         ],
     )
+
+
+def _few_seeds_note(iqm_cells: Sequence[dict[str, Any]]) -> str:
+    """What the IQM and its interval reduce to when a cell's seeds are too few to trim: the
+    25% trimmed mean cuts floor(n / 4) seeds from each end, none below 4."""
+    if any(MIN_CI_SEEDS <= c["n"] < 4 for c in iqm_cells if c["status"] == "ok"):
+        return (
+            " With 3 seeds the IQM trims none (it is the mean), and the percentile bootstrap "
+            "spans the seeds' range (all draws of the lowest seed occur with p = 1/27 > 2.5%)."
+        )
+    return ""
 
 
 def table1_imagined(
@@ -417,8 +429,8 @@ def _energy_cells(
     tasks: Sequence[str],
     reference: pd.DataFrame | None,
 ) -> list[dict[str, Any]]:
-    """Table 3 cells (tec, tec_change, msj, msj_change) for ours and the paper. The R2-Dreamer
-    normaliser is read from the selection whether or not it is one of the rows."""
+    """Table 3 cells (tec, tec_change, msj, msj_change, seeds) for ours and the paper. The
+    R2-Dreamer normaliser is read from the selection whether or not it is one of the rows."""
     energy = run_energy(selection, [*methods, control.REFERENCE_METHOD], tasks)
     per_task = energy.groupby(["method", "task"])[list(control.METRICS)].mean().reset_index()
     cells: list[dict[str, Any]] = []
@@ -432,6 +444,11 @@ def _energy_cells(
                 cells.append(cell(method, "ours", f"{metric}_change", change, n=n))
             else:
                 cells += [cell(method, "ours", c) for c in (metric, f"{metric}_change")]
+    for method in methods:
+        counts = energy[energy["method"] == method].groupby("task").size()
+        complete = len(counts) == len(tasks)
+        cells.append(cell(method, "ours", "seeds", float(counts.min()) if complete else np.nan))
+        cells.append(cell(method, "paper", "seeds", status="n/r"))
     lookup = (
         {}
         if reference is None
@@ -460,20 +477,25 @@ def _energy_cells(
 
 
 _ENERGY_COLUMNS = ["tec", "tec_change", "msj", "msj_change"]
+_SEEDS = "seeds"  # the fewest seeds of a task behind a row's Table 3 numbers
 _ENERGY_LABELS = {
     "tec": "TEC",
     "tec_change": "TEC vs R2 (%)",
     "msj": "MSJ",
     "msj_change": "MSJ vs R2 (%)",
     "return": "Return (mean)",
+    _SEEDS: "Seeds",
 }
 
 
 def _energy_note(tasks: Sequence[str]) -> str:
-    over = "the task" if len(tasks) == 1 else "tasks"
+    several = len(tasks) > 1
+    over = " per task, then averaged over tasks" if several else ""
+    seeds = "Seeds: the fewest of any task" if several else "Seeds"
     return (
         "TEC (alpha = beta = 1) and MSJ of the final evaluation, mean over seeds per task, "
-        f"normalised per task by R2-Dreamer (= 100) and averaged over {over}; 'vs R2' = "
+        f"normalised by R2-Dreamer's mean over its seeds (= 100){over}: a ratio of seed means "
+        f"whatever the row's seed count ({seeds}), not a mean of per-seed ratios; 'vs R2' = "
         "aggregate - 100. The paper's rows are its six-task averages, with an unknown "
         "normaliser: compare the changes, not the absolute values; the paper's changes are "
         "derived from its reported numbers."
@@ -497,11 +519,11 @@ def table3_energy(
         protocol=selection.protocol(methods),
         rows=list(methods),
         row_labels=_labels(methods),
-        columns=list(_ENERGY_COLUMNS),
-        column_labels={c: _ENERGY_LABELS[c] for c in _ENERGY_COLUMNS},
+        columns=[*_ENERGY_COLUMNS, _SEEDS],
+        column_labels={c: _ENERGY_LABELS[c] for c in [*_ENERGY_COLUMNS, _SEEDS]},
         cells=cells,
         higher_is_better={"tec": False, "msj": False},
-        decimals=dict.fromkeys(_ENERGY_COLUMNS, 2),
+        decimals={**dict.fromkeys(_ENERGY_COLUMNS, 2), _SEEDS: 0},
         missing=_cells_without_runs(selection, methods, tasks),
         notes=[_energy_note(tasks)],
     )
@@ -536,7 +558,7 @@ def ablations(
         cells.append(average | {"column": "return"})
         # The paper reports no returns for the ablations, and only best-of-seeds for the others.
         cells.append(cell(method, "paper", "return", status="n/r"))
-    columns = [*_ENERGY_COLUMNS, "return"]
+    columns = [*_ENERGY_COLUMNS, "return", _SEEDS]
     return TableData(
         name="ablations",
         title="Ablations of PH-Dreamer: TEC and MSJ as in Table 3, and the mean final return",
@@ -547,7 +569,7 @@ def ablations(
         column_labels={c: _ENERGY_LABELS[c] for c in columns},
         cells=cells,
         higher_is_better={"tec": False, "msj": False, "return": True},
-        decimals={**dict.fromkeys(_ENERGY_COLUMNS, 2), "return": 1},
+        decimals={**dict.fromkeys(_ENERGY_COLUMNS, 2), "return": 1, _SEEDS: 0},
         missing=_cells_without_runs(selection, methods, tasks),
         notes=[
             _energy_note(tasks),
@@ -611,6 +633,8 @@ def energy_alignment(
 
 
 _DIFFERENCE_COLUMNS = ["return", "tec_work", "tec_heat", "msj"]
+MSJ_UNIT = 1e6  # tables print MSJ in millions (walker's is 1e7-1e9)
+MSJ_LABEL = "MSJ (1e6)"
 
 
 def _run_quantities(selection: Selection, method: str, task: str) -> dict[str, np.ndarray]:
@@ -658,8 +682,9 @@ def differences(
     bootstrap_reps: int = stats.BOOTSTRAP_REPS,
 ) -> TableData:
     """Each method against R2-Dreamer: the difference in final return, TEC work, TEC heat and
-    MSJ (mean over seeds, then over tasks), with a 95% bootstrap CI over seeds; with fewer than
-    3 seeds on either side the seed count instead of the CI."""
+    MSJ (mean over seeds, then over tasks), with two 95% intervals over seeds: a percentile
+    bootstrap and a Welch t interval; with fewer than 3 seeds on either side the seed count
+    instead of either."""
     base = control.REFERENCE_METHOD
     rows = [m for m in methods if m != base]
     cells: list[dict[str, Any]] = []
@@ -667,22 +692,27 @@ def differences(
     for method in rows:
         quantities = {t: _run_quantities(selection, method, t) for t in tasks}
         for column in _DIFFERENCE_COLUMNS:
-            ours = [quantities[t][column] for t in tasks]
-            theirs = [reference[t][column] for t in tasks]
+            unit = MSJ_UNIT if column == "msj" else 1.0
+            ours = [quantities[t][column] / unit for t in tasks]
+            theirs = [reference[t][column] / unit for t in tasks]
             usable = all(a.size and np.isfinite(a).all() for a in ours + theirs)
             if not usable:
-                cells.append(cell(method, "ours", column))
+                cells += [cell(method, stat, column) for stat in ("bootstrap", "welch")]
                 continue
             n = min(a.size for a in ours + theirs)
             point, low, high = difference_ci(ours, theirs, bootstrap_reps)
+            welch_low, welch_high = (
+                stats.welch_difference_ci(ours, theirs) if n >= MIN_CI_SEEDS else (np.nan, np.nan)
+            )
             if n < MIN_CI_SEEDS:
                 low = high = np.nan
-            cells.append(cell(method, "ours", column, point, low=low, high=high, n=n))
+            cells.append(cell(method, "bootstrap", column, point, low=low, high=high, n=n))
+            cells.append(cell(method, "welch", column, point, low=welch_low, high=welch_high, n=n))
     base_name = catalog.display_name(base)
     return TableData(
         name="differences",
         title=f"Difference to {base_name}: final return (higher is better), TEC work, TEC heat "
-        "and MSJ (lower is better), with 95% bootstrap CIs over seeds",
+        "and MSJ (lower is better), with 95% intervals over seeds",
         protocol=selection.protocol([base, *rows]),
         rows=rows,
         row_labels=_labels(rows),
@@ -691,20 +721,26 @@ def differences(
             "return": "Return",
             "tec_work": "TEC work",
             "tec_heat": "TEC heat",
-            "msj": "MSJ",
+            "msj": MSJ_LABEL,
         },
         cells=cells,
         higher_is_better={},
-        decimals={"return": 1, "tec_work": 2, "tec_heat": 2, "msj": 3},
-        stats=["ours"],
-        stat_labels={"ours": f"minus {base_name} [95% CI]"},
-        ci_stats=("ours",),
+        decimals=dict.fromkeys(_DIFFERENCE_COLUMNS, 1),
+        stats=["bootstrap", "welch"],
+        stat_labels={
+            "bootstrap": f"minus {base_name} [bootstrap CI]",
+            "welch": f"minus {base_name} [Welch t CI]",
+        },
+        bold_stat="bootstrap",
+        ci_stats=("bootstrap", "welch"),
         notes=[
             "Per run: the final evaluation's mean over episodes; per method and task: the mean "
-            "over seeds; difference = method - R2-Dreamer, averaged over tasks. CI: percentile "
-            "bootstrap, seeds of each method and task resampled independently. A CI that "
-            "excludes 0 is a difference beyond the seed spread. The paper reports no such "
-            "differences."
+            "over seeds; difference = method - R2-Dreamer, averaged over tasks. Bootstrap CI: "
+            "percentile, seeds of each method and task resampled independently; with 3 seeds it "
+            "cannot reach past the seeds' extremes and under-states the spread. Welch t CI: "
+            "the groups' sample variances, Welch-Satterthwaite degrees of freedom. A difference "
+            "beyond the seed spread is one whose two intervals both exclude 0. The paper reports "
+            "no such differences."
         ],
     )
 
@@ -715,13 +751,12 @@ class _RunColumn:
     decimals: int
 
 
-MSJ_UNIT = 1e6  # the runs table prints MSJ in millions (walker's is 1e7-1e9)
 _RUN_COLUMNS = {
     "previous": _RunColumn("Previous return", 1),
     "final": _RunColumn("Final return", 1),
     "tec_work": _RunColumn("TEC work", 1),
     "tec_heat": _RunColumn("TEC heat", 1),
-    "msj": _RunColumn("MSJ (1e6)", 1),
+    "msj": _RunColumn(MSJ_LABEL, 1),
     "r_current": _RunColumn(_ALIGNMENT_LABELS["r_current"], 2),
     "r_next": _RunColumn(_ALIGNMENT_LABELS["r_next"], 2),
 }
