@@ -20,7 +20,7 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from phbench.metrics import imagination, phase_volume
+from phbench.metrics import imagination, phase_volume, stats
 from phbench.results import (
     aggregate,
     catalog,
@@ -558,42 +558,54 @@ def test_differences_to_r2dreamer_with_bootstrap_and_welch_cis(tmp_path) -> None
         for seed in range(3):
             fixture._write_run(runs, method, "cheetah_run", seed, "smoke", complete=True)
     fixture._write_run(runs, "dreamerv3", "cheetah_run", 0, "smoke", complete=True)
+    for seed in range(2):
+        fixture._write_run(runs, "hrssm", "cheetah_run", seed, "smoke", complete=True)
     chosen = report.collect(fixture.EXPERIMENT, None, None, None, runs, tmp_path / "scores")
-    data = aggregate.differences(chosen, ["r2dreamer", "ph_dreamer", "dreamerv3"], ["cheetah_run"])
-    assert data.rows == ["ph_dreamer", "dreamerv3"]
-    ph = data.cell("ph_dreamer", "bootstrap", "return")
-    gap = fixture.final_return("ph_dreamer", "cheetah_run", 0) - fixture.final_return(
-        "r2dreamer", "cheetah_run", 0
-    )
-    assert ph["value"] == pytest.approx(gap) and ph["low"] < gap < ph["high"]
+    methods = ["r2dreamer", "ph_dreamer", "dreamerv3", "hrssm"]
+    data = aggregate.differences(chosen, methods, ["cheetah_run"])
+    assert data.rows == ["ph_dreamer", "dreamerv3", "hrssm"]
+    finals = {
+        m: np.array([fixture.final_return(m, "cheetah_run", s) for s in range(3)])
+        for m in ("ph_dreamer", "r2dreamer")
+    }
+    gap = finals["ph_dreamer"].mean() - finals["r2dreamer"].mean()
+    boot = data.cell("ph_dreamer", "bootstrap", "return")
+    assert boot["value"] == pytest.approx(gap) and boot["low"] < gap < boot["high"]
     welch = data.cell("ph_dreamer", "welch", "return")
-    assert welch["value"] == ph["value"] and welch["low"] < gap < welch["high"]
+    expected = stats.welch_difference_ci([finals["ph_dreamer"]], [finals["r2dreamer"]])
+    assert (welch["low"], welch["high"]) == pytest.approx(expected)
+    assert welch["low"] < boot["low"] and boot["high"] < welch["high"]  # 3 seeds: t is wider
     assert data.cell("ph_dreamer", "bootstrap", "tec_work")["value"] < 0  # 0.9 x R2's energy
     # MSJ in millions, as in the runs table.
     msj = data.cell("ph_dreamer", "bootstrap", "msj")["value"]
-    runs_of = {m: chosen.cell(m, "cheetah_run") for m in ("ph_dreamer", "r2dreamer")}
     last = {
         m: np.mean(
-            [r.eval[r.eval["env_frames"] == r.eval["env_frames"].max()]["msj"].mean() for r in rs]
+            [
+                r.eval[r.eval["env_frames"] == r.eval["env_frames"].max()]["msj"].mean()
+                for r in chosen.cell(m, "cheetah_run")
+            ]
         )
-        for m, rs in runs_of.items()
+        for m in ("ph_dreamer", "r2dreamer")
     }
-    assert msj == pytest.approx((last["ph_dreamer"] - last["r2dreamer"]) / aggregate.MSJ_UNIT)
-    assert aggregate.MSJ_LABEL in tables.to_csv(data)
-    for stat in ("bootstrap", "welch"):  # one seed: no interval, its count instead
-        one = data.cell("dreamerv3", stat, "return")
-        assert one["n"] == 1 and np.isnan(one["low"])
-    assert "(n=1)" in tables.to_csv(data)
+    assert msj == pytest.approx((last["ph_dreamer"] - last["r2dreamer"]) / 1e6)
+    text = tables.to_csv(data)
+    assert "MSJ (1e6)" in text
+    for method, count in (("dreamerv3", 1), ("hrssm", 2)):  # too few seeds: the count instead
+        for stat in ("bootstrap", "welch"):
+            few = data.cell(method, stat, "return")
+            assert few["n"] == count and np.isnan(few["low"]) and np.isnan(few["high"])
+        assert f"(n={count})" in text
     # Identical seeds on both sides: the interval collapses onto the difference.
     point, low, high = aggregate.difference_ci([np.full(4, 3.0)], [np.full(5, 1.0)])
     assert point == low == high == 2.0
     # Three seeds: Table 1's caption says what its IQM and interval reduce to, and they do.
     returns = aggregate.table1_returns(chosen, ["r2dreamer", "dreamerv3"], ["cheetah_run"])
     assert "trims none (it is the mean)" in tables.caption(returns)
-    finals = [fixture.final_return("r2dreamer", "cheetah_run", s) for s in range(3)]
     iqm = returns.cell("r2dreamer", "iqm", "cheetah_run")
-    assert iqm["value"] == pytest.approx(np.mean(finals))
-    assert (iqm["low"], iqm["high"]) == pytest.approx((min(finals), max(finals)))
+    assert iqm["value"] == pytest.approx(finals["r2dreamer"].mean())
+    assert (iqm["low"], iqm["high"]) == pytest.approx(
+        (finals["r2dreamer"].min(), finals["r2dreamer"].max())
+    )
 
 
 def test_figure3_zoom_is_where_the_energy_moves() -> None:

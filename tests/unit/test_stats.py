@@ -71,8 +71,8 @@ def test_welch_interval_by_hand_and_as_scipy_computes_it() -> None:
     # Means 2 and 1, sample variances 1 and 3: Var(D) = 1/3 + 3/3 = 4/3;
     # dof = (4/3)^2 / ((1/3)^2 / 2 + 1^2 / 2) = 3.2.
     low, high = stats.welch_difference_ci([ours], [base])
-    half = scipy_stats.t.ppf(0.975, 3.2) * np.sqrt(4 / 3)
-    assert (low, high) == pytest.approx((1 - half, 1 + half))
+    half_one = scipy_stats.t.ppf(0.975, 3.2) * np.sqrt(4 / 3)
+    assert (low, high) == pytest.approx((1 - half_one, 1 + half_one))
     expected = scipy_stats.ttest_ind(ours, base, equal_var=False).confidence_interval(0.95)
     assert (low, high) == pytest.approx((expected.low, expected.high))
     # The same task twice: D unchanged, Var(D) = 2 (4/3) / 4 = 2/3, dof = (4/9) / (5/72) = 6.4.
@@ -80,6 +80,14 @@ def test_welch_interval_by_hand_and_as_scipy_computes_it() -> None:
     half = scipy_stats.t.ppf(0.975, 6.4) * np.sqrt(2 / 3)
     assert (low, high) == pytest.approx((1 - half, 1 + half))
     assert stats.welch_difference_ci([np.full(3, 2.0)], [np.full(4, 1.0)]) == (1.0, 1.0)
+    # One constant side: the one-sample t interval of the other, shifted by the constant.
+    one = scipy_stats.ttest_1samp(ours, 0.0).confidence_interval(0.95)
+    assert stats.welch_difference_ci([ours], [np.full(4, 0.5)]) == pytest.approx(
+        (one.low - 0.5, one.high - 0.5)
+    )
+    # Tiny values: the degrees of freedom do not underflow.
+    tiny = stats.welch_difference_ci([ours * 1e-100], [base * 1e-100])
+    assert tiny == pytest.approx((1e-100 * (1 - half_one), 1e-100 * (1 + half_one)), rel=1e-9)
     with pytest.raises(ValueError, match="at least 2 seeds"):
         stats.welch_difference_ci([ours], [np.array([1.0])])
 

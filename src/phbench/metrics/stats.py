@@ -125,23 +125,27 @@ def welch_difference_ci(
     this is `scipy.stats.ttest_ind(..., equal_var=False).confidence_interval()`.
 
     Args:
-        ours, base: One array of per-seed values per task (same task order), each of >= 2.
+        ours, base: (R, T) matrices or T arrays of per-seed values (same task order), each
+            task with >= 2 finite values.
 
     Returns:
         (low, high); both equal D when every sample is constant.
     """
-    samples = [np.asarray(a, dtype=np.float64) for a in (*ours, *base)]
-    if len(ours) != len(base) or not ours:
-        raise ValueError("need one array of seeds per task on both sides")
+    ours, base = _columns(ours), _columns(base)
+    if len(ours) != len(base):
+        raise ValueError(f"need the same tasks on both sides, got {len(ours)} and {len(base)}")
+    samples = [*ours, *base]
     if any(a.size < 2 for a in samples):
         raise ValueError("a Welch interval needs at least 2 seeds per method and task")
     tasks = len(ours)
-    point = float(np.mean([np.mean(a) - np.mean(b) for a, b in zip(ours, base, strict=True)]))
+    point = float(np.mean([a.mean() - b.mean() for a, b in zip(ours, base, strict=True)]))
     terms = np.array([a.var(ddof=1) / a.size / tasks**2 for a in samples])  # the c_i
     variance = float(terms.sum())
     if variance == 0.0:
         return point, point
-    dof = variance**2 / float(np.sum(terms**2 / np.array([a.size - 1 for a in samples])))
+    # dof = Var^2 / sum c_i^2 / (n_i - 1), with the c_i as fractions of Var (no underflow).
+    weights = terms / variance
+    dof = 1.0 / float(np.sum(weights**2 / np.array([a.size - 1 for a in samples])))
     half = float(scipy_stats.t.ppf((1 + confidence) / 2, dof)) * np.sqrt(variance)
     return point - half, point + half
 

@@ -197,7 +197,8 @@ def _few_seeds_note(iqm_cells: Sequence[dict[str, Any]]) -> str:
     if any(MIN_CI_SEEDS <= c["n"] < 4 for c in iqm_cells if c["status"] == "ok"):
         return (
             " With 3 seeds the IQM trims none (it is the mean), and the percentile bootstrap "
-            "spans the seeds' range (all draws of the lowest seed occur with p = 1/27 > 2.5%)."
+            "spans the seeds' range in practice (a resample of only the lowest seed has "
+            "p = 1/27 > 2.5%)."
         )
     return ""
 
@@ -433,22 +434,22 @@ def _energy_cells(
     R2-Dreamer normaliser is read from the selection whether or not it is one of the rows."""
     energy = run_energy(selection, [*methods, control.REFERENCE_METHOD], tasks)
     per_task = energy.groupby(["method", "task"])[list(control.METRICS)].mean().reset_index()
+    seeds = energy.groupby("method")["task"].value_counts().groupby("method").min()
     cells: list[dict[str, Any]] = []
     for metric in control.METRICS:
         scored = control.normalised_scores(per_task, tasks, metric).set_index("method")
         for method in methods:
             if method in scored.index and np.isfinite(scored.loc[method, "aggregate"]):
-                n = int(energy[energy["method"] == method].groupby("task").size().min())
+                n = int(seeds[method])
                 cells.append(cell(method, "ours", metric, scored.loc[method, "aggregate"], n=n))
                 change = scored.loc[method, "change_pct"]
                 cells.append(cell(method, "ours", f"{metric}_change", change, n=n))
             else:
                 cells += [cell(method, "ours", c) for c in (metric, f"{metric}_change")]
     for method in methods:
-        counts = energy[energy["method"] == method].groupby("task").size()
-        complete = len(counts) == len(tasks)
-        cells.append(cell(method, "ours", "seeds", float(counts.min()) if complete else np.nan))
-        cells.append(cell(method, "paper", "seeds", status="n/r"))
+        ran = energy.loc[energy["method"] == method, "task"].nunique() == len(tasks)
+        cells.append(cell(method, "ours", _SEEDS, float(seeds[method]) if ran else np.nan))
+        cells.append(cell(method, "paper", _SEEDS, status="n/r"))  # the paper: "several seeds"
     lookup = (
         {}
         if reference is None
@@ -491,11 +492,11 @@ _ENERGY_LABELS = {
 def _energy_note(tasks: Sequence[str]) -> str:
     several = len(tasks) > 1
     over = " per task, then averaged over tasks" if several else ""
-    seeds = "Seeds: the fewest of any task" if several else "Seeds"
+    seeds = "Seeds column: the fewest of any task" if several else "Seeds column"
     return (
         "TEC (alpha = beta = 1) and MSJ of the final evaluation, mean over seeds per task, "
         f"normalised by R2-Dreamer's mean over its seeds (= 100){over}: a ratio of seed means "
-        f"whatever the row's seed count ({seeds}), not a mean of per-seed ratios; 'vs R2' = "
+        f"whatever the row's seed count (the {seeds}), not a mean of per-seed ratios; 'vs R2' = "
         "aggregate - 100. The paper's rows are its six-task averages, with an unknown "
         "normaliser: compare the changes, not the absolute values; the paper's changes are "
         "derived from its reported numbers."
@@ -701,11 +702,10 @@ def differences(
                 continue
             n = min(a.size for a in ours + theirs)
             point, low, high = difference_ci(ours, theirs, bootstrap_reps)
-            welch_low, welch_high = (
-                stats.welch_difference_ci(ours, theirs) if n >= MIN_CI_SEEDS else (np.nan, np.nan)
-            )
-            if n < MIN_CI_SEEDS:
-                low = high = np.nan
+            if n >= MIN_CI_SEEDS:
+                welch_low, welch_high = stats.welch_difference_ci(ours, theirs)
+            else:
+                low = high = welch_low = welch_high = np.nan
             cells.append(cell(method, "bootstrap", column, point, low=low, high=high, n=n))
             cells.append(cell(method, "welch", column, point, low=welch_low, high=welch_high, n=n))
     base_name = catalog.display_name(base)
@@ -731,6 +731,8 @@ def differences(
             "bootstrap": f"minus {base_name} [bootstrap CI]",
             "welch": f"minus {base_name} [Welch t CI]",
         },
+        # Nothing is bold (no direction is given); the bold stat names whose cells count as
+        # missing in the footnote.
         bold_stat="bootstrap",
         ci_stats=("bootstrap", "welch"),
         notes=[
