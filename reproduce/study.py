@@ -4,6 +4,7 @@ python reproduce/study.py                                 # cpu_study: 2 jobs, 1
 python reproduce/study.py --experiment cpu_study --jobs 2 --threads 1
 python reproduce/study.py --no-run                        # only tables and figures
 python reproduce/study.py --status                        # each run's state, core-hours left
+python reproduce/study.py --hours 2.5                     # stop (checkpointed) after 2.5 h
 
 Every run of the grid without summary.json is trained with ``phbench-train
 experiment=<name> method=<m> env.task=<t> seed=<s> torch_threads=<threads>`` (complete runs are
@@ -15,7 +16,9 @@ experiment is written (reproduce/report.py); a failed run is reported and the ar
 written from what is complete, with exit status 1. SIGTERM is passed on to the runs in progress,
 which checkpoint where they are (phbench.loop); no new run starts, no table or figure is written
 (a run that completes meanwhile still gets its score folder), and the script exits with status
-143: the same command resumes.
+143: the same command resumes. ``--hours H`` does the same by itself after H hours, for a
+machine or allocation that ends at a known time (it then kills what runs; a checkpoint every
+`budget.checkpoint_every_frames` would lose up to that much of each run).
 """
 
 from __future__ import annotations
@@ -32,6 +35,16 @@ from phbench.results import catalog, progress, records, report, scores
 from phbench.results.selection import SelectionError
 
 
+def positive_hours(text: str) -> float:
+    try:
+        hours = float(text)
+    except ValueError:
+        hours = float("nan")
+    if not hours > 0:  # NaN too
+        raise argparse.ArgumentTypeError(f"--hours must be a positive number, got {text!r}")
+    return hours
+
+
 def parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--experiment", default="cpu_study", help="configs/experiment/<name>.yaml")
@@ -45,6 +58,11 @@ def parser() -> argparse.ArgumentParser:
     )
     p.add_argument("--methods", type=lambda v: v.split(","), help="train only these, e.g. a,b")
     p.add_argument("--seeds", type=lambda v: [int(x) for x in v.split(",")], help="e.g. 1,2")
+    p.add_argument(
+        "--hours",
+        type=positive_hours,
+        help="after this many hours stop as on SIGTERM: the runs checkpoint, none starts",
+    )
     p.add_argument("--runs-root", type=Path, default=report.RUNS_ROOT)
     p.add_argument("--scores-dir", type=Path, default=report.SCORES_ROOT)
     p.add_argument("--tables-dir", type=Path, default=report.TABLES_ROOT)
@@ -126,14 +144,18 @@ def train(args: argparse.Namespace, experiment: catalog.Experiment) -> list[str]
     failed = []
     stopping = []
 
-    def stop(signum, frame) -> None:
-        stopping.append(signum)
+    def stop(cause: str) -> None:
+        stopping.append(cause)
         for process, _ in running.values():
             process.send_signal(signal.SIGTERM)
 
-    previous = signal.signal(signal.SIGTERM, stop)
+    previous = signal.signal(signal.SIGTERM, lambda signum, frame: stop("SIGTERM"))
+    deadline = None if args.hours is None else time.monotonic() + 3600 * args.hours
     try:
         while (queue and not stopping) or running:
+            if deadline is not None and time.monotonic() > deadline and not stopping:
+                print(f"study.py: --hours {args.hours:g} reached; stopping the runs", flush=True)
+                stop(f"--hours {args.hours:g}")
             while queue and len(running) < args.jobs and not stopping:
                 job = queue.pop(0)
                 name = f"{job[0]}_{job[1]}_seed{job[2]}"
@@ -156,7 +178,7 @@ def train(args: argparse.Namespace, experiment: catalog.Experiment) -> list[str]
     finally:
         signal.signal(signal.SIGTERM, previous)
     if stopping:
-        print("study.py: stopped by SIGTERM; run the same command to resume", file=sys.stderr)
+        print(f"study.py: stopped by {stopping[0]}; the same command resumes", file=sys.stderr)
         raise SystemExit(records.STOPPED_EXIT)
     return failed
 

@@ -494,6 +494,34 @@ def test_study_passes_sigterm_to_its_runs_and_starts_no_more(tmp_path, monkeypat
     assert not any((tmp_path / kind).exists() for kind in OUTPUTS[1:])  # nothing written
 
 
+def test_study_hours_stops_its_runs_as_sigterm_does(tmp_path, monkeypatch, capsys) -> None:
+    study = load_script("study")
+
+    def command(args, experiment, job):
+        folder = tmp_path / "jobs" / f"{job[0]}_seed{job[2]}"
+        folder.mkdir(parents=True)
+        return [sys.executable, "-c", WAIT_FOR_TERM, str(folder)]
+
+    monkeypatch.setattr(study, "command", command)
+    outputs = [f"--{k}-{'root' if k == 'runs' else 'dir'}={tmp_path / k}" for k in OUTPUTS]
+    args = study.parser().parse_args([*outputs, "--hours", "0.0002"])  # 0.72 s
+    start = time.monotonic()
+    with pytest.raises(SystemExit) as stopped:
+        study.run(args)
+    assert stopped.value.code == records.STOPPED_EXIT
+    assert time.monotonic() - start < 60  # not the stand-ins' 120 s: they were stopped
+    jobs = sorted((tmp_path / "jobs").iterdir())
+    assert len(jobs) == 2 and all((job / "termed").exists() for job in jobs)
+    err = capsys.readouterr().err
+    assert "stopped by --hours 0.0002; the same command resumes" in err
+    assert not any((tmp_path / kind).exists() for kind in OUTPUTS[1:])  # nothing written
+    for bad in ("0", "-1", "soon", "nan"):
+        with pytest.raises(SystemExit) as refused:
+            study.parser().parse_args(["--hours", bad])
+        assert refused.value.code == 2
+        assert "--hours must be a positive number" in capsys.readouterr().err
+
+
 def test_a_run_that_exits_143_unasked_is_a_failed_run(tmp_path, monkeypatch) -> None:
     """Only a study that is stopping takes exit 143 for a checkpointed stop; otherwise the study
     would write tables without that run and exit 0."""
