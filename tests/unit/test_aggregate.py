@@ -455,15 +455,21 @@ time.sleep(120)
 """
 
 
-def test_study_passes_sigterm_to_its_runs_and_starts_no_more(tmp_path, monkeypatch) -> None:
-    study = load_script("study")
+def waiting_jobs(jobs: Path):
+    """A `study.command` whose jobs are WAIT_FOR_TERM stand-ins, one folder each under `jobs`."""
 
     def command(args, experiment, job):
-        folder = tmp_path / "jobs" / f"{job[0]}_seed{job[2]}"
+        folder = jobs / f"{job[0]}_seed{job[2]}"
         folder.mkdir(parents=True)
         return [sys.executable, "-c", WAIT_FOR_TERM, str(folder)]
 
-    monkeypatch.setattr(study, "command", command)
+    return command
+
+
+def test_study_passes_sigterm_to_its_runs_and_starts_no_more(tmp_path, monkeypatch) -> None:
+    study = load_script("study")
+
+    monkeypatch.setattr(study, "command", waiting_jobs(tmp_path / "jobs"))
     args = study.parser().parse_args(
         [f"--{kind}-{'root' if kind == 'runs' else 'dir'}={tmp_path / kind}" for kind in OUTPUTS]
     )
@@ -497,12 +503,7 @@ def test_study_passes_sigterm_to_its_runs_and_starts_no_more(tmp_path, monkeypat
 def test_study_hours_stops_its_runs_as_sigterm_does(tmp_path, monkeypatch, capsys) -> None:
     study = load_script("study")
 
-    def command(args, experiment, job):
-        folder = tmp_path / "jobs" / f"{job[0]}_seed{job[2]}"
-        folder.mkdir(parents=True)
-        return [sys.executable, "-c", WAIT_FOR_TERM, str(folder)]
-
-    monkeypatch.setattr(study, "command", command)
+    monkeypatch.setattr(study, "command", waiting_jobs(tmp_path / "jobs"))
     outputs = [f"--{k}-{'root' if k == 'runs' else 'dir'}={tmp_path / k}" for k in OUTPUTS]
     args = study.parser().parse_args([*outputs, "--hours", "0.0002"])  # 0.72 s
     start = time.monotonic()
