@@ -5,6 +5,7 @@ python reproduce/study.py --experiment cpu_study --jobs 2 --threads 1
 python reproduce/study.py --no-run                        # only tables and figures
 python reproduce/study.py --status                        # each run's state, core-hours left
 python reproduce/study.py --hours 2.5                     # stop (checkpointed) after 2.5 h
+python reproduce/study.py --hours 2.5 --fit               # start only runs that end within it
 
 Every run of the grid without summary.json is trained with ``phbench-train
 experiment=<name> method=<m> env.task=<t> seed=<s> torch_threads=<threads>`` (complete runs are
@@ -18,7 +19,11 @@ which checkpoint where they are (phbench.loop); no new run starts, no table or f
 (a run that completes meanwhile still gets its score folder), and the script exits with status
 143: the same command resumes. ``--hours H`` does the same by itself after H hours, for a
 machine or allocation that ends at a known time (it then kills what runs; a checkpoint every
-`budget.checkpoint_every_frames` would lose up to that much of each run).
+`budget.checkpoint_every_frames` would lose up to that much of each run). With ``--fit`` a run
+starts only if its training left, at its method's recorded rate (`phbench.results.progress`),
+ends before that deadline: the others are skipped, in the grid's order, and named at the end. For
+a machine that keeps nothing past the deadline but what is committed, where a run cut off there
+is lost rather than resumed.
 """
 
 from __future__ import annotations
@@ -62,6 +67,11 @@ def parser() -> argparse.ArgumentParser:
         "--hours",
         type=positive_hours,
         help="after this many hours stop as on SIGTERM: the runs checkpoint, none starts",
+    )
+    p.add_argument(
+        "--fit",
+        action="store_true",
+        help="with --hours: start only runs whose training left, at recorded rates, ends in time",
     )
     p.add_argument("--runs-root", type=Path, default=report.RUNS_ROOT)
     p.add_argument("--scores-dir", type=Path, default=report.SCORES_ROOT)
@@ -112,6 +122,25 @@ def todo(
     return started + [job for job in missing if job not in started]
 
 
+def estimates(
+    args: argparse.Namespace, experiment: catalog.Experiment
+) -> dict[tuple[str, str, int], float]:
+    """Training seconds each run of the grid still needs (`progress.seconds_left`: its frames left
+    at its method's recorded seconds per frame; nan where no run has a rate)."""
+    cells = progress.cells(experiment, args.runs_root, args.scores_dir)
+    method_rates = progress.rates(cells)
+    return {(c.method, c.task, c.seed): progress.seconds_left(c, method_rates)[0] for c in cells}
+
+
+def next_job(queue: list, seconds_left: float | None, needs: dict) -> tuple | None:
+    """Take the first job of `queue` whose estimated training (`needs`) fits in `seconds_left`
+    (any job while `seconds_left` is None); None, and `queue` unchanged, if none fits."""
+    for i, job in enumerate(queue):
+        if seconds_left is None or needs[job] <= seconds_left:  # nan never fits
+            return queue.pop(i)
+    return None
+
+
 def command(args: argparse.Namespace, experiment: catalog.Experiment, job) -> list[str]:
     method, task, seed = job
     script = Path(sys.executable).with_name("phbench-train")
@@ -134,7 +163,13 @@ def train(args: argparse.Namespace, experiment: catalog.Experiment) -> list[str]
     unknown = sorted(set(args.methods or ()) - set(experiment.methods))
     if unknown:
         raise SystemExit(f"study.py: {unknown} not in {experiment.name}: {experiment.methods}")
+    if args.fit and args.hours is None:
+        raise SystemExit("study.py: --fit needs --hours (the time the runs must end in)")
     queue = todo(experiment, runs_dir, args.scores_dir, args.methods, args.seeds)
+    try:
+        needs = estimates(args, experiment) if args.fit else {}
+    except (ValueError, records.RecordError) as error:
+        raise SystemExit(f"study.py: --fit: {error}") from None
     total = len(experiment.methods) * len(experiment.tasks) * len(experiment.seeds)
     print(f"{experiment.name}: {len(queue)} of {total} runs to train or resume", flush=True)
     logs = runs_dir / "logs"
@@ -152,21 +187,27 @@ def train(args: argparse.Namespace, experiment: catalog.Experiment) -> list[str]
     previous = signal.signal(signal.SIGTERM, lambda signum, frame: stop("SIGTERM"))
     deadline = None if args.hours is None else time.monotonic() + 3600 * args.hours
     try:
-        while (queue and not stopping) or running:
+        while True:
             if deadline is not None and time.monotonic() > deadline and not stopping:
                 print(f"study.py: --hours {args.hours:g} reached; stopping the runs", flush=True)
                 stop(f"--hours {args.hours:g}")
-            while queue and len(running) < args.jobs and not stopping:
-                job = queue.pop(0)
+            while len(running) < args.jobs and not stopping:
+                left = deadline - time.monotonic() if args.fit else None
+                job = next_job(queue, left, needs)
+                if job is None:
+                    break
                 name = f"{job[0]}_{job[1]}_seed{job[2]}"
                 log = (logs / f"{name}.log").open("a")
-                print(f"start {name} (log {logs / name}.log)", flush=True)
+                need = f", {needs[job] / 3600:.2f} h of training left" if args.fit else ""
+                print(f"start {name} (log {logs / name}.log{need})", flush=True)
                 process = subprocess.Popen(
                     command(args, experiment, job), stdout=log, stderr=subprocess.STDOUT, env=env
                 )
                 running[job] = (process, log)
                 if stopping:  # SIGTERM came while this job was starting: stop it too
                     process.send_signal(signal.SIGTERM)
+            if not running:
+                break
             time.sleep(5)
             for job, (process, log) in list(running.items()):
                 if process.poll() is None:
@@ -177,6 +218,16 @@ def train(args: argparse.Namespace, experiment: catalog.Experiment) -> list[str]
                     failed.append(str(records.run_folder(Path(), *job)))
     finally:
         signal.signal(signal.SIGTERM, previous)
+    if queue and not stopping:  # only --fit leaves jobs behind
+        skipped = ", ".join(
+            f"{m}_{t}_seed{s} ({progress.hours_text(needs[(m, t, s)])})" for m, t, s in queue
+        )
+        left = max(deadline - time.monotonic(), 0.0) / 3600
+        print(
+            f"study.py: not started, not known to end in the {left:.2f} h left (hours of "
+            f"training left; ? where no run of the method has a rate): {skipped}",
+            flush=True,
+        )
     if stopping:
         print(f"study.py: stopped by {stopping[0]}; the same command resumes", file=sys.stderr)
         raise SystemExit(records.STOPPED_EXIT)

@@ -25,6 +25,7 @@ from phbench.results import (
     aggregate,
     catalog,
     figures,
+    progress,
     records,
     report,
     scores,
@@ -521,6 +522,53 @@ def test_study_hours_stops_its_runs_as_sigterm_does(tmp_path, monkeypatch, capsy
             study.parser().parse_args(["--hours", bad])
         assert refused.value.code == 2
         assert "--hours must be a positive number" in capsys.readouterr().err
+
+
+def test_the_next_job_is_the_first_that_fits_in_the_time_left() -> None:
+    study = load_script("study")
+    needs = {"a": 7200.0, "b": float("nan"), "c": 3000.0, "d": 100.0}
+    queue = ["a", "b", "c", "d"]
+    assert study.next_job(queue, 3600.0, needs) == "c"  # a is too long, b of unknown length
+    assert queue == ["a", "b", "d"]
+    assert study.next_job(queue, 50.0, needs) is None and queue == ["a", "b", "d"]
+    assert study.next_job(queue, None, needs) == "a"  # no deadline: the queue's order
+
+
+def test_study_fit_starts_only_the_runs_that_end_before_its_deadline(
+    tmp_path, monkeypatch, capsys
+) -> None:
+    study = load_script("study")
+    monkeypatch.setattr(study, "command", waiting_jobs(tmp_path / "jobs"))
+    outputs = [f"--{k}-{'root' if k == 'runs' else 'dir'}={tmp_path / k}" for k in OUTPUTS]
+    experiment = catalog.experiment("cpu_study")
+    grid = progress.grid(experiment)
+    # The grid's third run is the only one estimated to end within 0.72 s.
+    needs = {job: (0.0 if job == grid[2] else 3600.0) for job in grid}
+    monkeypatch.setattr(study, "estimates", lambda args, experiment: needs)
+    args = study.parser().parse_args([*outputs, "--hours", "0.0002", "--fit"])
+    with pytest.raises(SystemExit) as stopped:
+        study.run(args)  # the one run outlives its estimate: the deadline stops it
+    assert stopped.value.code == records.STOPPED_EXIT
+    assert [p.name for p in (tmp_path / "jobs").iterdir()] == [f"{grid[2][0]}_seed{grid[2][2]}"]
+    assert "1.00 h" not in capsys.readouterr().out  # no run of 1 h was started
+
+    # With no rate recorded anywhere (fresh roots) no run has a known length: none starts, each
+    # is named, and the artefacts are written from what is committed (nothing: one clear line).
+    args = study.parser().parse_args([*outputs, "--hours", "1", "--fit"])
+    shutil.rmtree(tmp_path / "jobs")
+    monkeypatch.undo()
+    monkeypatch.setattr(study, "command", waiting_jobs(tmp_path / "jobs"))
+    with pytest.raises(SystemExit) as nothing:
+        study.run(args)
+    assert nothing.value.code == 1 and not (tmp_path / "jobs").exists()
+    out = capsys.readouterr().out
+    assert "study.py: not started, not known to end in the 1.00 h left" in out
+    assert "rate): r2dreamer_walker_stand_seed0 (?), dreamerv3_walker_stand_seed0 (?)," in out
+    assert out.count(" (?)") == len(grid)
+
+    with pytest.raises(SystemExit) as refused:
+        study.run(study.parser().parse_args([*outputs, "--fit"]))
+    assert refused.value.code == "study.py: --fit needs --hours (the time the runs must end in)"
 
 
 def test_a_run_that_exits_143_unasked_is_a_failed_run(tmp_path, monkeypatch) -> None:

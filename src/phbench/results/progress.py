@@ -159,7 +159,8 @@ def seconds_left(c: Cell, method_rates: dict[str, float]) -> tuple[float, str]:
     return math.nan, ""
 
 
-def _hours(seconds: float) -> str:
+def hours_text(seconds: float) -> str:
+    """Seconds as hours to 2 decimals; '?' for nan (no rate known)."""
     return "?" if math.isnan(seconds) else f"{seconds / 3600:.2f}"
 
 
@@ -178,7 +179,7 @@ def render(experiment: catalog.Experiment, cells: Sequence[Cell]) -> str:
         total += left
         lines.append(
             f"{c.method:<{width}}  {c.task:<14} {c.seed:>4}  {c.state:<{state_width}} "
-            f"{c.frames:>6}/{c.target:<6}  {c.wall_s / 3600:>9.2f}  {_hours(left):>6}  "
+            f"{c.frames:>6}/{c.target:<6}  {c.wall_s / 3600:>9.2f}  {hours_text(left):>6}  "
             f"{source:<{width}}  {'training' if c.training else ''}".rstrip()
         )
     counts = ", ".join(f"{sum(c.state == s for c in cells)} {s}" for s in STATES)
