@@ -4,7 +4,7 @@
     python reproduce/action_effects.py --all results/runs/cpu_check
 
 For each run folder (with a checkpoint), runs `phbench.metrics.action_effects` on one episode
-of the run's task in its probe env (`phbench.probes.probe_env`), writes
+of the run's task in its probe env (`phbench.diagnostics.action_effect_rows`), writes
 `<run>/action_effects.csv` (one row per start state and constant action: real and model H-step
 reward sums) and prints the mean spread over actions in MuJoCo and in the model, their ratio,
 and the mean rank correlation.
@@ -15,30 +15,23 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-import torch
-
-from phbench.metrics.action_effects import action_effects, summarize
-from phbench.probes import load_run
+from phbench import diagnostics
+from phbench.metrics.action_effects import summarize
 from phbench.results import records
 
 
 def measure(run_dir: Path, horizon: int, starts: list[int]) -> dict[str, float]:
-    loaded = load_run(run_dir)  # its probe env is in-process, so its physics can be restored
-    try:
-        torch.manual_seed(0)  # the prior's samples
-        rows = action_effects(loaded.agent, loaded.env.local_env(), starts=starts, horizon=horizon)
-    finally:
-        loaded.env.close()
-    records.atomic_write_text(run_dir / records.ACTION_EFFECTS_FILE, rows.to_csv(index=False))
-    return summarize(rows)
+    return summarize(diagnostics.action_effect_rows(run_dir, horizon, starts))
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("runs", type=Path, nargs="+", help="run folders (or roots with --all)")
     parser.add_argument("--all", action="store_true", help="every run with a checkpoint below")
-    parser.add_argument("--horizon", type=int, default=15, help="agent steps per rollout")
-    parser.add_argument("--starts", type=int, nargs="+", default=[10, 30, 50, 70])
+    parser.add_argument(
+        "--horizon", type=int, default=diagnostics.HORIZON, help="agent steps per rollout"
+    )
+    parser.add_argument("--starts", type=int, nargs="+", default=list(diagnostics.STARTS))
     args = parser.parse_args()
     folders = args.runs
     if args.all:

@@ -12,7 +12,11 @@ experiment=<name> method=<m> env.task=<t> seed=<s> torch_threads=<threads>`` (co
 skipped, interrupted ones resume from their last checkpoint), at most --jobs at once; each job's
 output goes to ``<runs-root>/<experiment_name>/logs/``. As soon as a run completes its score
 folder (compact scores, manifest, summary, train trace) is written to results/scores (ready to
-commit). At the end every table and figure of the
+commit), and its final checkpoint is measured by ``reproduce/diagnose.py`` (its policy on more
+episodes from shared starts, its world model's action effects: `phbench.diagnostics`), which
+adds diagnostics.json to that score folder; a complete run found here without one is measured
+first (--no-diagnose: never). Checkpoints are not committed, so this is the one chance to measure
+a run on a machine that keeps nothing. At the end every table and figure of the
 experiment is written (reproduce/report.py); a failed run is reported and the artefacts are
 written from what is complete, with exit status 1. SIGTERM is passed on to the runs in progress,
 which checkpoint where they are (phbench.loop); no new run starts, no table or figure is written
@@ -38,6 +42,8 @@ from pathlib import Path
 
 from phbench.results import catalog, progress, records, report, scores
 from phbench.results.selection import SelectionError
+
+POLL_S = 5.0  # seconds between looks at the jobs
 
 
 def positive_hours(text: str) -> float:
@@ -72,6 +78,11 @@ def parser() -> argparse.ArgumentParser:
         "--fit",
         action="store_true",
         help="with --hours: start only runs whose training left, at recorded rates, ends in time",
+    )
+    p.add_argument(
+        "--no-diagnose",
+        action="store_true",
+        help="do not measure complete runs' checkpoints (reproduce/diagnose.py)",
     )
     p.add_argument("--runs-root", type=Path, default=report.RUNS_ROOT)
     p.add_argument("--scores-dir", type=Path, default=report.SCORES_ROOT)
@@ -141,6 +152,38 @@ def next_job(queue: list, seconds_left: float | None, needs: dict) -> tuple | No
     return None
 
 
+def undiagnosed(
+    experiment: catalog.Experiment,
+    runs_dir: Path,
+    scores_dir: Path,
+    methods: list[str] | None = None,
+    seeds: list[int] | None = None,
+) -> list[tuple[str, str, int]]:
+    """(method, task, seed) of the grid whose run folder here is complete, with the checkpoint
+    `reproduce/diagnose.py` measures, and whose score folder has no diagnostics.json yet."""
+    scored = scores.budget_folder(scores_dir, experiment.experiment_name, experiment.budget)
+    return [
+        job
+        for job in progress.grid(experiment)
+        if (not methods or job[0] in methods)
+        and (seeds is None or job[2] in seeds)
+        and records.is_complete(run := records.run_folder(runs_dir, *job))
+        and (run / records.CHECKPOINT_FILE).exists()
+        and not (records.run_folder(scored, *job) / records.DIAGNOSTICS_FILE).exists()
+    ]
+
+
+def diagnose_command(args: argparse.Namespace, experiment: catalog.Experiment, job) -> list[str]:
+    run_dir = records.run_folder(args.runs_root / experiment.experiment_name, *job)
+    return [
+        sys.executable,
+        str(Path(__file__).with_name("diagnose.py")),
+        str(run_dir),
+        f"--scores-dir={args.scores_dir}",
+        f"--experiment={experiment.experiment_name}",
+    ]
+
+
 def command(args: argparse.Namespace, experiment: catalog.Experiment, job) -> list[str]:
     method, task, seed = job
     script = Path(sys.executable).with_name("phbench-train")
@@ -166,6 +209,11 @@ def train(args: argparse.Namespace, experiment: catalog.Experiment) -> list[str]
     if args.fit and args.hours is None:
         raise SystemExit("study.py: --fit needs --hours (the time the runs must end in)")
     queue = todo(experiment, runs_dir, args.scores_dir, args.methods, args.seeds)
+    probes = (
+        []
+        if args.no_diagnose
+        else undiagnosed(experiment, runs_dir, args.scores_dir, args.methods, args.seeds)
+    )
     try:
         needs = estimates(args, experiment) if args.fit else {}
     except (ValueError, records.RecordError) as error:
@@ -175,6 +223,7 @@ def train(args: argparse.Namespace, experiment: catalog.Experiment) -> list[str]
     logs = runs_dir / "logs"
     logs.mkdir(parents=True, exist_ok=True)
     env = os.environ | {"OMP_NUM_THREADS": str(args.threads)}
+    # (kind, job) -> (process, log); kind "train" or "diagnose" (reproduce/diagnose.py)
     running: dict[tuple, tuple[subprocess.Popen, object]] = {}
     failed = []
     stopping = []
@@ -182,6 +231,22 @@ def train(args: argparse.Namespace, experiment: catalog.Experiment) -> list[str]
     def stop(cause: str) -> None:
         stopping.append(cause)
         for process, _ in running.values():
+            process.send_signal(signal.SIGTERM)
+
+    def start(kind: str, job: tuple) -> None:
+        name = f"{job[0]}_{job[1]}_seed{job[2]}"
+        path = logs / f"{name}{'' if kind == 'train' else '_diagnose'}.log"
+        need = f", {needs[job] / 3600:.2f} h of training left" if kind == "train" and needs else ""
+        print(
+            f"start {'' if kind == 'train' else 'diagnosing '}{name} (log {path}{need})", flush=True
+        )
+        maker = command if kind == "train" else diagnose_command
+        log = path.open("a")
+        process = subprocess.Popen(
+            maker(args, experiment, job), stdout=log, stderr=subprocess.STDOUT, env=env
+        )
+        running[(kind, job)] = (process, log)
+        if stopping:  # SIGTERM came while this job was starting: stop it too
             process.send_signal(signal.SIGTERM)
 
     previous = signal.signal(signal.SIGTERM, lambda signum, frame: stop("SIGTERM"))
@@ -192,30 +257,34 @@ def train(args: argparse.Namespace, experiment: catalog.Experiment) -> list[str]
                 print(f"study.py: --hours {args.hours:g} reached; stopping the runs", flush=True)
                 stop(f"--hours {args.hours:g}")
             while len(running) < args.jobs and not stopping:
+                if probes:  # first: a checkpoint is measured while this machine still has it
+                    start("diagnose", probes.pop(0))
+                    continue
                 left = deadline - time.monotonic() if args.fit else None
                 job = next_job(queue, left, needs)
                 if job is None:
                     break
-                name = f"{job[0]}_{job[1]}_seed{job[2]}"
-                log = (logs / f"{name}.log").open("a")
-                need = f", {needs[job] / 3600:.2f} h of training left" if args.fit else ""
-                print(f"start {name} (log {logs / name}.log{need})", flush=True)
-                process = subprocess.Popen(
-                    command(args, experiment, job), stdout=log, stderr=subprocess.STDOUT, env=env
-                )
-                running[job] = (process, log)
-                if stopping:  # SIGTERM came while this job was starting: stop it too
-                    process.send_signal(signal.SIGTERM)
+                start("train", job)
             if not running:
                 break
-            time.sleep(5)
-            for job, (process, log) in list(running.items()):
+            time.sleep(POLL_S)
+            for (kind, job), (process, log) in list(running.items()):
                 if process.poll() is None:
                     continue
                 log.close()
-                del running[job]
-                if not ended(args, experiment, job, process.returncode, bool(stopping)):
-                    failed.append(str(records.run_folder(Path(), *job)))
+                del running[(kind, job)]
+                ok = (ended if kind == "train" else diagnosed)(
+                    args, experiment, job, process.returncode, bool(stopping)
+                )
+                if not ok:
+                    failed.append(
+                        str(records.run_folder(Path(), *job))
+                        + ("" if kind == "train" else " (diagnosis)")
+                    )
+                elif kind == "train" and not args.no_diagnose and not stopping:
+                    run_dir = records.run_folder(runs_dir, *job)
+                    if records.is_complete(run_dir):
+                        probes.append(job)
     finally:
         signal.signal(signal.SIGTERM, previous)
     if queue and not stopping:  # only --fit leaves jobs behind
@@ -254,6 +323,23 @@ def ended(
         print(f"stopped {name}; checkpointed, resumes on the next start", flush=True)
         return True
     print(f"FAILED {name} (exit {returncode})", flush=True)
+    return False
+
+
+def diagnosed(
+    args: argparse.Namespace, experiment: catalog.Experiment, job, returncode: int, stopping: bool
+) -> bool:
+    """Report a diagnosis that ended; False if it failed. One stopped by SIGTERM (or --hours)
+    wrote nothing (diagnostics.json is written at its end, atomically) and runs again on the
+    next start while the run folder is here."""
+    name = str(records.run_folder(Path(), *job))
+    if returncode == 0:
+        print(f"diagnosed {name}", flush=True)
+        return True
+    if stopping and returncode in (records.STOPPED_EXIT, -signal.SIGTERM):
+        print(f"stopped diagnosing {name}; measured again on the next start", flush=True)
+        return True
+    print(f"FAILED diagnosing {name} (exit {returncode})", flush=True)
     return False
 
 

@@ -329,3 +329,49 @@ def test_bad_input_fails_with_one_clear_line(override: str, expected: str, tmp_p
     if override.startswith("method"):
         assert "r2dreamer" in lines[0] and "dreamerv3" in lines[0]
     assert not any(tmp_path.iterdir())  # nothing written
+
+
+def test_diagnose_measures_a_complete_run_and_puts_it_beside_its_score(
+    smoke_runs, tmp_path: Path
+) -> None:
+    """reproduce/diagnose.py on a real run: its final policy both ways over 2 episodes of 100
+    agent steps (time limit 200 frames, action repeat 2; walker's reward is in [0, 1] per frame)
+    and its action effects, written in the run and exported beside its score."""
+    import shutil
+
+    from phbench.metrics.action_effects import summarize
+    from phbench.results import records
+
+    run = tmp_path / "run"
+    shutil.copytree(smoke_runs["ph_dreamer"], run)  # the fixture's runs stay as trained
+    command = [sys.executable, str(REPO / "reproduce" / "diagnose.py"), str(run), "--episodes=2"]
+    proc = subprocess.run(
+        [*command, f"--scores-dir={tmp_path / 'scores'}", "--experiment=diagnosed"],
+        cwd=REPO,
+        capture_output=True,
+        text=True,
+        timeout=600,
+    )
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    found = records.read_diagnostics(run)
+    assert found["episodes"] == 2 and found["checkpoint_frames"] == 600
+    for key in ("policy_mean_returns", "policy_sample_returns"):
+        assert len(found[key]) == 2 and all(0 <= r <= 200 for r in found[key]), found[key]
+    rows = pd.read_csv(run / records.ACTION_EFFECTS_FILE)
+    assert sorted(rows["start"].unique()) == [10, 30, 50, 70]
+    expected = summarize(rows)
+    assert sorted(found["action_effects"]) == sorted(expected)
+    for key, value in expected.items():  # NaN is stored as null
+        stored = found["action_effects"][key]
+        assert stored is None if np.isnan(value) else stored == pytest.approx(value)
+    score = tmp_path / "scores" / "diagnosed" / "smoke" / "ph_dreamer" / "walker_walk" / "seed0"
+    assert (score / records.DIAGNOSTICS_FILE).read_bytes() == (
+        run / records.DIAGNOSTICS_FILE
+    ).read_bytes()
+    assert f"scores {score}" in proc.stdout and "policy mean" in proc.stdout
+
+    refused = subprocess.run(
+        [*command[:2], str(tmp_path)], cwd=REPO, capture_output=True, text=True, timeout=120
+    )
+    assert refused.returncode == 1
+    assert refused.stderr.strip().endswith("not a complete run folder (no summary.json)")

@@ -1,11 +1,11 @@
-"""reproduce/policy_modes.py: episode returns of a policy acting with its mean or its samples."""
+"""phbench.diagnostics: episode returns of a policy acting with its mean or its samples."""
 
 from __future__ import annotations
 
 import numpy as np
 
+from phbench.diagnostics import episode_returns
 from phbench.probes import LoadedRun
-from tests.scripts import load_script
 
 
 class CountingEnv:
@@ -44,7 +44,6 @@ class TwoWayAgent:
 
 
 def test_returns_sum_an_episodes_rewards_for_each_way_of_acting() -> None:
-    script = load_script("policy_modes")
     loaded = LoadedRun(agent=TwoWayAgent(), cfg=None, env=CountingEnv(length=4))
-    np.testing.assert_array_equal(script.episode_returns(loaded, 3, explore=False), [4.0] * 3)
-    np.testing.assert_array_equal(script.episode_returns(loaded, 2, explore=True), [12.0] * 2)
+    np.testing.assert_array_equal(episode_returns(loaded, 3, explore=False), [4.0] * 3)
+    np.testing.assert_array_equal(episode_returns(loaded, 2, explore=True), [12.0] * 2)

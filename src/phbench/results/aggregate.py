@@ -901,3 +901,95 @@ def runs(
         bold_stat="",
         notes=notes,
     )
+
+
+_DIAGNOSTIC_COLUMNS = {
+    "final": _RunColumn("Final return (3 eps)", 1),
+    "policy_mean": _RunColumn("Policy mean, fixed starts", 1),
+    "policy_samples": _RunColumn("Policy samples, fixed starts", 1),
+    "spread_ratio": _RunColumn("Action effect: model / MuJoCo spread", 2),
+    "rank_rho": _RunColumn("Action effect: rank rho", 2),
+}
+
+
+def _diagnostic_cells(record, stat: str) -> list[dict[str, Any]]:
+    """One run's cells in `diagnostics`: its final evaluation (as in `runs`) beside what
+    `phbench.diagnostics` measured from its final checkpoint; empty where nothing was measured."""
+    row, found = record.method, record.diagnostics
+    out = [next(c for c in _run_cells(record, stat) if c["column"] == "final")]
+    if found is None:
+        return out + [cell(row, stat, column) for column in list(_DIAGNOSTIC_COLUMNS)[1:]]
+    for column, key in (
+        ("policy_mean", "policy_mean_returns"),
+        ("policy_samples", "policy_sample_returns"),
+    ):
+        values = np.asarray(found[key], dtype=float)
+        out.append(
+            _number_cell(row, stat, column, values.mean(), std=values.std(ddof=1), n=values.size)
+        )
+    effects = found["action_effects"]
+    for column in ("spread_ratio", "rank_rho"):
+        value = effects.get(column)  # stored as null where undefined (a constant series)
+        out.append(_number_cell(row, stat, column, np.nan if value is None else value))
+    return out
+
+
+def diagnostics(
+    selection: Selection, methods: Sequence[str], tasks: Sequence[str], seeds: Sequence[int]
+) -> TableData:
+    """Every run's final return beside its diagnostics (`phbench.diagnostics`): its final
+    policy over more episodes, from starts shared by every run, acting with its mean and with its
+    samples, and whether its world model knows what actions do. One sub-row per (task, seed), as
+    in `runs`; the caption counts the runs measured."""
+    sub_rows = [_run_stat(task, seed) for task in tasks for seed in seeds]
+    labels = {_run_stat(t, s): f"{catalog.task_label(t)} seed {s}" for t in tasks for s in seeds}
+    cells: list[dict[str, Any]] = []
+    scored = measured = 0
+    episodes: set[int] = set()
+    setups: set[tuple[int, int]] = set()  # (start states, horizon) of the action probe
+    for method in methods:
+        done = {(r.task, r.seed): r for r in selection.of([method]) if r.task in tasks}
+        for task in tasks:
+            for seed in seeds:
+                stat = _run_stat(task, seed)
+                if (record := done.get((task, seed))) is None:
+                    cells += [cell(method, stat, column) for column in _DIAGNOSTIC_COLUMNS]
+                    continue
+                cells += _diagnostic_cells(record, stat)
+                scored += 1
+                if (found := record.diagnostics) is not None:
+                    measured += 1
+                    episodes.add(int(found["episodes"]))
+                    setup = found["action_effects_setup"]
+                    setups.add((len(setup["starts"]), int(setup["horizon"])))
+    count = " / ".join(str(e) for e in sorted(episodes)) or "n"
+    starts = " / ".join(str(n) for n, _ in sorted(setups)) or "a few"
+    horizons = " / ".join(f"{h}-step" for _, h in sorted(setups)) or "H-step"
+    notes = [
+        f"Measured from the final checkpoint of {measured} of the {scored} complete runs (a run "
+        "is measured on the machine that trained it, by reproduce/diagnose.py, which "
+        "reproduce/study.py runs as each run completes; the others show --). Final return: the "
+        "protocol's last evaluation, mean ± sample std over its episodes. Policy mean / samples: "
+        f"{count} episodes acting with the policy's mean (as evaluations do) and with its "
+        "samples (as training episodes do), from the same initial states in every run; mean ± "
+        f"sample std. Action effect: constant actions tried from {starts} states of one "
+        f"episode, the model's spread of {horizons} reward sums over actions divided by "
+        "MuJoCo's, and their rank correlation (1: the model orders the actions as MuJoCo does)."
+    ]
+    return TableData(
+        name="diagnostics",
+        title="Every run's final return beside its final policy on more, shared starts and its "
+        "world model's action effects",
+        protocol=selection.protocol(methods),
+        rows=list(methods),
+        row_labels=_labels(methods),
+        columns=list(_DIAGNOSTIC_COLUMNS),
+        column_labels={c: spec.label for c, spec in _DIAGNOSTIC_COLUMNS.items()},
+        cells=cells,
+        higher_is_better={},
+        decimals={c: spec.decimals for c, spec in _DIAGNOSTIC_COLUMNS.items()},
+        stats=sub_rows,
+        stat_labels=labels,
+        bold_stat="",
+        notes=notes,
+    )

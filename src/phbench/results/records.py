@@ -84,7 +84,9 @@ SUMMARY_FILE = "summary.json"
 MANIFEST_FILE = "manifest.json"
 PROBES_FILE = "probes.npz"
 PHASE_PROBES_FILE = "phase_probes.npz"
-ACTION_EFFECTS_FILE = "action_effects.csv"  # added after training by reproduce/action_effects.py
+ACTION_EFFECTS_FILE = "action_effects.csv"  # added after training (phbench.diagnostics)
+DIAGNOSTICS_FILE = "diagnostics.json"  # added after training (phbench.diagnostics.diagnose)
+DIAGNOSTICS_FORMAT = 1
 EVAL_ANIMATION_FILE = "eval_episode.gif"  # phbench.animation
 CHECKPOINT_FILE = "checkpoints/last.ckpt"  # phbench.loop: the state a rerun resumes from
 LOOP_STATE_KEY = "OnlineLoop"  # a checkpoint's entry under "callbacks" holding the loop's counters
@@ -481,6 +483,7 @@ ATTEMPT_RECORDS = (
     PROBES_FILE,
     PHASE_PROBES_FILE,
     ACTION_EFFECTS_FILE,
+    DIAGNOSTICS_FILE,
     EVAL_ANIMATION_FILE,
     "checkpoints",
     "tensorboard",
@@ -621,3 +624,22 @@ def find_runs(root: Path | str) -> list[Path]:
         for path in root.rglob(EVAL_FILE)
         if path.is_file() and DISCARDED_DIR not in path.relative_to(root).parts
     )
+
+
+def read_diagnostics(folder: Path | str) -> dict[str, Any] | None:
+    """A run or score folder's diagnostics.json (`phbench.diagnostics`), None where it has none.
+
+    Raises:
+        RecordError: If the file is unreadable or of another format.
+    """
+    path = Path(folder) / DIAGNOSTICS_FILE
+    if not path.exists():
+        return None
+    try:
+        content = json.loads(path.read_text(encoding="utf-8"))
+    except (OSError, json.JSONDecodeError) as error:
+        raise RecordError(path, f"unreadable diagnostics ({error})") from error
+    if content.get("format") != DIAGNOSTICS_FORMAT:
+        found = content.get("format")
+        raise RecordError(path, f"diagnostics format {found}, this code reads {DIAGNOSTICS_FORMAT}")
+    return content

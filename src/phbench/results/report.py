@@ -71,6 +71,9 @@ BUILDERS: dict[str, Callable[[Selection, tuple[str, ...], tuple[str, ...], Input
     "runs": lambda chosen, rows, tasks, inputs: aggregate.runs(
         chosen, rows, tasks, inputs.seeds, inputs.baselines
     ),
+    "diagnostics": lambda chosen, rows, tasks, inputs: aggregate.diagnostics(
+        chosen, rows, tasks, inputs.seeds
+    ),
 }
 TABLES = tuple(BUILDERS)
 # The paper experiment whose grid gives a table's rows, where it files runs in the folder.

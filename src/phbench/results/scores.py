@@ -325,6 +325,8 @@ def score_folder(scores_root: Path | str, score: Mapping[str, Any], experiment: 
 
 
 RUN_RECORDS = (records.MANIFEST_FILE, records.SUMMARY_FILE)  # copied beside the score
+# Copied beside the score where the run has them: measured after training (phbench.diagnostics).
+LATER_RUN_RECORDS = (records.DIAGNOSTICS_FILE,)
 TRAIN_TRACE_FILE = "train.csv.gz"
 TRAIN_TRACE_COLUMNS = ("step", "env_frames", "eval/return", "train/episode_return")
 TRAIN_TRACE_PREFIXES = ("train/ac/", "train/ph/", "train/constraints/")
@@ -348,11 +350,15 @@ def train_trace_bytes(run_dir: Path | str) -> bytes:
 
 
 def write_run_records(run_dir: Path | str, folder: Path | str) -> None:
-    """Beside a committed score: the run's manifest.json and summary.json, and its train.csv
-    behaviour columns as train.csv.gz (a fresh clone keeps what the run was and did)."""
+    """Beside a committed score: the run's manifest.json and summary.json, its train.csv
+    behaviour columns as train.csv.gz (a fresh clone keeps what the run was and did) and, where
+    the run has it, its diagnostics.json (a later export without it keeps the one there)."""
     run_dir, folder = Path(run_dir), Path(folder)
     for name in RUN_RECORDS:
         records.atomic_write_bytes(folder / name, (run_dir / name).read_bytes())
+    for name in LATER_RUN_RECORDS:
+        if (run_dir / name).exists():
+            records.atomic_write_bytes(folder / name, (run_dir / name).read_bytes())
     if (run_dir / "train.csv").exists():
         records.atomic_write_bytes(folder / TRAIN_TRACE_FILE, train_trace_bytes(run_dir))
 

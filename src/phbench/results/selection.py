@@ -62,6 +62,11 @@ class ScoreRecord:
         return f"{self.method}/{self.task}/seed{self.seed}"
 
     @functools.cached_property
+    def diagnostics(self) -> dict[str, Any] | None:
+        """diagnostics.json beside the score (`phbench.diagnostics`), None if never measured."""
+        return records.read_diagnostics(self.folder)
+
+    @functools.cached_property
     def arrays(self) -> dict[str, np.ndarray]:
         """probes.npz of the score (Figures 2 and 3), read on first use."""
         return scores.arrays_of(self.folder)
