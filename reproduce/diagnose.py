@@ -57,6 +57,9 @@ def folders(args: argparse.Namespace) -> list[Path]:
     for run in args.runs:
         if not records.is_complete(run):
             raise SystemExit(f"diagnose.py: {run}: not a complete run folder (no summary.json)")
+        measured = not args.force and records.read_diagnostics(run) is not None
+        if not measured and not (run / records.CHECKPOINT_FILE).exists():
+            raise SystemExit(f"diagnose.py: {run}: no {records.CHECKPOINT_FILE} to measure")
     return list(args.runs)
 
 
@@ -79,8 +82,6 @@ def main(argv: list[str] | None = None) -> None:
     if args.episodes < 2:
         raise SystemExit(f"diagnose.py: --episodes {args.episodes}: need at least 2 for a spread")
     for run in folders(args):
-        if not (run / records.CHECKPOINT_FILE).exists():
-            raise SystemExit(f"diagnose.py: {run}: no {records.CHECKPOINT_FILE} to measure")
         found = None if args.force else records.read_diagnostics(run)
         if found is None:
             found = diagnostics.diagnose(run, episodes=args.episodes)

@@ -17,15 +17,17 @@ episodes from shared starts, its world model's action effects: `phbench.diagnost
 adds diagnostics.json to that score folder; a complete run found here without one is measured
 first (--no-diagnose: never). Checkpoints are not committed, so this is the one chance to measure
 a run on a machine that keeps nothing. At the end every table and figure of the
-experiment is written (reproduce/report.py); a failed run is reported and the artefacts are
-written from what is complete, with exit status 1. SIGTERM is passed on to the runs in progress,
+experiment is written (reproduce/report.py); a failed run or diagnosis is reported and the
+artefacts are written from what is complete, with exit status 1. SIGTERM is passed on to the runs in progress,
 which checkpoint where they are (phbench.loop); no new run starts, no table or figure is written
 (a run that completes meanwhile still gets its score folder), and the script exits with status
 143: the same command resumes. ``--hours H`` does the same by itself after H hours, for a
 machine or allocation that ends at a known time (it then kills what runs; a checkpoint every
 `budget.checkpoint_every_frames` would lose up to that much of each run). With ``--fit`` a run
 starts only if its training left, at its method's recorded rate (`phbench.results.progress`),
-ends before that deadline: the others are skipped, in the grid's order, and named at the end. For
+ends before that deadline with `DIAGNOSE_S` to spare for its diagnosis (a diagnosis starts
+only with that much time left): the others are skipped, in the grid's order, and named at the
+end. For
 a machine that keeps nothing past the deadline but what is committed, where a run cut off there
 is lost rather than resumed.
 """
@@ -44,6 +46,9 @@ from phbench.results import catalog, progress, records, report, scores
 from phbench.results.selection import SelectionError
 
 POLL_S = 5.0  # seconds between looks at the jobs
+# What --fit allows for a diagnosis (reproduce/diagnose.py): about 6 min of one core at
+# budget=cpu (20 episodes of 500 agent steps, 64x64 renders), with a margin.
+DIAGNOSE_S = 900.0
 
 
 def positive_hours(text: str) -> float:
@@ -56,10 +61,22 @@ def positive_hours(text: str) -> float:
     return hours
 
 
+def positive_jobs(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        value = 0
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"--jobs must be a positive whole number, got {text!r}")
+    return value
+
+
 def parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--experiment", default="cpu_study", help="configs/experiment/<name>.yaml")
-    p.add_argument("--jobs", type=int, default=2, help="training jobs at once")
+    p.add_argument(
+        "--jobs", type=positive_jobs, default=2, help="jobs at once (trainings and diagnoses)"
+    )
     p.add_argument("--threads", type=int, default=1, help="torch threads per job")
     p.add_argument("--no-run", action="store_true", help="only write tables and figures")
     p.add_argument(
@@ -92,6 +109,18 @@ def parser() -> argparse.ArgumentParser:
     return p
 
 
+def narrowed(
+    experiment: catalog.Experiment, methods: list[str] | None, seeds: list[int] | None
+) -> list[tuple[str, str, int]]:
+    """(method, task, seed) of the grid (`progress.grid`'s order), narrowed by --methods and
+    --seeds."""
+    return [
+        (m, t, s)
+        for m, t, s in progress.grid(experiment)
+        if (not methods or m in methods) and (seeds is None or s in seeds)
+    ]
+
+
 def todo(
     experiment: catalog.Experiment,
     runs_dir: Path,
@@ -108,11 +137,7 @@ def todo(
     before a second task starts), each seed by seed in the experiment's method order, so a study
     interrupted at any point has, on each task, a first seed of every method before a third of
     any."""
-    grid = [
-        (m, t, s)
-        for m, t, s in progress.grid(experiment)
-        if (not methods or m in methods) and (seeds is None or s in seeds)
-    ]
+    grid = narrowed(experiment, methods, seeds)
     scored = (
         scores.budget_folder(scores_dir, experiment.experiment_name, experiment.budget)
         if scores_dir
@@ -160,16 +185,14 @@ def undiagnosed(
     seeds: list[int] | None = None,
 ) -> list[tuple[str, str, int]]:
     """(method, task, seed) of the grid whose run folder here is complete, with the checkpoint
-    `reproduce/diagnose.py` measures, and whose score folder has no diagnostics.json yet."""
+    `reproduce/diagnose.py` measures, and whose score folder has no diagnostics.json of it yet."""
     scored = scores.budget_folder(scores_dir, experiment.experiment_name, experiment.budget)
     return [
         job
-        for job in progress.grid(experiment)
-        if (not methods or job[0] in methods)
-        and (seeds is None or job[2] in seeds)
-        and records.is_complete(run := records.run_folder(runs_dir, *job))
+        for job in narrowed(experiment, methods, seeds)
+        if records.is_complete(run := records.run_folder(runs_dir, *job))
         and (run / records.CHECKPOINT_FILE).exists()
-        and not (records.run_folder(scored, *job) / records.DIAGNOSTICS_FILE).exists()
+        and records.read_diagnostics(records.run_folder(scored, *job)) is None
     ]
 
 
@@ -200,8 +223,17 @@ def command(args: argparse.Namespace, experiment: catalog.Experiment, job) -> li
     ]
 
 
+def log_path(logs: Path, kind: str, job) -> Path:
+    """A job's log: ``<method>_<task>_seed<k>.log``, ``..._diagnose.log`` for its diagnosis."""
+    return logs / f"{job_name(job)}{'' if kind == 'train' else '_diagnose'}.log"
+
+
+def job_name(job) -> str:
+    return f"{job[0]}_{job[1]}_seed{job[2]}"
+
+
 def train(args: argparse.Namespace, experiment: catalog.Experiment) -> list[str]:
-    """Run the missing jobs, --jobs at a time; returns the jobs that failed."""
+    """Run the missing jobs and the diagnoses, --jobs at a time; returns the jobs that failed."""
     runs_dir = args.runs_root / experiment.experiment_name
     unknown = sorted(set(args.methods or ()) - set(experiment.methods))
     if unknown:
@@ -218,12 +250,14 @@ def train(args: argparse.Namespace, experiment: catalog.Experiment) -> list[str]
         needs = estimates(args, experiment) if args.fit else {}
     except (ValueError, records.RecordError) as error:
         raise SystemExit(f"study.py: --fit: {error}") from None
+    # With --fit a run must leave time for its diagnosis too.
+    after = 0.0 if args.no_diagnose else DIAGNOSE_S
     total = len(experiment.methods) * len(experiment.tasks) * len(experiment.seeds)
     print(f"{experiment.name}: {len(queue)} of {total} runs to train or resume", flush=True)
     logs = runs_dir / "logs"
     logs.mkdir(parents=True, exist_ok=True)
     env = os.environ | {"OMP_NUM_THREADS": str(args.threads)}
-    # (kind, job) -> (process, log); kind "train" or "diagnose" (reproduce/diagnose.py)
+    # (kind, job) -> (process, log); kind "train" (phbench-train) or "diagnose" (diagnose.py)
     running: dict[tuple, tuple[subprocess.Popen, object]] = {}
     failed = []
     stopping = []
@@ -234,12 +268,10 @@ def train(args: argparse.Namespace, experiment: catalog.Experiment) -> list[str]
             process.send_signal(signal.SIGTERM)
 
     def start(kind: str, job: tuple) -> None:
-        name = f"{job[0]}_{job[1]}_seed{job[2]}"
-        path = logs / f"{name}{'' if kind == 'train' else '_diagnose'}.log"
+        path = log_path(logs, kind, job)
         need = f", {needs[job] / 3600:.2f} h of training left" if kind == "train" and needs else ""
-        print(
-            f"start {'' if kind == 'train' else 'diagnosing '}{name} (log {path}{need})", flush=True
-        )
+        what = job_name(job) if kind == "train" else f"diagnosing {job_name(job)}"
+        print(f"start {what} (log {path}{need})", flush=True)
         maker = command if kind == "train" else diagnose_command
         log = path.open("a")
         process = subprocess.Popen(
@@ -257,11 +289,12 @@ def train(args: argparse.Namespace, experiment: catalog.Experiment) -> list[str]
                 print(f"study.py: --hours {args.hours:g} reached; stopping the runs", flush=True)
                 stop(f"--hours {args.hours:g}")
             while len(running) < args.jobs and not stopping:
-                if probes:  # first: a checkpoint is measured while this machine still has it
+                left = deadline - time.monotonic() if args.fit else None
+                # A diagnosis first: a checkpoint is measured while this machine still has it.
+                if probes and (left is None or DIAGNOSE_S <= left):
                     start("diagnose", probes.pop(0))
                     continue
-                left = deadline - time.monotonic() if args.fit else None
-                job = next_job(queue, left, needs)
+                job = next_job(queue, None if left is None else left - after, needs)
                 if job is None:
                     break
                 start("train", job)
@@ -273,34 +306,43 @@ def train(args: argparse.Namespace, experiment: catalog.Experiment) -> list[str]
                     continue
                 log.close()
                 del running[(kind, job)]
-                ok = (ended if kind == "train" else diagnosed)(
-                    args, experiment, job, process.returncode, bool(stopping)
-                )
+                code, path = process.returncode, log_path(logs, kind, job)
+                if kind == "diagnose":
+                    ok = diagnosed(job, code, bool(stopping), path)
+                else:
+                    ok = ended(args, experiment, job, code, bool(stopping))
+                    if ok and not stopping and not args.no_diagnose:
+                        probes.append(job)  # ended() while not stopping: the run completed
                 if not ok:
-                    failed.append(
-                        str(records.run_folder(Path(), *job))
-                        + ("" if kind == "train" else " (diagnosis)")
-                    )
-                elif kind == "train" and not args.no_diagnose and not stopping:
-                    run_dir = records.run_folder(runs_dir, *job)
-                    if records.is_complete(run_dir):
-                        probes.append(job)
+                    what = "" if kind == "train" else " (diagnosis)"
+                    failed.append(f"{records.run_folder(Path(), *job)}{what}")
     finally:
         signal.signal(signal.SIGTERM, previous)
-    if queue and not stopping:  # only --fit leaves jobs behind
-        skipped = ", ".join(
-            f"{m}_{t}_seed{s} ({progress.hours_text(needs[(m, t, s)])})" for m, t, s in queue
-        )
-        left = max(deadline - time.monotonic(), 0.0) / 3600
+    if args.fit and queue:
+        skipped = ", ".join(f"{job_name(j)} ({progress.hours_text(needs[j])})" for j in queue)
         print(
-            f"study.py: not started, not known to end in the {left:.2f} h left (hours of "
-            f"training left; ? where no run of the method has a rate): {skipped}",
+            f"study.py: --fit: not started, not known to end (with its diagnosis) within "
+            f"--hours {args.hours:g} when a job slot was free (hours of training left; ? where "
+            f"no run of the method has a rate): {skipped}",
+            flush=True,
+        )
+    if probes:
+        print(
+            "study.py: not diagnosed (too close to the deadline, or stopped): "
+            f"{', '.join(job_name(j) for j in probes)}; measured on the next start while their "
+            "run folders are here",
             flush=True,
         )
     if stopping:
         print(f"study.py: stopped by {stopping[0]}; the same command resumes", file=sys.stderr)
         raise SystemExit(records.STOPPED_EXIT)
     return failed
+
+
+def _stopped(returncode: int, stopping: bool) -> bool:
+    """Whether a job that ended was stopped by the study: while it stops, exit 143 (a run
+    checkpointed) or death by SIGTERM (signalled before a handler was installed)."""
+    return stopping and returncode in (records.STOPPED_EXIT, -signal.SIGTERM)
 
 
 def ended(
@@ -319,27 +361,25 @@ def ended(
         scored = scores.export_run(run_dir, args.scores_dir, experiment.experiment_name)
         print(f"done {name}; scores {scored}", flush=True)
         return True
-    if stopping and returncode in (records.STOPPED_EXIT, -signal.SIGTERM):
+    if _stopped(returncode, stopping):
         print(f"stopped {name}; checkpointed, resumes on the next start", flush=True)
         return True
     print(f"FAILED {name} (exit {returncode})", flush=True)
     return False
 
 
-def diagnosed(
-    args: argparse.Namespace, experiment: catalog.Experiment, job, returncode: int, stopping: bool
-) -> bool:
-    """Report a diagnosis that ended; False if it failed. One stopped by SIGTERM (or --hours)
-    wrote nothing (diagnostics.json is written at its end, atomically) and runs again on the
-    next start while the run folder is here."""
+def diagnosed(job, returncode: int, stopping: bool, log: Path) -> bool:
+    """Report a diagnosis that ended; False if it failed. One stopped by the study wrote
+    nothing (diagnostics.json is written at its end, atomically) and runs again on the next start
+    while the run folder is here."""
     name = str(records.run_folder(Path(), *job))
     if returncode == 0:
         print(f"diagnosed {name}", flush=True)
         return True
-    if stopping and returncode in (records.STOPPED_EXIT, -signal.SIGTERM):
+    if _stopped(returncode, stopping):
         print(f"stopped diagnosing {name}; measured again on the next start", flush=True)
         return True
-    print(f"FAILED diagnosing {name} (exit {returncode})", flush=True)
+    print(f"FAILED diagnosing {name} (exit {returncode}; log {log})", flush=True)
     return False
 
 

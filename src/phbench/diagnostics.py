@@ -15,7 +15,8 @@ final checkpoint, what a low or surprising final return needs to be read, and wr
   Real and model reward sums of constant actions from a few start states of one episode; their
   spread over actions and rank correlation (`action_effects.summarize`).
 
-    diagnostics.json  {"format", "checkpoint_frames", "episodes", "policy_mean_returns",
+    diagnostics.json  {"format", "summary_sha256" (of the run's summary.json: which run was
+                       measured), "checkpoint_frames", "episodes", "policy_mean_returns",
                        "policy_sample_returns", "action_effects": {real_spread, model_spread,
                        spread_ratio, rank_rho}, "action_effects_setup": {horizon, starts}}
 """
@@ -107,6 +108,7 @@ def diagnose(
     effects = summarize(action_effect_rows(run_dir, horizon, starts))
     content = {
         "format": records.DIAGNOSTICS_FORMAT,
+        "summary_sha256": records.summary_sha256(run_dir),  # the run measured
         "checkpoint_frames": frames,
         "episodes": episodes,
         "policy_mean_returns": [round(float(x), 4) for x in returns["mean"]],

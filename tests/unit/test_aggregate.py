@@ -542,33 +542,53 @@ def test_study_fit_starts_only_the_runs_that_end_before_its_deadline(
     outputs = [f"--{k}-{'root' if k == 'runs' else 'dir'}={tmp_path / k}" for k in OUTPUTS]
     experiment = catalog.experiment("cpu_study")
     grid = progress.grid(experiment)
-    # The grid's third run is the only one estimated to end within 0.72 s.
+    # The grid's third run is the only one estimated to end within 0.72 s, once the time for a
+    # diagnosis is left out; the others are named though the deadline stops the study.
     needs = {job: (0.0 if job == grid[2] else 3600.0) for job in grid}
     monkeypatch.setattr(study, "estimates", lambda args, experiment: needs)
+    monkeypatch.setattr(study, "DIAGNOSE_S", 0.0)
     args = study.parser().parse_args([*outputs, "--hours", "0.0002", "--fit"])
     with pytest.raises(SystemExit) as stopped:
         study.run(args)  # the one run outlives its estimate: the deadline stops it
     assert stopped.value.code == records.STOPPED_EXIT
     assert [p.name for p in (tmp_path / "jobs").iterdir()] == [f"{grid[2][0]}_seed{grid[2][2]}"]
-    assert "1.00 h" not in capsys.readouterr().out  # no run of 1 h was started
+    out = capsys.readouterr().out
+    assert "1.00 h of training left" not in out  # no run of 1 h was started
+    assert "r2dreamer_walker_stand_seed0 (1.00), dreamerv3_walker_stand_seed0 (1.00)," in out
+    assert f"{study.job_name(grid[2])} (" not in out.split("--fit: not started")[1]
+
+    # A run that fits only without its diagnosis does not start.
+    shutil.rmtree(tmp_path / "jobs")
+    monkeypatch.setattr(study, "DIAGNOSE_S", 3600.0)
+    with pytest.raises(SystemExit):
+        study.run(study.parser().parse_args([*outputs, "--hours", "0.5", "--fit"]))
+    assert not (tmp_path / "jobs").exists()
+    capsys.readouterr()
 
     # With no rate recorded anywhere (fresh roots) no run has a known length: none starts, each
     # is named, and the artefacts are written from what is committed (nothing: one clear line).
     args = study.parser().parse_args([*outputs, "--hours", "1", "--fit"])
-    shutil.rmtree(tmp_path / "jobs")
     monkeypatch.undo()
     monkeypatch.setattr(study, "command", waiting_jobs(tmp_path / "jobs"))
     with pytest.raises(SystemExit) as nothing:
         study.run(args)
     assert nothing.value.code == 1 and not (tmp_path / "jobs").exists()
     out = capsys.readouterr().out
-    assert "study.py: not started, not known to end in the 1.00 h left" in out
+    assert (
+        "study.py: --fit: not started, not known to end (with its diagnosis) within --hours 1"
+        in out
+    )
     assert "rate): r2dreamer_walker_stand_seed0 (?), dreamerv3_walker_stand_seed0 (?)," in out
     assert out.count(" (?)") == len(grid)
 
     with pytest.raises(SystemExit) as refused:
         study.run(study.parser().parse_args([*outputs, "--fit"]))
     assert refused.value.code == "study.py: --fit needs --hours (the time the runs must end in)"
+    for bad in ("0", "-2", "two"):
+        with pytest.raises(SystemExit) as refused:
+            study.parser().parse_args(["--jobs", bad])
+        assert refused.value.code == 2
+        assert "--jobs must be a positive whole number" in capsys.readouterr().err
 
 
 def test_a_run_that_exits_143_unasked_is_a_failed_run(tmp_path, monkeypatch) -> None:

@@ -36,7 +36,8 @@ def measured_runs(runs_root: Path, tmp_path: Path) -> tuple[Path, Path]:
     runs = tmp_path / "runs"
     shutil.copytree(runs_root / fixture.EXPERIMENT, runs)
     run = records.run_folder(runs, "r2dreamer", "cheetah_run", 1)
-    (run / records.DIAGNOSTICS_FILE).write_text(json.dumps(MEASURED))
+    measured = MEASURED | {"summary_sha256": records.summary_sha256(run)}
+    (run / records.DIAGNOSTICS_FILE).write_text(json.dumps(measured))
     scores.export_runs(runs, tmp_path / "scores", fixture.EXPERIMENT)
     return runs, tmp_path / "scores"
 
@@ -47,10 +48,17 @@ def test_diagnostics_go_beside_the_score_and_stay_when_exported_again_without(
     runs, root = measured_runs
     run = records.run_folder(runs, "r2dreamer", "cheetah_run", 1)
     folder = scores.export_run(run, root, fixture.EXPERIMENT)
-    assert records.read_diagnostics(folder) == MEASURED
-    (run / records.DIAGNOSTICS_FILE).unlink()  # e.g. the run was trained again elsewhere
+    measured = records.read_diagnostics(folder)
+    assert measured == MEASURED | {"summary_sha256": records.summary_sha256(run)}
+    (run / records.DIAGNOSTICS_FILE).unlink()  # e.g. the run folder came back from elsewhere
     assert scores.export_run(run, root, fixture.EXPERIMENT) == folder
-    assert records.read_diagnostics(folder) == MEASURED
+    assert records.read_diagnostics(folder) == measured
+    # The run trained again (another summary.json): the old measurement is not of this run.
+    summary = json.loads((run / records.SUMMARY_FILE).read_text())
+    (run / records.SUMMARY_FILE).write_text(json.dumps(summary | {"wall_s": 1.0}))
+    assert records.read_diagnostics(folder) == measured  # the score folder's summary is the old
+    scores.export_run(run, root, fixture.EXPERIMENT)
+    assert not (folder / records.DIAGNOSTICS_FILE).exists()
     other = records.run_folder(runs, "r2dreamer", "cheetah_run", 0)
     assert records.read_diagnostics(scores.export_run(other, root, fixture.EXPERIMENT)) is None
 
@@ -80,9 +88,12 @@ def test_the_table_puts_each_measured_run_beside_its_final_return(measured_runs)
     assert data.cell("r2dreamer", stat, "rank_rho")["status"] == "nan"  # stored as null
     final = data.cell("r2dreamer", stat, "final")
     assert final["value"] == pytest.approx(fixture.final_return("r2dreamer", "cheetah_run", 1))
-    # A complete run never measured shows its final return and -- for the rest.
+    # A complete run never measured shows its final return and n/m for the rest; a cell of the
+    # grid without a complete run is -- throughout.
     assert data.cell("r2dreamer", "cheetah_run/seed0", "final")["status"] == "ok"
-    assert data.cell("r2dreamer", "cheetah_run/seed0", "policy_mean")["status"] == "missing"
+    assert data.cell("r2dreamer", "cheetah_run/seed0", "policy_mean")["status"] == "n/m"
+    assert data.cell("dreamerv3", "walker_walk/seed0", "policy_mean")["status"] == "missing"
+    assert "n/m: not measured" in tables.footnote(data)
     complete = len(chosen.records)
     assert f"from the final checkpoint of 1 of the {complete} complete runs" in tables.caption(data)
     assert "4 episodes acting with the policy's mean" in tables.caption(data)
@@ -96,10 +107,14 @@ def test_the_study_lists_complete_runs_here_whose_scores_lack_diagnostics(tmp_pa
     experiment = catalog.experiment("cpu_study")
     runs = tmp_path / "runs" / experiment.experiment_name
     scored = scores.budget_folder(tmp_path / "scores", experiment.experiment_name, "cpu")
-    for seed, (complete, checkpoint, measured) in enumerate(
-        [(True, True, False), (True, False, False), (False, True, False), (True, True, True)]
-    ):
-        run = records.run_folder(runs, "hrssm", "walker_stand", seed)
+    cases = {  # (method, seed): complete, checkpoint, measured
+        ("hrssm", 0): (True, True, False),  # the one to measure
+        ("hrssm", 1): (True, False, False),  # its checkpoint is gone
+        ("hrssm", 2): (True, True, True),  # measured
+        ("r2dreamer", 0): (False, True, False),  # still training
+    }
+    for (method, seed), (complete, checkpoint, measured) in cases.items():
+        run = records.run_folder(runs, method, "walker_stand", seed)
         run.mkdir(parents=True)
         if complete:
             (run / records.SUMMARY_FILE).write_text(json.dumps({"status": "complete"}))
@@ -107,12 +122,14 @@ def test_the_study_lists_complete_runs_here_whose_scores_lack_diagnostics(tmp_pa
             (run / records.CHECKPOINT_FILE).parent.mkdir()
             (run / records.CHECKPOINT_FILE).write_bytes(b"")
         if measured:
-            score = records.run_folder(scored, "hrssm", "walker_stand", seed)
+            score = records.run_folder(scored, method, "walker_stand", seed)
             score.mkdir(parents=True)
-            (score / records.DIAGNOSTICS_FILE).write_text("{}")
-    found = study.undiagnosed(experiment, runs, tmp_path / "scores")
-    # seed 3 is not in the grid (seeds 0-2); seed 0 is the one to measure
-    assert found == [("hrssm", "walker_stand", 0)]
+            shutil.copy(run / records.SUMMARY_FILE, score)
+            fingerprint = {"summary_sha256": records.summary_sha256(run)}
+            (score / records.DIAGNOSTICS_FILE).write_text(json.dumps(MEASURED | fingerprint))
+    assert study.undiagnosed(experiment, runs, tmp_path / "scores") == [
+        ("hrssm", "walker_stand", 0)
+    ]
     assert study.undiagnosed(experiment, runs, tmp_path / "scores", ["r2dreamer"]) == []
 
 

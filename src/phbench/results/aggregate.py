@@ -904,7 +904,7 @@ def runs(
 
 
 _DIAGNOSTIC_COLUMNS = {
-    "final": _RunColumn("Final return (3 eps)", 1),
+    "final": _RunColumn("Final return", 1),
     "policy_mean": _RunColumn("Policy mean, fixed starts", 1),
     "policy_samples": _RunColumn("Policy samples, fixed starts", 1),
     "spread_ratio": _RunColumn("Action effect: model / MuJoCo spread", 2),
@@ -914,11 +914,13 @@ _DIAGNOSTIC_COLUMNS = {
 
 def _diagnostic_cells(record, stat: str) -> list[dict[str, Any]]:
     """One run's cells in `diagnostics`: its final evaluation (as in `runs`) beside what
-    `phbench.diagnostics` measured from its final checkpoint; empty where nothing was measured."""
+    `phbench.diagnostics` measured from its final checkpoint; ``n/m`` where nothing was."""
     row, found = record.method, record.diagnostics
     out = [next(c for c in _run_cells(record, stat) if c["column"] == "final")]
     if found is None:
-        return out + [cell(row, stat, column) for column in list(_DIAGNOSTIC_COLUMNS)[1:]]
+        return out + [
+            cell(row, stat, column, status="n/m") for column in list(_DIAGNOSTIC_COLUMNS)[1:]
+        ]
     for column, key in (
         ("policy_mean", "policy_mean_returns"),
         ("policy_samples", "policy_sample_returns"),
@@ -947,6 +949,7 @@ def diagnostics(
     scored = measured = 0
     episodes: set[int] = set()
     setups: set[tuple[int, int]] = set()  # (start states, horizon) of the action probe
+    finals: set[int] = set()  # episodes of the runs' final evaluations
     for method in methods:
         done = {(r.task, r.seed): r for r in selection.of([method]) if r.task in tasks}
         for task in tasks:
@@ -955,7 +958,8 @@ def diagnostics(
                 if (record := done.get((task, seed))) is None:
                     cells += [cell(method, stat, column) for column in _DIAGNOSTIC_COLUMNS]
                     continue
-                cells += _diagnostic_cells(record, stat)
+                cells += (run_cells := _diagnostic_cells(record, stat))
+                finals.add(run_cells[0]["n"])
                 scored += 1
                 if (found := record.diagnostics) is not None:
                     measured += 1
@@ -963,17 +967,18 @@ def diagnostics(
                     setup = found["action_effects_setup"]
                     setups.add((len(setup["starts"]), int(setup["horizon"])))
     count = " / ".join(str(e) for e in sorted(episodes)) or "n"
+    finals_text = " / ".join(str(e) for e in sorted(finals)) or "its"
     starts = " / ".join(str(n) for n, _ in sorted(setups)) or "a few"
     horizons = " / ".join(f"{h}-step" for _, h in sorted(setups)) or "H-step"
     notes = [
         f"Measured from the final checkpoint of {measured} of the {scored} complete runs (a run "
         "is measured on the machine that trained it, by reproduce/diagnose.py, which "
-        "reproduce/study.py runs as each run completes; the others show --). Final return: the "
-        "protocol's last evaluation, mean ± sample std over its episodes. Policy mean / samples: "
-        f"{count} episodes acting with the policy's mean (as evaluations do) and with its "
-        "samples (as training episodes do), from the same initial states in every run; mean ± "
-        f"sample std. Action effect: constant actions tried from {starts} states of one "
-        f"episode, the model's spread of {horizons} reward sums over actions divided by "
+        "reproduce/study.py runs as each run completes; the others show n/m). Final return: "
+        f"the protocol's last evaluation ({finals_text} episodes), mean ± sample std. Policy "
+        f"mean / samples: {count} episodes acting with the policy's mean (as evaluations do) "
+        "and with its samples (as training episodes do), from the same initial states in every "
+        f"run; mean ± sample std. Action effect: constant actions tried from {starts} states "
+        f"of one episode, the model's spread of {horizons} reward sums over actions divided by "
         "MuJoCo's, and their rank correlation (1: the model orders the actions as MuJoCo does)."
     ]
     return TableData(

@@ -626,8 +626,16 @@ def find_runs(root: Path | str) -> list[Path]:
     )
 
 
+def summary_sha256(folder: Path | str) -> str | None:
+    """sha256 of a run or score folder's summary.json (a score folder holds the run's bytes), None
+    where it has none: what diagnostics.json names as the run it measured."""
+    path = Path(folder) / SUMMARY_FILE
+    return hashlib.sha256(path.read_bytes()).hexdigest() if path.exists() else None
+
+
 def read_diagnostics(folder: Path | str) -> dict[str, Any] | None:
-    """A run or score folder's diagnostics.json (`phbench.diagnostics`), None where it has none.
+    """A run or score folder's diagnostics.json (`phbench.diagnostics`), None where it has none
+    or where it measured another run than the folder's summary.json (trained again since).
 
     Raises:
         RecordError: If the file is unreadable or of another format.
@@ -642,4 +650,6 @@ def read_diagnostics(folder: Path | str) -> dict[str, Any] | None:
     if content.get("format") != DIAGNOSTICS_FORMAT:
         found = content.get("format")
         raise RecordError(path, f"diagnostics format {found}, this code reads {DIAGNOSTICS_FORMAT}")
+    if content.get("summary_sha256") != summary_sha256(folder):
+        return None
     return content

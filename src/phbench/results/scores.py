@@ -19,7 +19,8 @@ puts it in a folder as three files::
 A run writes its compact score into ``<run dir>/scores/`` when it completes (`write_in_run`),
 and `export_runs` writes every complete run of a runs folder into the committed layout
 ``<scores root>/<experiment>/<budget>/<method>/<task>/seed<k>/``, with the run's manifest.json,
-summary.json and train.csv behaviour columns (`write_run_records`). Both extract from the run's
+summary.json and train.csv behaviour columns (`write_run_records`), and its diagnostics.json
+once `reproduce/diagnose.py` has measured it (`phbench.diagnostics`). Both extract from the run's
 own records, so a run that completed before this module existed converts the same way.
 
 Every file is written deterministically (sorted JSON, fixed zip timestamps), so re-exporting
@@ -325,8 +326,6 @@ def score_folder(scores_root: Path | str, score: Mapping[str, Any], experiment: 
 
 
 RUN_RECORDS = (records.MANIFEST_FILE, records.SUMMARY_FILE)  # copied beside the score
-# Copied beside the score where the run has them: measured after training (phbench.diagnostics).
-LATER_RUN_RECORDS = (records.DIAGNOSTICS_FILE,)
 TRAIN_TRACE_FILE = "train.csv.gz"
 TRAIN_TRACE_COLUMNS = ("step", "env_frames", "eval/return", "train/episode_return")
 TRAIN_TRACE_PREFIXES = ("train/ac/", "train/ph/", "train/constraints/")
@@ -352,13 +351,16 @@ def train_trace_bytes(run_dir: Path | str) -> bytes:
 def write_run_records(run_dir: Path | str, folder: Path | str) -> None:
     """Beside a committed score: the run's manifest.json and summary.json, its train.csv
     behaviour columns as train.csv.gz (a fresh clone keeps what the run was and did) and, where
-    the run has it, its diagnostics.json (a later export without it keeps the one there)."""
+    the run has it, its diagnostics.json. A later export without one keeps the one there if it
+    measured this run (`records.read_diagnostics`), and removes it if it measured another."""
     run_dir, folder = Path(run_dir), Path(folder)
     for name in RUN_RECORDS:
         records.atomic_write_bytes(folder / name, (run_dir / name).read_bytes())
-    for name in LATER_RUN_RECORDS:
-        if (run_dir / name).exists():
-            records.atomic_write_bytes(folder / name, (run_dir / name).read_bytes())
+    if (run_dir / records.DIAGNOSTICS_FILE).exists():
+        data = (run_dir / records.DIAGNOSTICS_FILE).read_bytes()
+        records.atomic_write_bytes(folder / records.DIAGNOSTICS_FILE, data)
+    elif records.read_diagnostics(folder) is None:
+        (folder / records.DIAGNOSTICS_FILE).unlink(missing_ok=True)
     if (run_dir / "train.csv").exists():
         records.atomic_write_bytes(folder / TRAIN_TRACE_FILE, train_trace_bytes(run_dir))
 

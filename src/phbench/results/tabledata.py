@@ -10,6 +10,8 @@ DataFrame has one row per (row, stat, column) with ``value, std, low, high, n, s
 - ``n/r``: the paper reports no number here;
 - ``n/a``: the quantity does not exist for the run (energy alignment of a method without an
   energy model; the evaluation before the last of a run with one evaluation);
+- ``n/m``: the quantity was not measured for the run (diagnostics of a run whose checkpoint was
+  gone before they were measured);
 - ``nan``: the run has the quantity, but it is undefined (a Pearson r of a constant series).
 """
 
