@@ -17,7 +17,6 @@ on the machine that trained it. Prints one line per run.
 from __future__ import annotations
 
 import argparse
-import sys
 from pathlib import Path
 
 from phbench import diagnostics
@@ -90,4 +89,4 @@ def main(argv: list[str] | None = None) -> None:
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    main()

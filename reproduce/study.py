@@ -16,9 +16,9 @@ commit), and its final checkpoint is measured by ``reproduce/diagnose.py`` (its 
 episodes from shared starts, its world model's action effects: `phbench.diagnostics`), which
 adds diagnostics.json to that score folder; a complete run found here without one is measured
 first (--no-diagnose: never). Checkpoints are not committed, so this is the one chance to measure
-a run on a machine that keeps nothing. At the end every table and figure of the
-experiment is written (reproduce/report.py); a failed run or diagnosis is reported and the
-artefacts are written from what is complete, with exit status 1. SIGTERM is passed on to the runs in progress,
+a run on a machine that keeps nothing. At the end every table and figure of the experiment is
+written (reproduce/report.py); a failed run or diagnosis is reported and the artefacts are
+written from what is complete, with exit status 1. SIGTERM is passed on to the runs in progress,
 which checkpoint where they are (phbench.loop); no new run starts, no table or figure is written
 (a run that completes meanwhile still gets its score folder), and the script exits with status
 143: the same command resumes. ``--hours H`` does the same by itself after H hours, for a

@@ -841,6 +841,51 @@ def _baselines_note(baseline_returns: pd.DataFrame, task: str) -> str | None:
     return f"Baselines on {catalog.task_label(task)}: {', '.join(parts)}." if parts else None
 
 
+def _grid_runs(selection: Selection, methods, tasks, seeds):
+    """(method, task, seed, sub-row id, its complete record or None) of every run of the grid,
+    in the per-run tables' order."""
+    for method in methods:
+        done = {(r.task, r.seed): r for r in selection.of([method]) if r.task in tasks}
+        for task in tasks:
+            for seed in seeds:
+                yield method, task, seed, _run_stat(task, seed), done.get((task, seed))
+
+
+def _per_run_table(
+    name: str,
+    title: str,
+    selection: Selection,
+    methods: Sequence[str],
+    tasks: Sequence[str],
+    seeds: Sequence[int],
+    columns: dict[str, _RunColumn],
+    cells: list[dict[str, Any]],
+    notes: list[str],
+) -> TableData:
+    """A table with one sub-row per (task, seed) of each method (`runs`, `diagnostics`).
+
+    No sub-row is the bold one, so no cell is bold and `missing` stays empty: a caption names
+    the untrained runs by seed instead of one entry per cell."""
+    return TableData(
+        name=name,
+        title=title,
+        protocol=selection.protocol(methods),
+        rows=list(methods),
+        row_labels=_labels(methods),
+        columns=list(columns),
+        column_labels={c: spec.label for c, spec in columns.items()},
+        cells=cells,
+        higher_is_better={},  # single runs: nothing is bold
+        decimals={c: spec.decimals for c, spec in columns.items()},
+        stats=[_run_stat(task, seed) for task in tasks for seed in seeds],
+        stat_labels={
+            _run_stat(t, s): f"{catalog.task_label(t)} seed {s}" for t in tasks for s in seeds
+        },
+        bold_stat="",
+        notes=notes,
+    )
+
+
 def runs(
     selection: Selection,
     methods: Sequence[str],
@@ -852,26 +897,16 @@ def runs(
     other tables aggregate over seeds, so a reader sees which seed moves a mean. The caption
     gives the random and zero-action policies' returns on the same tasks and names the runs
     without a complete record."""
-    sub_rows = [_run_stat(task, seed) for task in tasks for seed in seeds]
-    labels = {
-        _run_stat(task, seed): f"{catalog.task_label(task)} seed {seed}"
-        for task in tasks
-        for seed in seeds
-    }
     cells: list[dict[str, Any]] = []
     missing: dict[str, dict[str, list[int]]] = {}  # method -> task -> seeds without a run
     previous: set[int] = set()  # frames of the evaluations before the last
-    for method in methods:
-        done = {(r.task, r.seed): r for r in selection.of([method]) if r.task in tasks}
-        for task in tasks:
-            for seed in seeds:
-                stat = _run_stat(task, seed)
-                if (record := done.get((task, seed))) is not None:
-                    cells += _run_cells(record, stat)
-                    previous.update(_evaluation_frames(record)[-2:-1])
-                else:
-                    cells += [cell(method, stat, column) for column in _RUN_COLUMNS]
-                    missing.setdefault(method, {}).setdefault(task, []).append(seed)
+    for method, task, seed, stat, record in _grid_runs(selection, methods, tasks, seeds):
+        if record is not None:
+            cells += _run_cells(record, stat)
+            previous.update(_evaluation_frames(record)[-2:-1])
+        else:
+            cells += [cell(method, stat, column) for column in _RUN_COLUMNS]
+            missing.setdefault(method, {}).setdefault(task, []).append(seed)
     notes = [
         "Previous / final: the return of the run's last evaluation but one "
         f"({' / '.join(f'{f:,}' for f in sorted(previous)) or 'none'} env frames) and of its "
@@ -882,24 +917,12 @@ def runs(
     notes += [n for task in tasks if (n := _baselines_note(baseline_returns, task))]
     if untrained := _untrained_note(missing):
         notes.append(untrained)
-    return TableData(
-        name="runs",
-        title="Every run: return at its last two evaluations, TEC work, TEC heat and MSJ of its "
-        "final evaluation, and energy alignment",
-        protocol=selection.protocol(methods),
-        rows=list(methods),
-        row_labels=_labels(methods),
-        columns=list(_RUN_COLUMNS),
-        column_labels={c: spec.label for c, spec in _RUN_COLUMNS.items()},
-        cells=cells,
-        higher_is_better={},  # single runs: nothing is bold
-        decimals={c: spec.decimals for c, spec in _RUN_COLUMNS.items()},
-        stats=sub_rows,
-        stat_labels=labels,
-        # No sub-row is the bold one, so no cell is bold and `missing` stays empty: the caption
-        # names the untrained runs by seed instead of one entry per cell.
-        bold_stat="",
-        notes=notes,
+    title = (
+        "Every run: return at its last two evaluations, TEC work, TEC heat and MSJ of its final "
+        "evaluation, and energy alignment"
+    )
+    return _per_run_table(
+        "runs", title, selection, methods, tasks, seeds, _RUN_COLUMNS, cells, notes
     )
 
 
@@ -943,29 +966,23 @@ def diagnostics(
     policy over more episodes, from starts shared by every run, acting with its mean and with its
     samples, and whether its world model knows what actions do. One sub-row per (task, seed), as
     in `runs`; the caption counts the runs measured."""
-    sub_rows = [_run_stat(task, seed) for task in tasks for seed in seeds]
-    labels = {_run_stat(t, s): f"{catalog.task_label(t)} seed {s}" for t in tasks for s in seeds}
     cells: list[dict[str, Any]] = []
     scored = measured = 0
     episodes: set[int] = set()
     setups: set[tuple[int, int]] = set()  # (start states, horizon) of the action probe
     finals: set[int] = set()  # episodes of the runs' final evaluations
-    for method in methods:
-        done = {(r.task, r.seed): r for r in selection.of([method]) if r.task in tasks}
-        for task in tasks:
-            for seed in seeds:
-                stat = _run_stat(task, seed)
-                if (record := done.get((task, seed))) is None:
-                    cells += [cell(method, stat, column) for column in _DIAGNOSTIC_COLUMNS]
-                    continue
-                cells += (run_cells := _diagnostic_cells(record, stat))
-                finals.add(run_cells[0]["n"])
-                scored += 1
-                if (found := record.diagnostics) is not None:
-                    measured += 1
-                    episodes.add(int(found["episodes"]))
-                    setup = found["action_effects_setup"]
-                    setups.add((len(setup["starts"]), int(setup["horizon"])))
+    for method, _, _, stat, record in _grid_runs(selection, methods, tasks, seeds):
+        if record is None:
+            cells += [cell(method, stat, column) for column in _DIAGNOSTIC_COLUMNS]
+            continue
+        cells += (run_cells := _diagnostic_cells(record, stat))
+        finals.add(run_cells[0]["n"])
+        scored += 1
+        if (found := record.diagnostics) is not None:
+            measured += 1
+            episodes.add(int(found["episodes"]))
+            setup = found["action_effects_setup"]
+            setups.add((len(setup["starts"]), int(setup["horizon"])))
     count = " / ".join(str(e) for e in sorted(episodes)) or "n"
     finals_text = " / ".join(str(e) for e in sorted(finals)) or "its"
     starts = " / ".join(str(n) for n, _ in sorted(setups)) or "a few"
@@ -981,20 +998,10 @@ def diagnostics(
         f"of one episode, the model's spread of {horizons} reward sums over actions divided by "
         "MuJoCo's, and their rank correlation (1: the model orders the actions as MuJoCo does)."
     ]
-    return TableData(
-        name="diagnostics",
-        title="Every run's final return beside its final policy on more, shared starts and its "
-        "world model's action effects",
-        protocol=selection.protocol(methods),
-        rows=list(methods),
-        row_labels=_labels(methods),
-        columns=list(_DIAGNOSTIC_COLUMNS),
-        column_labels={c: spec.label for c, spec in _DIAGNOSTIC_COLUMNS.items()},
-        cells=cells,
-        higher_is_better={},
-        decimals={c: spec.decimals for c, spec in _DIAGNOSTIC_COLUMNS.items()},
-        stats=sub_rows,
-        stat_labels=labels,
-        bold_stat="",
-        notes=notes,
+    title = (
+        "Every run's final return beside its final policy on more, shared starts and its world "
+        "model's action effects"
+    )
+    return _per_run_table(
+        "diagnostics", title, selection, methods, tasks, seeds, _DIAGNOSTIC_COLUMNS, cells, notes
     )

@@ -421,11 +421,11 @@ def write_summary(run_dir: Path | str, summary: Mapping[str, Any]) -> None:
     atomic_write_json(Path(run_dir) / SUMMARY_FILE, dict(summary))
 
 
-def _read_json(path: Path) -> dict[str, Any]:
+def _read_json(path: Path, what: str = "JSON") -> dict[str, Any]:
     try:
         content = json.loads(path.read_text(encoding="utf-8"))
     except (OSError, UnicodeDecodeError, json.JSONDecodeError) as error:
-        raise RecordError(path, f"unreadable JSON ({error})") from error
+        raise RecordError(path, f"unreadable {what} ({error})") from error
     if not isinstance(content, dict):
         raise RecordError(path, "expected a JSON object")
     return content
@@ -643,10 +643,7 @@ def read_diagnostics(folder: Path | str) -> dict[str, Any] | None:
     path = Path(folder) / DIAGNOSTICS_FILE
     if not path.exists():
         return None
-    try:
-        content = json.loads(path.read_text(encoding="utf-8"))
-    except (OSError, json.JSONDecodeError) as error:
-        raise RecordError(path, f"unreadable diagnostics ({error})") from error
+    content = _read_json(path, "diagnostics")
     if content.get("format") != DIAGNOSTICS_FORMAT:
         found = content.get("format")
         raise RecordError(path, f"diagnostics format {found}, this code reads {DIAGNOSTICS_FORMAT}")
