@@ -19,6 +19,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 import pytest
+from scipy import stats as scipy_stats
 
 from phbench.metrics import imagination, phase_volume, stats
 from phbench.results import (
@@ -703,6 +704,52 @@ def test_differences_to_r2dreamer_with_bootstrap_and_welch_cis(tmp_path) -> None
     assert (iqm["low"], iqm["high"]) == pytest.approx(
         (finals["r2dreamer"].min(), finals["r2dreamer"].max())
     )
+
+
+def test_versus_baselines_is_a_welch_interval_of_seeds_against_episodes(tmp_path) -> None:
+    runs = tmp_path / "runs"
+    for task in ("cheetah_run", "walker_walk"):
+        for seed in range(3):
+            fixture._write_run(runs, "r2dreamer", task, seed, "smoke", complete=True)
+    fixture._write_run(runs, "dreamerv3", "cheetah_run", 0, "smoke", complete=True)
+    chosen = report.collect(fixture.EXPERIMENT, None, None, None, runs, tmp_path / "scores")
+    random_episodes = np.array([1.0, 3.0, 8.0, 4.0])
+    baseline_returns = pd.DataFrame(  # walker_walk has no baseline episodes
+        {
+            "task": ["cheetah_run"] * 6,
+            "policy": ["random"] * 4 + ["zero"] * 2,
+            "episode": [0, 1, 2, 3, 0, 1],
+            "return": [*random_episodes, 0.0, 2.0],
+        }
+    )
+    tasks = ["cheetah_run", "walker_walk"]
+    data = aggregate.versus_baselines(chosen, ["r2dreamer", "dreamerv3"], tasks, baseline_returns)
+    finals = np.array([fixture.final_return("r2dreamer", "cheetah_run", s) for s in range(3)])
+    mean = data.cell("r2dreamer", "mean", "cheetah_run")
+    assert mean["value"] == pytest.approx(finals.mean())
+    assert mean["std"] == pytest.approx(finals.std(ddof=1))
+    # The interval is scipy's Welch two-sample t interval of the seeds against the episodes.
+    random = data.cell("r2dreamer", "random", "cheetah_run")
+    assert random["value"] == pytest.approx(finals.mean() - random_episodes.mean())
+    expected = scipy_stats.ttest_ind(finals, random_episodes, equal_var=False)
+    interval = expected.confidence_interval(0.95)
+    assert (random["low"], random["high"]) == pytest.approx((interval.low, interval.high))
+    zero = data.cell("r2dreamer", "zero", "cheetah_run")
+    assert zero["value"] == pytest.approx(finals.mean() - 1.0) and zero["low"] < zero["value"]
+    # No baseline episodes on walker_walk: n/b there and in the average over tasks; the run's
+    # own mean is still shown.
+    for policy in ("random", "zero"):
+        for column in ("walker_walk", "avg"):
+            assert data.cell("r2dreamer", policy, column)["status"] == "n/b"
+    assert data.cell("r2dreamer", "mean", "walker_walk")["status"] == "ok"
+    # One seed: the count instead of an interval; no run on a task: missing, named.
+    few = data.cell("dreamerv3", "random", "cheetah_run")
+    assert few["n"] == 1 and np.isnan(few["low"]) and np.isfinite(few["value"])
+    assert data.cell("dreamerv3", "random", "walker_walk")["status"] == "missing"
+    assert ("dreamerv3", "walker_walk") in data.missing
+    text = tables.to_markdown(data)
+    assert "(n=1)" in text and "n/b" in text and "baseline_policies.py" in text
+    assert "random actions 4.0 ± 2.9 (4 episodes)" in text  # the caption cites the baseline
 
 
 def test_figure3_zoom_is_where_the_energy_moves() -> None:

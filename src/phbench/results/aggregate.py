@@ -747,6 +747,114 @@ def differences(
     )
 
 
+BASELINE_POLICIES = {"random": "random actions", "zero": "zero action"}  # results/baselines/
+
+
+def versus_baselines(
+    selection: Selection,
+    methods: Sequence[str],
+    tasks: Sequence[str],
+    baseline_returns: pd.DataFrame,
+) -> TableData:
+    """Each method's final return against the two policies that learn nothing on the same task
+    (`phbench.results.baselines`): mean ± std over seeds, and per policy the mean over seeds
+    minus the policy's mean over its episodes with a 95% Welch t interval, seeds against
+    episodes (`stats.welch_difference_ci`; Avg: the mean difference over tasks). A method beats
+    a baseline by its interval when the interval's low end is above 0. With fewer than
+    `MIN_CI_SEEDS` seeds the seed count instead of the interval; a task without the policy's
+    episodes has ``n/b`` instead of a difference."""
+    finals = final_returns(selection, methods, tasks)
+    columns = _columns(tasks)
+    policy_returns = {
+        policy: {
+            task: baseline_returns.loc[
+                (baseline_returns["task"] == task) & (baseline_returns["policy"] == policy),
+                "return",
+            ].to_numpy(np.float64)
+            for task in tasks
+        }
+        for policy in BASELINE_POLICIES
+    }
+    # Each column's tasks: a task's own, and all of them for the average.
+    column_tasks = {task: [task] for task in tasks} | (
+        {"avg": list(tasks)} if "avg" in columns else {}
+    )
+    cells: list[dict[str, Any]] = []
+    for method in methods:
+        ours = {
+            task: finals.loc[
+                (finals["method"] == method) & (finals["task"] == task), "final_return"
+            ].to_numpy(np.float64)
+            for task in tasks
+        }
+        for task in tasks:
+            values = ours[task]
+            spread = values.std(ddof=1) if values.size > 1 else np.nan
+            cells.append(
+                cell(
+                    method,
+                    "mean",
+                    task,
+                    values.mean() if values.size else np.nan,
+                    std=spread,
+                    n=values.size,
+                )
+            )
+        if "avg" in columns:
+            cells.append(
+                _avg_cell(method, "mean", [v.mean() if v.size else np.nan for v in ours.values()])
+            )
+        for policy, theirs in policy_returns.items():
+            for column, used in column_tasks.items():
+                a, b = [ours[t] for t in used], [theirs[t] for t in used]
+                if not all(x.size for x in a):
+                    cells.append(cell(method, policy, column))  # a cell without a run
+                    continue
+                if not all(y.size for y in b):
+                    cells.append(cell(method, policy, column, status="n/b"))
+                    continue
+                point = float(np.mean([x.mean() - y.mean() for x, y in zip(a, b, strict=True)]))
+                n = min(x.size for x in a)
+                low, high = (
+                    stats.welch_difference_ci(a, b)
+                    if n >= MIN_CI_SEEDS and min(y.size for y in b) >= 2  # a spread each side
+                    else (np.nan, np.nan)
+                )
+                cells.append(cell(method, policy, column, point, low=low, high=high, n=n))
+    notes = [
+        "Final return: mean over the episodes of a run's last evaluation; mean ± std over seeds "
+        "(ddof 1). Minus a baseline: the mean over seeds minus the baseline policy's mean over "
+        "its episodes on the same task (results/baselines/, reproduce/baseline_policies.py), "
+        "with a 95% Welch t interval of seeds against episodes (the seeds' spread holds the "
+        "evaluation episodes' too); (n=k) in its place below "
+        f"{MIN_CI_SEEDS} seeds. A method beats a baseline by its interval where the interval "
+        "lies above 0."
+    ]
+    notes += [n for task in tasks if (n := _baselines_note(baseline_returns, task))]
+    return TableData(
+        name="versus_baselines",
+        title="Final return against the random and zero-action policies on the same task "
+        "(higher is better)",
+        protocol=selection.protocol(methods),
+        rows=list(methods),
+        row_labels=_labels(methods),
+        columns=columns,
+        column_labels=_column_labels(columns),
+        cells=cells,
+        higher_is_better={},  # differences to fixed policies: no row is the best
+        decimals=dict.fromkeys(columns, 1),
+        stats=["mean", *BASELINE_POLICIES],
+        stat_labels={
+            "mean": "final return: mean ± std",
+            **{p: f"minus {text} [Welch t CI]" for p, text in BASELINE_POLICIES.items()},
+        },
+        # Nothing is bold; a run-less cell of the bold stat is named in the footnote.
+        bold_stat="mean",
+        ci_stats=tuple(BASELINE_POLICIES),
+        notes=notes,
+    )
+
+
 @dataclass(frozen=True)
 class _RunColumn:
     label: str

@@ -68,6 +68,9 @@ BUILDERS: dict[str, Callable[[Selection, tuple[str, ...], tuple[str, ...], Input
         chosen, rows, tasks
     ),
     "differences": lambda chosen, rows, tasks, _: aggregate.differences(chosen, rows, tasks),
+    "versus_baselines": lambda chosen, rows, tasks, inputs: aggregate.versus_baselines(
+        chosen, rows, tasks, inputs.baselines
+    ),
     "runs": lambda chosen, rows, tasks, inputs: aggregate.runs(
         chosen, rows, tasks, inputs.seeds, inputs.baselines
     ),

@@ -6,7 +6,7 @@ the paper's order with an Avg column where the paper has one and the table has s
 The best value of the primary statistic is bold. Marks: ``--`` = no complete run for the cell (for
 an average: some of its cells have none, so it is not computed from the rest), ``n/r`` = not
 reported by the paper, ``n/a`` = does not apply to the run, ``n/m`` = not measured (a run's
-diagnostics), ``nan`` = undefined for the run;
+diagnostics), ``n/b`` = no baseline episodes for the task, ``nan`` = undefined for the run;
 ``(n=k)`` stands for a confidence interval over fewer than 3 seeds. The caption says what was run
 (env frames, model, train ratio, seeds per cell) and whether that is the paper's protocol.
 """
@@ -22,12 +22,20 @@ from phbench.results import catalog, records
 from phbench.results.tabledata import MIN_CI_SEEDS, TableData
 
 # Status of a cell that holds no number -> its mark, and the legend of each mark.
-MARKS = {"missing": "--", "n/r": "n/r", "n/a": "n/a", "n/m": "n/m", "nan": "nan"}
+MARKS = {
+    "missing": "--",
+    "n/r": "n/r",
+    "n/a": "n/a",
+    "n/m": "n/m",
+    "n/b": "n/b",
+    "nan": "nan",
+}
 _LEGEND = {
     "missing": "no complete run for the cell (for an average: for one of its cells)",
     "n/r": "not reported in the paper",
     "n/a": "does not apply to the run (no energy model; no evaluation before the last)",
     "n/m": "not measured (the run's checkpoint was gone before reproduce/diagnose.py ran)",
+    "n/b": "no baseline episodes for the task (reproduce/baseline_policies.py <task> --write)",
     "nan": "undefined for the run (e.g. the Pearson r of a constant energy)",
 }
 _ALWAYS_IN_LEGEND = ("missing", "n/r")
