@@ -77,9 +77,11 @@ figures: install
 # compact scores first, then everything is built from results/scores/ (on a fresh clone: from
 # the committed scores alone). EXPERIMENT= limits it to one experiment; without any scores or
 # runs (or of the BUDGET asked for) it fails naming what it looked for and writes nothing.
+# Then README.md's copies of tables (<!-- table: ... --> blocks) are refreshed from the files.
 tables-from-records: install
 	$(BIN)/python reproduce/report.py $(if $(EXPERIMENT),--experiment $(EXPERIMENT)) \
 	  $(if $(BUDGET),--budget $(BUDGET)) $(ARGS)
+	$(BIN)/python reproduce/readme_tables.py
 
 # Compact scores of every complete run of results/runs/$(EXPERIMENT) (the files to commit).
 scores: install
@@ -89,12 +91,13 @@ scores: install
 # runs at a time with THREADS torch threads each (complete runs skipped, interrupted ones
 # resumed first, then task by task and seed by seed; each run's compact scores go to
 # results/scores/cpu_study/cpu/ as it completes), then
-# writes every table and figure of the study to results/tables|figures/cpu_study/cpu/.
-# Detached: nohup make study > study.log 2>&1 &
+# writes every table and figure of the study to results/tables|figures/cpu_study/cpu/ and
+# refreshes the README's copies of them. Detached: nohup make study > study.log 2>&1 &
 STUDY_JOBS ?= 2
 study: install
 	$(BIN)/python reproduce/study.py --experiment cpu_study --jobs $(STUDY_JOBS) \
 	  --threads $(THREADS) $(ARGS)
+	$(BIN)/python reproduce/readme_tables.py
 
 # The second-task pilot (configs/experiment/cpu_pilot.yaml): one R2-Dreamer seed on each
 # candidate task at budget=cpu, the same way as `make study`, then

@@ -1,7 +1,7 @@
 """The repository's documentation matches the repository: every method config has a card that
 states each of its keys with the value the config holds, the backbone page's values are those a
-paper-budget run composes, every `docs/...` path cited anywhere exists, and the README's table of
-study runs is the one the report wrote."""
+paper-budget run composes, every `docs/...` path cited anywhere exists, and the README's copies of
+the study's tables are the ones the report wrote."""
 
 from __future__ import annotations
 
@@ -13,6 +13,7 @@ from typing import Any
 import pytest
 from omegaconf import OmegaConf
 
+from phbench.results import readme
 from tests.helpers import METHODS, REPO, compose_config
 
 DOCS = REPO / "docs"
@@ -171,14 +172,15 @@ def test_nothing_cites_documents_outside_the_repository() -> None:
     assert not cited, "cites a document users do not have (cite docs/ instead): " + ", ".join(cited)
 
 
-def test_the_readmes_table_of_runs_is_the_committed_runs_table() -> None:
-    """The README shows every study run as the report last wrote it (runs.md), not a hand copy
-    that falls behind the committed scores."""
-    written = REPO / "results" / "tables" / "cpu_study" / "cpu" / "runs.md"
-    table = [line for line in written.read_text().splitlines() if line.startswith("|")]
-    readme = (REPO / "README.md").read_text().splitlines()
-    assert table[0] in readme, f"the README has no table headed {table[0]!r}"
-    start = readme.index(table[0])
-    shown = readme[start:]
-    shown = shown[: next((i for i, line in enumerate(shown) if not line.startswith("|")), None)]
-    assert shown == table, "README's table of runs differs from runs.md: paste its rows again"
+# The study's tables the README shows (the returns, against the baselines, Table 3, every run).
+README_TABLES = ("table1_returns", "versus_baselines", "table3_energy", "runs")
+
+
+def test_the_readmes_tables_are_the_committed_tables() -> None:
+    """The README shows the study's tables as the report last wrote them, not hand copies that
+    fall behind the committed scores (`make tables-from-records` refreshes them)."""
+    text = (REPO / "README.md").read_text()
+    shown = [block.source for block in readme.blocks(text.splitlines())]
+    for name in README_TABLES:
+        assert f"results/tables/cpu_study/cpu/{name}.md" in shown, f"README shows no {name}"
+    assert not readme.stale(text, REPO), "run `python reproduce/readme_tables.py`"
