@@ -17,9 +17,10 @@ import argparse
 import numpy as np
 
 from phbench.envs.dmc import DMCEnv
+from phbench.results import baselines
 from phbench.results.baselines import BASELINES_DIR, write_baselines
 
-POLICIES = ("random", "zero")
+POLICIES = tuple(baselines.POLICIES)
 
 
 def baseline_returns(task: str, episodes: int, policy: str, seed: int = 0) -> np.ndarray:

@@ -25,10 +25,13 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--check", action="store_true", help="only report stale blocks")
     args = p.parse_args(argv)
     try:
-        text = args.readme.read_text()
+        text = args.readme.read_text(encoding="utf-8")
         if args.check:
             if outdated := readme.stale(text, args.root):
-                print(f"readme_tables.py: stale in {args.readme}: {', '.join(outdated)}")
+                print(
+                    f"readme_tables.py: stale in {args.readme}: {', '.join(outdated)} "
+                    "(python reproduce/readme_tables.py refreshes them)"
+                )
                 return 1
             return 0
         refreshed = readme.refresh(text, args.root)

@@ -706,50 +706,84 @@ def test_differences_to_r2dreamer_with_bootstrap_and_welch_cis(tmp_path) -> None
     )
 
 
+def _baseline_frame(episodes: dict[tuple[str, str], list[float]]) -> pd.DataFrame:
+    """A `baselines.load_baselines` frame from {(task, policy): returns}."""
+    rows = [
+        (task, policy, episode, value)
+        for (task, policy), values in episodes.items()
+        for episode, value in enumerate(values)
+    ]
+    return pd.DataFrame(rows, columns=["task", "policy", "episode", "return"])
+
+
 def test_versus_baselines_is_a_welch_interval_of_seeds_against_episodes(tmp_path) -> None:
     runs = tmp_path / "runs"
-    for task in ("cheetah_run", "walker_walk"):
+    tasks = ["cheetah_run", "walker_walk"]
+    for task in tasks:
         for seed in range(3):
             fixture._write_run(runs, "r2dreamer", task, seed, "smoke", complete=True)
     fixture._write_run(runs, "dreamerv3", "cheetah_run", 0, "smoke", complete=True)
     chosen = report.collect(fixture.EXPERIMENT, None, None, None, runs, tmp_path / "scores")
-    random_episodes = np.array([1.0, 3.0, 8.0, 4.0])
-    baseline_returns = pd.DataFrame(  # walker_walk has no baseline episodes
-        {
-            "task": ["cheetah_run"] * 6,
-            "policy": ["random"] * 4 + ["zero"] * 2,
-            "episode": [0, 1, 2, 3, 0, 1],
-            "return": [*random_episodes, 0.0, 2.0],
-        }
+    episodes = {  # no zero-action episodes on walker_walk
+        ("cheetah_run", "random"): [1.0, 3.0, 8.0, 4.0],
+        ("cheetah_run", "zero"): [0.0, 2.0],
+        ("walker_walk", "random"): [40.0, 50.0, 45.0],
+    }
+    data = aggregate.versus_baselines(
+        chosen, ["r2dreamer", "dreamerv3"], tasks, _baseline_frame(episodes)
     )
-    tasks = ["cheetah_run", "walker_walk"]
-    data = aggregate.versus_baselines(chosen, ["r2dreamer", "dreamerv3"], tasks, baseline_returns)
-    finals = np.array([fixture.final_return("r2dreamer", "cheetah_run", s) for s in range(3)])
+    finals = {
+        t: np.array([fixture.final_return("r2dreamer", t, s) for s in range(3)]) for t in tasks
+    }
+    theirs = {key: np.array(values) for key, values in episodes.items()}
     mean = data.cell("r2dreamer", "mean", "cheetah_run")
-    assert mean["value"] == pytest.approx(finals.mean())
-    assert mean["std"] == pytest.approx(finals.std(ddof=1))
-    # The interval is scipy's Welch two-sample t interval of the seeds against the episodes.
-    random = data.cell("r2dreamer", "random", "cheetah_run")
-    assert random["value"] == pytest.approx(finals.mean() - random_episodes.mean())
-    expected = scipy_stats.ttest_ind(finals, random_episodes, equal_var=False)
-    interval = expected.confidence_interval(0.95)
-    assert (random["low"], random["high"]) == pytest.approx((interval.low, interval.high))
-    zero = data.cell("r2dreamer", "zero", "cheetah_run")
-    assert zero["value"] == pytest.approx(finals.mean() - 1.0) and zero["low"] < zero["value"]
-    # No baseline episodes on walker_walk: n/b there and in the average over tasks; the run's
-    # own mean is still shown.
+    assert mean["value"] == pytest.approx(finals["cheetah_run"].mean())
+    assert mean["std"] == pytest.approx(finals["cheetah_run"].std(ddof=1))
+    # Per task: scipy's Welch two-sample t interval of the seeds against the episodes.
     for policy in ("random", "zero"):
-        for column in ("walker_walk", "avg"):
-            assert data.cell("r2dreamer", policy, column)["status"] == "n/b"
+        got = data.cell("r2dreamer", policy, "cheetah_run")
+        base = theirs[("cheetah_run", policy)]
+        assert got["value"] == pytest.approx(finals["cheetah_run"].mean() - base.mean())
+        welch = scipy_stats.ttest_ind(finals["cheetah_run"], base, equal_var=False)
+        interval = welch.confidence_interval(0.95)
+        assert (got["low"], got["high"]) == pytest.approx((interval.low, interval.high))
+    # Avg: the mean of the task differences, Var = sum_t (s_a^2/n_a + s_b^2/n_b) / T^2 with
+    # Welch-Satterthwaite degrees of freedom over the four samples.
+    samples = [finals["cheetah_run"], finals["walker_walk"]]
+    samples += [theirs[("cheetah_run", "random")], theirs[("walker_walk", "random")]]
+    terms = np.array([x.var(ddof=1) / x.size / 4 for x in samples])
+    dof = terms.sum() ** 2 / sum(c**2 / (x.size - 1) for c, x in zip(terms, samples, strict=True))
+    half = scipy_stats.t.ppf(0.975, dof) * np.sqrt(terms.sum())
+    gap = np.mean([samples[0].mean() - samples[2].mean(), samples[1].mean() - samples[3].mean()])
+    avg = data.cell("r2dreamer", "random", "avg")
+    assert (avg["value"], avg["low"], avg["high"]) == pytest.approx((gap, gap - half, gap + half))
+    # No zero-action episodes on walker_walk: n/b there and in the average; the mean stays.
+    for column in ("walker_walk", "avg"):
+        assert data.cell("r2dreamer", "zero", column)["status"] == "n/b"
     assert data.cell("r2dreamer", "mean", "walker_walk")["status"] == "ok"
-    # One seed: the count instead of an interval; no run on a task: missing, named.
+    # One seed: the count instead of an interval; no run on a task: missing there and in the
+    # average (before n/b), and named.
     few = data.cell("dreamerv3", "random", "cheetah_run")
     assert few["n"] == 1 and np.isnan(few["low"]) and np.isfinite(few["value"])
-    assert data.cell("dreamerv3", "random", "walker_walk")["status"] == "missing"
+    for policy in ("random", "zero"):
+        for column in ("walker_walk", "avg"):
+            assert data.cell("dreamerv3", policy, column)["status"] == "missing"
     assert ("dreamerv3", "walker_walk") in data.missing
     text = tables.to_markdown(data)
     assert "(n=1)" in text and "n/b" in text and "baseline_policies.py" in text
     assert "random actions 4.0 ± 2.9 (4 episodes)" in text  # the caption cites the baseline
+    assert "single baseline episode" not in text
+    # A single baseline episode has no spread: no interval, said in the caption; a non-finite
+    # episode makes the difference undefined.
+    lone = {("cheetah_run", "random"): [4.0], ("cheetah_run", "zero"): [0.0, float("nan")]}
+    data = aggregate.versus_baselines(chosen, ["r2dreamer"], ["cheetah_run"], _baseline_frame(lone))
+    got = data.cell("r2dreamer", "random", "cheetah_run")
+    assert got["n"] == 3 and np.isnan(got["low"])
+    assert got["value"] == pytest.approx(finals["cheetah_run"].mean() - 4.0)
+    assert data.cell("r2dreamer", "zero", "cheetah_run")["status"] == "nan"
+    assert "No interval against a single baseline episode: random actions on" in tables.caption(
+        data
+    )
 
 
 def test_figure3_zoom_is_where_the_energy_moves() -> None:

@@ -183,4 +183,5 @@ def test_the_readmes_tables_are_the_committed_tables() -> None:
     shown = [block.source for block in readme.blocks(text.splitlines())]
     for name in README_TABLES:
         assert f"results/tables/cpu_study/cpu/{name}.md" in shown, f"README shows no {name}"
-    assert not readme.stale(text, REPO), "run `python reproduce/readme_tables.py`"
+    outdated = readme.stale(text, REPO)
+    assert not outdated, f"stale: {', '.join(outdated)}; run python reproduce/readme_tables.py"

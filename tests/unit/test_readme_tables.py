@@ -33,6 +33,7 @@ Prose after.
 def root(tmp_path: Path) -> Path:
     (tmp_path / "results").mkdir()
     (tmp_path / "results" / "t.md").write_text(TABLE)
+    (tmp_path / "results" / "empty.md").write_text("A caption and no table.\n")
     return tmp_path
 
 
@@ -55,6 +56,9 @@ def test_refresh_copies_each_blocks_table_rows_and_keeps_the_prose(root: Path) -
         ("<!-- table: results/t.md -->\n<!-- table: results/t.md -->\n", "inside another"),
         ("| x |\n<!-- /table -->\n", "line 2: <!-- /table --> without an opening marker"),
         ("<!-- table: results/none.md -->\n<!-- /table -->\n", "results/none.md, which does not"),
+        ("<!-- table: results/empty.md -->\n<!-- /table -->\n", "holds no Markdown table"),
+        ("<!-- table:results/t.md -->\n<!-- /table -->\n", "line 1: .* is no marker"),
+        ("<!-- table: ../t.md -->\n<!-- /table -->\n", "give a path inside"),
     ],
 )
 def test_a_broken_block_is_refused_naming_where(root: Path, text: str, message: str) -> None:

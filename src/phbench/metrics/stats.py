@@ -114,6 +114,12 @@ def stratified_bootstrap_ci(
     return float(low), float(high)
 
 
+def mean_difference(ours: Sequence[np.ndarray], base: Sequence[np.ndarray]) -> float:
+    """D = mean over tasks of (mean of `ours` - mean of `base`), one array per task of each
+    (same task order)."""
+    return float(np.mean([a.mean() - b.mean() for a, b in zip(ours, base, strict=True)]))
+
+
 def welch_difference_ci(
     ours: Sequence[np.ndarray], base: Sequence[np.ndarray], confidence: float = CONFIDENCE
 ) -> tuple[float, float]:
@@ -138,7 +144,7 @@ def welch_difference_ci(
     if any(a.size < 2 for a in samples):
         raise ValueError("a Welch interval needs at least 2 seeds per method and task")
     tasks = len(ours)
-    point = float(np.mean([a.mean() - b.mean() for a, b in zip(ours, base, strict=True)]))
+    point = mean_difference(ours, base)
     terms = np.array([a.var(ddof=1) / a.size / tasks**2 for a in samples])  # the c_i
     variance = float(terms.sum())
     if variance == 0.0:

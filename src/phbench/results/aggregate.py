@@ -17,7 +17,7 @@ import numpy as np
 import pandas as pd
 
 from phbench.metrics import control, imagination, phase_volume, returns, stats
-from phbench.results import catalog, scores
+from phbench.results import baselines, catalog, scores
 from phbench.results.selection import Selection
 from phbench.results.tabledata import MIN_CI_SEEDS, TableData, cell
 
@@ -103,6 +103,44 @@ def final_returns(selection: Selection, methods: Sequence[str], tasks: Sequence[
     return pd.DataFrame(rows, columns=["method", "task", "seed", "final_return"])
 
 
+def _seed_values(finals: pd.DataFrame, method: str, task: str) -> np.ndarray:
+    """(seeds,) final returns of one cell of a `final_returns` frame."""
+    rows = (finals["method"] == method) & (finals["task"] == task)
+    return finals.loc[rows, "final_return"].to_numpy(dtype=np.float64)
+
+
+def _mean_cells(
+    summary: pd.DataFrame, method: str, tasks: Sequence[str], columns: Sequence[str]
+) -> list[dict[str, Any]]:
+    """The "mean ± std" sub-row of one method (Table 1, `versus_baselines`): per task the mean
+    and std (ddof 1) over seeds of `summary` (`returns.across_seeds`, indexed by method and
+    task); Avg the mean of the task means. ``nan`` where a run's return is not finite."""
+    cells, means = [], []
+    for task in tasks:
+        if (method, task) not in summary.index:
+            cells.append(cell(method, "mean", task))
+            means.append(np.nan)
+            continue
+        row = summary.loc[(method, task)]
+        mean = float(row["mean"])
+        status = None if np.isfinite(mean) else "nan"
+        cells.append(
+            cell(
+                method,
+                "mean",
+                task,
+                mean,
+                std=float(row["std"]),
+                n=int(row["n_seeds"]),
+                status=status,
+            )
+        )
+        means.append(mean)
+    if "avg" in columns:
+        cells.append(_avg_cell(method, "mean", means))
+    return cells
+
+
 def table1_returns(
     selection: Selection,
     methods: Sequence[str],
@@ -123,17 +161,16 @@ def table1_returns(
     cells: list[dict[str, Any]] = []
     for method in methods:
         per_task: list[np.ndarray] = []
+        cells += _mean_cells(summary, method, tasks, columns)
         for task in tasks:
-            values = finals[(finals["method"] == method) & (finals["task"] == task)]
-            values = values["final_return"].to_numpy(dtype=np.float64)
+            values = _seed_values(finals, method, task)
             per_task.append(values)
             if not values.size:
-                cells += [cell(method, s, task) for s in ("best", "mean", "iqm")]
+                cells += [cell(method, s, task) for s in ("best", "iqm")]
                 continue
             row = summary.loc[(method, task)]
             n = int(row["n_seeds"])
             cells.append(cell(method, "best", task, float(row["best"]), n=n))
-            cells.append(cell(method, "mean", task, float(row["mean"]), std=float(row["std"]), n=n))
             low, high = (
                 stats.stratified_bootstrap_ci(values[:, None], stats.iqm, reps=bootstrap_reps)
                 if n >= MIN_CI_SEEDS
@@ -146,9 +183,6 @@ def table1_returns(
             fewest = min((v.size for v in per_task), default=0)
             cells.append(
                 _avg_cell(method, "best", [v.max() if v.size else np.nan for v in per_task])
-            )
-            cells.append(
-                _avg_cell(method, "mean", [v.mean() if v.size else np.nan for v in per_task])
             )
             if fewest == 0:
                 cells.append(cell(method, "iqm", "avg", status="missing"))
@@ -665,7 +699,7 @@ def difference_ci(
         ours, base: One array of per-seed values per task (same task order).
     """
     rng = np.random.default_rng(random_state)
-    point = float(np.mean([a.mean() - b.mean() for a, b in zip(ours, base, strict=True)]))
+    point = stats.mean_difference(ours, base)
     replicates = np.zeros(reps)
     for a, b in zip(ours, base, strict=True):
         draw_a = a[rng.integers(0, a.size, size=(reps, a.size))].mean(axis=1)
@@ -747,7 +781,25 @@ def differences(
     )
 
 
-BASELINE_POLICIES = {"random": "random actions", "zero": "zero action"}  # results/baselines/
+def _baseline_difference(
+    method: str, policy: str, column: str, ours: list[np.ndarray], theirs: list[np.ndarray]
+) -> dict[str, Any]:
+    """One `versus_baselines` cell: mean over the column's tasks of (seed mean - policy mean),
+    with the Welch t interval where both sides have a spread and there are `MIN_CI_SEEDS` seeds."""
+    if not all(a.size for a in ours):
+        return cell(method, policy, column)  # a task without a run
+    if not all(b.size for b in theirs):
+        return cell(method, policy, column, status="n/b")
+    if not all(np.isfinite(x).all() for x in ours + theirs):
+        return cell(method, policy, column, status="nan")
+    n = min(a.size for a in ours)
+    low, high = (
+        stats.welch_difference_ci(ours, theirs)
+        if n >= MIN_CI_SEEDS and min(b.size for b in theirs) >= 2
+        else (np.nan, np.nan)
+    )
+    point = stats.mean_difference(ours, theirs)
+    return cell(method, policy, column, point, low=low, high=high, n=n)
 
 
 def versus_baselines(
@@ -760,76 +812,45 @@ def versus_baselines(
     (`phbench.results.baselines`): mean ± std over seeds, and per policy the mean over seeds
     minus the policy's mean over its episodes with a 95% Welch t interval, seeds against
     episodes (`stats.welch_difference_ci`; Avg: the mean difference over tasks). A method beats
-    a baseline by its interval when the interval's low end is above 0. With fewer than
-    `MIN_CI_SEEDS` seeds the seed count instead of the interval; a task without the policy's
-    episodes has ``n/b`` instead of a difference."""
+    a baseline by its interval when the interval's low end is above 0. Below `MIN_CI_SEEDS`
+    seeds the seed count instead of the interval, and no interval against a single baseline
+    episode (no spread); ``n/b`` where a task has no episodes of the policy."""
     finals = final_returns(selection, methods, tasks)
+    summary = returns.across_seeds(finals).set_index(["method", "task"])
     columns = _columns(tasks)
     policy_returns = {
-        policy: {
-            task: baseline_returns.loc[
-                (baseline_returns["task"] == task) & (baseline_returns["policy"] == policy),
-                "return",
-            ].to_numpy(np.float64)
-            for task in tasks
-        }
-        for policy in BASELINE_POLICIES
+        p: {t: baselines.returns_of(baseline_returns, t, p) for t in tasks}
+        for p in baselines.POLICIES
     }
     # Each column's tasks: a task's own, and all of them for the average.
-    column_tasks = {task: [task] for task in tasks} | (
-        {"avg": list(tasks)} if "avg" in columns else {}
-    )
+    column_tasks = {t: [t] for t in tasks} | ({"avg": list(tasks)} if "avg" in columns else {})
     cells: list[dict[str, Any]] = []
     for method in methods:
-        ours = {
-            task: finals.loc[
-                (finals["method"] == method) & (finals["task"] == task), "final_return"
-            ].to_numpy(np.float64)
-            for task in tasks
-        }
-        for task in tasks:
-            values = ours[task]
-            spread = values.std(ddof=1) if values.size > 1 else np.nan
-            cells.append(
-                cell(
-                    method,
-                    "mean",
-                    task,
-                    values.mean() if values.size else np.nan,
-                    std=spread,
-                    n=values.size,
-                )
-            )
-        if "avg" in columns:
-            cells.append(
-                _avg_cell(method, "mean", [v.mean() if v.size else np.nan for v in ours.values()])
-            )
+        ours = {t: _seed_values(finals, method, t) for t in tasks}
+        cells += _mean_cells(summary, method, tasks, columns)
         for policy, theirs in policy_returns.items():
-            for column, used in column_tasks.items():
-                a, b = [ours[t] for t in used], [theirs[t] for t in used]
-                if not all(x.size for x in a):
-                    cells.append(cell(method, policy, column))  # a cell without a run
-                    continue
-                if not all(y.size for y in b):
-                    cells.append(cell(method, policy, column, status="n/b"))
-                    continue
-                point = float(np.mean([x.mean() - y.mean() for x, y in zip(a, b, strict=True)]))
-                n = min(x.size for x in a)
-                low, high = (
-                    stats.welch_difference_ci(a, b)
-                    if n >= MIN_CI_SEEDS and min(y.size for y in b) >= 2  # a spread each side
-                    else (np.nan, np.nan)
+            cells += [
+                _baseline_difference(
+                    method, policy, column, [ours[t] for t in used], [theirs[t] for t in used]
                 )
-                cells.append(cell(method, policy, column, point, low=low, high=high, n=n))
+                for column, used in column_tasks.items()
+            ]
     notes = [
         "Final return: mean over the episodes of a run's last evaluation; mean ± std over seeds "
         "(ddof 1). Minus a baseline: the mean over seeds minus the baseline policy's mean over "
         "its episodes on the same task (results/baselines/, reproduce/baseline_policies.py), "
         "with a 95% Welch t interval of seeds against episodes (the seeds' spread holds the "
-        "evaluation episodes' too); (n=k) in its place below "
-        f"{MIN_CI_SEEDS} seeds. A method beats a baseline by its interval where the interval "
-        "lies above 0."
+        f"evaluation episodes' too); (n=k) in its place below {MIN_CI_SEEDS} seeds. A method "
+        "beats a baseline by its interval where the interval lies above 0."
     ]
+    single = [
+        f"{text} on {catalog.task_label(t)}"
+        for p, text in baselines.POLICIES.items()
+        for t in tasks
+        if policy_returns[p][t].size == 1
+    ]
+    if single:
+        notes.append(f"No interval against a single baseline episode: {', '.join(single)}.")
     notes += [n for task in tasks if (n := _baselines_note(baseline_returns, task))]
     return TableData(
         name="versus_baselines",
@@ -843,14 +864,14 @@ def versus_baselines(
         cells=cells,
         higher_is_better={},  # differences to fixed policies: no row is the best
         decimals=dict.fromkeys(columns, 1),
-        stats=["mean", *BASELINE_POLICIES],
+        stats=["mean", *baselines.POLICIES],
         stat_labels={
             "mean": "final return: mean ± std",
-            **{p: f"minus {text} [Welch t CI]" for p, text in BASELINE_POLICIES.items()},
+            **{p: f"minus {text} [Welch t CI]" for p, text in baselines.POLICIES.items()},
         },
         # Nothing is bold; a run-less cell of the bold stat is named in the footnote.
         bold_stat="mean",
-        ci_stats=tuple(BASELINE_POLICIES),
+        ci_stats=tuple(baselines.POLICIES),
         notes=notes,
     )
 
@@ -938,10 +959,9 @@ def _untrained_note(missing: dict[str, dict[str, list[int]]]) -> str | None:
 
 def _baselines_note(baseline_returns: pd.DataFrame, task: str) -> str | None:
     """The random and zero-action policies' returns on a task, as a caption sentence."""
-    found = baseline_returns[baseline_returns["task"] == task]
     parts = []
-    for policy, text in (("random", "random actions"), ("zero", "zero action")):
-        values = found.loc[found["policy"] == policy, "return"].to_numpy(float)
+    for policy, text in baselines.POLICIES.items():
+        values = baselines.returns_of(baseline_returns, task, policy)
         if values.size:
             spread = f" ± {values.std(ddof=1):.1f}" if values.size > 1 else ""
             episodes = f"{values.size} episode{'s' if values.size > 1 else ''}"

@@ -18,6 +18,8 @@ from phbench.results.records import atomic_write_text
 
 BASELINES_DIR = Path("results/baselines")
 COLUMNS = ("task", "policy", "episode", "return")
+# The policies (measured by reproduce/baseline_policies.py), with the label tables print.
+POLICIES = {"random": "random actions", "zero": "zero action"}
 
 
 def baseline_path(folder: Path | str, task: str) -> Path:
@@ -38,6 +40,13 @@ def write_baselines(folder: Path | str, task: str, returns: Mapping[str, np.ndar
     path.parent.mkdir(parents=True, exist_ok=True)
     atomic_write_text(path, frame.to_csv(index=False, float_format="%.6g"))
     return path
+
+
+def returns_of(frame: pd.DataFrame, task: str, policy: str) -> np.ndarray:
+    """(episodes,) returns of `policy` on `task` in a `load_baselines` frame; empty where the
+    policy was not measured there."""
+    rows = (frame["task"] == task) & (frame["policy"] == policy)
+    return frame.loc[rows, "return"].to_numpy(np.float64)
 
 
 def load_baselines(folder: Path | str | None, tasks: Sequence[str]) -> pd.DataFrame:

@@ -24,6 +24,7 @@ from matplotlib.figure import Figure
 
 from phbench.metrics import control, returns
 from phbench.results import catalog, records, scores
+from phbench.results.baselines import returns_of
 from phbench.results.selection import ScoreRecord, Selection
 
 INSET_STEPS = 60  # Figure 3's zoom: agent steps where the true energy varies most
@@ -107,10 +108,10 @@ def learning_curves_figure(
         for policy, style in BASELINE_STYLES.items():
             if baselines is None:
                 break
-            values = baselines[(baselines["task"] == task) & (baselines["policy"] == policy)]
-            if len(values):
-                line = ax.axhline(values["return"].mean(), color="0.4", ls=style, lw=1.0)
-                handles.setdefault(f"{policy} policy (mean of {len(values)} episodes)", line)
+            values = returns_of(baselines, task, policy)
+            if values.size:
+                line = ax.axhline(values.mean(), color="0.4", ls=style, lw=1.0)
+                handles.setdefault(f"{policy} policy (mean of {values.size} episodes)", line)
         stage2 = (stage2_frames or {}).get(task)
         if stage2 is not None and any(_is_ph(m) for m in methods):
             line = ax.axvline(stage2, color="0.55", ls="-.", lw=1.0)

@@ -17,6 +17,7 @@ from collections.abc import Sequence
 import pandas as pd
 
 from phbench.metrics import returns
+from phbench.results.baselines import returns_of
 from phbench.results.selection import Selection
 
 MIN_MULTIPLE = 2.0
@@ -36,8 +37,8 @@ COLUMNS = (
 
 
 def _policy_mean(baselines: pd.DataFrame, task: str, policy: str) -> float:
-    values = baselines.loc[(baselines["task"] == task) & (baselines["policy"] == policy), "return"]
-    return float(values.mean()) if len(values) else math.nan
+    values = returns_of(baselines, task, policy)
+    return float(values.mean()) if values.size else math.nan
 
 
 def pilot_table(

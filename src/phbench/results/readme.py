@@ -11,9 +11,9 @@ A block in a document::
 holds the pipe-table lines of the named file (its caption and legend stay in the file, which the
 surrounding prose cites), the path relative to the repository root. `refresh` rewrites every
 block from its file and `stale` names the blocks that differ from theirs:
-`python reproduce/readme_tables.py` (`make readme`) refreshes README.md after the tables are
-rebuilt, and a test fails while a block is stale, so the README never shows numbers the
-committed scores no longer give.
+`python reproduce/readme_tables.py` refreshes README.md (`make tables-from-records` and
+`make study` run it after rebuilding the tables), and a test fails while a block is stale, so
+the README never shows numbers the committed scores no longer give.
 """
 
 from __future__ import annotations
@@ -23,6 +23,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 OPEN = re.compile(r"^<!-- table: (\S+) -->$")
+OPENING = "<!-- table:"  # a line starting so must be a whole OPEN marker
 CLOSE = "<!-- /table -->"
 
 
@@ -44,13 +45,17 @@ def blocks(lines: list[str]) -> list[Block]:
     """The document's blocks, in order.
 
     Raises:
-        ReadmeError: A block opened inside another, or never closed, or a closing marker
-            without an opening one; the message names the line.
+        ReadmeError: A block opened inside another, or never closed, a closing marker without
+            an opening one, or a malformed opening marker; the message names the line.
     """
     found: list[Block] = []
     source, start = None, 0
     for number, line in enumerate(lines):
         opened = OPEN.match(line.strip())
+        if line.strip().startswith(OPENING) and not opened:
+            raise ReadmeError(
+                f"line {number + 1}: {line.strip()!r} is no marker; write {OPENING} PATH -->"
+            )
         if opened:
             if source is not None:
                 raise ReadmeError(f"line {number + 1}: a table block opens inside another")
@@ -66,11 +71,15 @@ def blocks(lines: list[str]) -> list[Block]:
 
 
 def table_lines(root: Path | str, source: str) -> list[str]:
-    """The pipe-table lines of a Markdown table file (`tables.to_markdown`'s rows)."""
+    """The pipe-table lines of a Markdown table file (`tables.to_markdown`'s rows); `source` is
+    relative to `root` and stays inside it."""
+    if Path(source).is_absolute() or ".." in Path(source).parts:
+        raise ReadmeError(f"table block names {source}: give a path inside {root}")
     path = Path(root) / source
     if not path.is_file():
         raise ReadmeError(f"table block names {source}, which does not exist under {root}")
-    rows = [line for line in path.read_text().splitlines() if line.startswith("|")]
+    text = path.read_text(encoding="utf-8")
+    rows = [line for line in text.splitlines() if line.startswith("|")]
     if not rows:
         raise ReadmeError(f"table block names {source}, which holds no Markdown table")
     return rows

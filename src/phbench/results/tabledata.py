@@ -12,7 +12,8 @@ DataFrame has one row per (row, stat, column) with ``value, std, low, high, n, s
   energy model; the evaluation before the last of a run with one evaluation);
 - ``n/m``: the quantity was not measured for the run (diagnostics of a run whose checkpoint was
   gone before they were measured);
-- ``n/b``: a difference to a baseline policy whose episodes on the task were never measured;
+- ``n/b``: a difference to a baseline policy whose episodes on the task (for an average: on one
+  of its tasks) were never measured;
 - ``nan``: the run has the quantity, but it is undefined (a Pearson r of a constant series).
 """
 

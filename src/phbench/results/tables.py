@@ -35,7 +35,8 @@ _LEGEND = {
     "n/r": "not reported in the paper",
     "n/a": "does not apply to the run (no energy model; no evaluation before the last)",
     "n/m": "not measured (the run's checkpoint was gone before reproduce/diagnose.py ran)",
-    "n/b": "no baseline episodes for the task (reproduce/baseline_policies.py <task> --write)",
+    "n/b": "no baseline episodes for the task (for an average: for one of its tasks; "
+    "reproduce/baseline_policies.py <task> --write measures them)",
     "nan": "undefined for the run (e.g. the Pearson r of a constant energy)",
 }
 _ALWAYS_IN_LEGEND = ("missing", "n/r")
