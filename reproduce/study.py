@@ -26,10 +26,9 @@ machine or allocation that ends at a known time (it then kills what runs; a chec
 `budget.checkpoint_every_frames` would lose up to that much of each run). With ``--fit`` a run
 starts only if its training left, at its method's recorded rate (`phbench.results.progress`),
 ends before that deadline with `DIAGNOSE_S` to spare for its diagnosis (a diagnosis starts
-only with that much time left): the others are skipped, in the grid's order, and named at the
-end. For
-a machine that keeps nothing past the deadline but what is committed, where a run cut off there
-is lost rather than resumed.
+only with that much time left), the longest such run first (`next_job`); the others are skipped
+and named at the end. For a machine that keeps nothing past the deadline but what is
+committed, where a run cut off there is lost rather than resumed.
 """
 
 from __future__ import annotations
@@ -169,12 +168,18 @@ def estimates(
 
 
 def next_job(queue: list, seconds_left: float | None, needs: dict) -> tuple | None:
-    """Take the first job of `queue` whose estimated training (`needs`) fits in `seconds_left`
-    (any job while `seconds_left` is None); None, and `queue` unchanged, if none fits."""
-    for i, job in enumerate(queue):
-        if seconds_left is None or needs[job] <= seconds_left:  # nan never fits
-            return queue.pop(i)
-    return None
+    """Take the next job of `queue`: without a deadline (`seconds_left` None) the first; with one
+    the longest whose estimated training (`needs`) fits in `seconds_left`, the first of equals.
+    Longest first, because a slot that must empty by the deadline does the most training with
+    the longest run that ends in it, and shorter runs fill what the others leave (e.g. 2.4 h on
+    two slots: two ~2.1 h runs, not a ~2.1 h and a ~1.4 h run with ~1 h idle after it).
+    None, and `queue` unchanged, if none fits; a nan estimate never fits."""
+    if seconds_left is None:
+        return queue.pop(0) if queue else None
+    fitting = [i for i, job in enumerate(queue) if needs[job] <= seconds_left]
+    if not fitting:
+        return None
+    return queue.pop(max(fitting, key=lambda i: (needs[queue[i]], -i)))
 
 
 def undiagnosed(

@@ -525,14 +525,18 @@ def test_study_hours_stops_its_runs_as_sigterm_does(tmp_path, monkeypatch, capsy
         assert "--hours must be a positive number" in capsys.readouterr().err
 
 
-def test_the_next_job_is_the_first_that_fits_in_the_time_left() -> None:
+def test_the_next_job_is_the_longest_that_fits_in_the_time_left() -> None:
     study = load_script("study")
-    needs = {"a": 7200.0, "b": float("nan"), "c": 3000.0, "d": 100.0}
-    queue = ["a", "b", "c", "d"]
-    assert study.next_job(queue, 3600.0, needs) == "c"  # a is too long, b of unknown length
-    assert queue == ["a", "b", "d"]
+    needs = {"a": 7200.0, "b": float("nan"), "d": 100.0, "c": 3000.0, "e": 3000.0}
+    queue = ["a", "b", "d", "c", "e"]
+    # a is too long, b of unknown length; c and e are the longest that fit, c comes first.
+    assert study.next_job(queue, 3600.0, needs) == "c"
+    assert queue == ["a", "b", "d", "e"]
+    assert study.next_job(queue, 3000.0, needs) == "e"  # ending exactly at the deadline fits
     assert study.next_job(queue, 50.0, needs) is None and queue == ["a", "b", "d"]
     assert study.next_job(queue, None, needs) == "a"  # no deadline: the queue's order
+    assert study.next_job(["b"], 1e9, needs) is None  # nan never fits
+    assert study.next_job([], None, needs) is None
 
 
 def test_study_fit_starts_only_the_runs_that_end_before_its_deadline(
