@@ -10,6 +10,7 @@ experiment's order.
 from __future__ import annotations
 
 import io
+import itertools
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 
@@ -24,7 +25,7 @@ from matplotlib.figure import Figure
 
 from phbench.metrics import control, returns
 from phbench.results import catalog, records, scores
-from phbench.results.baselines import returns_of
+from phbench.results.baselines import POLICIES, returns_of
 from phbench.results.selection import ScoreRecord, Selection
 
 INSET_STEPS = 60  # Figure 3's zoom: agent steps where the true energy varies most
@@ -32,7 +33,9 @@ CI_BOOTSTRAP = 2000
 PH_METHOD = "ph_dreamer"
 PHASE_MODELS = (control.REFERENCE_METHOD, PH_METHOD)
 TIME_CMAP = "viridis"
-BASELINE_STYLES = {"random": "--", "zero": ":"}  # results/baselines: horizontal lines
+# Dash patterns of the baseline policies' horizontal lines, in baselines.POLICIES' order (cycled
+# if it grows); "-." is kept for the stage-2 marker.
+BASELINE_LINESTYLES = ("--", ":", (0, (5, 1, 1, 1, 1, 1)), (0, (1, 3)))
 
 
 def save_figure(fig: Figure, out_dir: Path | str, name: str) -> list[Path]:
@@ -105,7 +108,7 @@ def learning_curves_figure(
                 band["env_frames"], band["low"], band["high"], color=colour, alpha=0.15, lw=0
             )
             handles.setdefault(label, line)
-        for policy, style in BASELINE_STYLES.items():
+        for policy, style in zip(POLICIES, itertools.cycle(BASELINE_LINESTYLES)):
             if baselines is None:
                 break
             values = returns_of(baselines, task, policy)
