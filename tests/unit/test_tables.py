@@ -236,3 +236,7 @@ def test_learning_curves_draw_the_baselines_and_where_stage2_begins() -> None:
     assert (
         "random policy (mean of 3 episodes)" in legend and "PH-Dreamer's stage 2 begins" in legend
     )
+    # Without baselines, no horizontal lines and no policy in the legend.
+    bare = figures.learning_curves_figure(rows, panels, "t", stage2_frames={"walker_stand": 1600.0})
+    assert all(flat_lines(ax, 1) == [] for ax in bare.axes[:2])
+    assert not any("policy" in t.get_text() for t in bare.legends[0].get_texts())

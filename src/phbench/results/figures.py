@@ -108,9 +108,8 @@ def learning_curves_figure(
                 band["env_frames"], band["low"], band["high"], color=colour, alpha=0.15, lw=0
             )
             handles.setdefault(label, line)
-        for policy, style in zip(POLICIES, itertools.cycle(BASELINE_LINESTYLES)):
-            if baselines is None:
-                break
+        policies = POLICIES if baselines is not None else ()
+        for policy, style in zip(policies, itertools.cycle(BASELINE_LINESTYLES)):
             values = returns_of(baselines, task, policy)
             if values.size:
                 line = ax.axhline(values.mean(), color="0.4", ls=style, lw=1.0)
