@@ -91,6 +91,7 @@ def learning_curves_figure(
     axes = fig.subplots(rows, columns, squeeze=False, sharey=len(tasks) == 1).ravel()
     counts = eval_rows[eval_rows["task"].isin(tasks)].groupby(["method", "task"])["seed"].nunique()
     handles: dict[str, object] = {}
+    policies = POLICIES if baselines is not None else ()  # horizontal lines on every panel
     for ax, (name, task, methods) in zip(axes, panels, strict=False):
         part = bands[bands["task"] == task]
         if part.empty:
@@ -108,7 +109,6 @@ def learning_curves_figure(
                 band["env_frames"], band["low"], band["high"], color=colour, alpha=0.15, lw=0
             )
             handles.setdefault(label, line)
-        policies = POLICIES if baselines is not None else ()
         for policy, style in zip(policies, itertools.cycle(BASELINE_LINESTYLES)):
             values = returns_of(baselines, task, policy)
             if values.size:
