@@ -20,7 +20,7 @@ $(BIN)/.installed: pyproject.toml
 install: $(BIN)/.installed
 
 # The suite on TEST_WORKERS processes (pytest-xdist), each test file on one worker so that a
-# module's fixtures (e.g. the smoke runs of every method) are built once; one torch thread each.
+# module's fixtures (e.g. one smoke run of each method class) are built once; one torch thread each.
 TEST_WORKERS ?= 2
 test: install
 	$(BIN)/pytest -q -x -n $(TEST_WORKERS) --dist loadfile tests --benchmark-disable

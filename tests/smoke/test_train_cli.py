@@ -18,7 +18,7 @@ import pytest
 
 from phbench.metrics.energy import mean_squared_jerk, tec_terms
 from phbench.results.records import EVAL_COLUMNS, loop_counters
-from tests.helpers import METHODS, REPO
+from tests.helpers import METHODS, REPO, compose_config
 
 pytestmark = pytest.mark.slow
 
@@ -74,10 +74,34 @@ def assert_complete_records(run_dir: Path, method: str, budget_frames: int = 600
     return evals
 
 
+def one_method_per_class() -> list[str]:
+    """The method configs whose runs the CLI tests check: one per method class (`method._target_`),
+    the first in name order, i.e. the base whose name its variants extend. A variant config only
+    sets flags of its base's class (the PH-Dreamer ablations), so its run goes through the same
+    loop, records and manifest code as its base's; what it computes differently, its update in
+    each stage, is covered per config by tests/unit (test_cpu_budget_builds,
+    test_training_step_state, test_host_reads)."""
+    by_class: dict[str, str] = {}
+    for method in METHODS:
+        by_class.setdefault(compose_config(f"method={method}").method._target_, method)
+    return list(by_class.values())
+
+
+SMOKE_METHODS = one_method_per_class()
+
+
+def test_smoke_runs_cover_every_method_class_once_by_its_base() -> None:
+    def target(method: str) -> str:
+        return compose_config(f"method={method}").method._target_
+
+    assert sorted(map(target, SMOKE_METHODS)) == sorted({target(m) for m in METHODS})
+    assert "ph_dreamer" in SMOKE_METHODS  # the base, not one of its ablations
+
+
 @pytest.fixture(scope="module")
 def smoke_runs(tmp_path_factory) -> dict[str, Path]:
-    """One smoke run of every method, two at a time (single-threaded runs; the suite's longest
-    fixture, so the second core works on it once the other test worker is done)."""
+    """One smoke run of each method class, two at a time (single-threaded runs; the suite's
+    longest fixture, so the second core works on it once the other test worker is done)."""
     root = tmp_path_factory.mktemp("smoke")
 
     def train(method: str) -> Path:
@@ -91,7 +115,7 @@ def smoke_runs(tmp_path_factory) -> dict[str, Path]:
         return run_dir
 
     with ThreadPoolExecutor(max_workers=2) as pool:
-        return dict(zip(METHODS, pool.map(train, METHODS), strict=True))
+        return dict(zip(SMOKE_METHODS, pool.map(train, SMOKE_METHODS), strict=True))
 
 
 # What Lightning and torch used to print on every run (the tip, the LeafSpec deprecation, the
@@ -99,7 +123,7 @@ def smoke_runs(tmp_path_factory) -> dict[str, Path]:
 THIRD_PARTY_NOISE = ("litlogger", "LeafSpec", "searchsorted", "weights_only")
 
 
-@pytest.mark.parametrize("method", METHODS)
+@pytest.mark.parametrize("method", SMOKE_METHODS)
 def test_a_run_prints_no_third_party_notices(method: str, smoke_runs) -> None:
     stderr = (smoke_runs[method].parent / f"{method}.stderr").read_text()
     assert [noise for noise in THIRD_PARTY_NOISE if noise in stderr] == [], stderr[-3000:]
@@ -146,19 +170,18 @@ def test_final_evaluation_animation_in_run_folder_and_tensorboard(smoke_runs) ->
     assert image.encoded_image_string == gif.read_bytes()
 
 
-@pytest.mark.parametrize("method", METHODS)
+@pytest.mark.parametrize("method", SMOKE_METHODS)
 def test_method_trains_and_writes_complete_records(method: str, smoke_runs) -> None:
     assert_complete_records(smoke_runs[method], method)
 
 
-@pytest.mark.parametrize("method", METHODS)
+@pytest.mark.parametrize("method", SMOKE_METHODS)
 def test_manifest_lists_the_method_deviations(method: str, smoke_runs) -> None:
     """A run says what it was: manifest.json lists the backbone's deviations, then the method
     module's `DEVIATIONS`, then the budget's line, the shared ones pointing at docs/."""
     import importlib
 
     from phbench.train import BACKBONE_DEVIATIONS
-    from tests.helpers import compose_config
 
     manifest = json.loads((smoke_runs[method] / "manifest.json").read_text())
     target = compose_config(f"method={method}").method._target_
