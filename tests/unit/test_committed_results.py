@@ -1,0 +1,47 @@
+"""What is committed under results/ agrees with itself: every table folder
+(results/tables/<experiment>/<budget>) is what the committed scores give, byte for byte, and the
+README's copies are those tables. A change to how a number is computed or printed fails here
+until `make tables-from-records` has rebuilt the tables and they are committed; so does a score
+folder committed without the tables it changes. Figures are not compared: their bytes depend on
+the installed matplotlib and fonts as well as on the code."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+
+from phbench.results import readme, report, selection
+from tests.helpers import REPO
+
+RESULTS = REPO / "results"
+TABLE_FOLDERS = sorted(path for path in (RESULTS / "tables").glob("*/*") if path.is_dir())
+
+
+def test_there_are_committed_tables() -> None:
+    assert (RESULTS / "tables" / "cpu_study" / "cpu") in TABLE_FOLDERS
+
+
+@pytest.mark.parametrize(
+    "folder", TABLE_FOLDERS, ids=[str(p.relative_to(RESULTS)) for p in TABLE_FOLDERS]
+)
+def test_committed_tables_are_what_the_committed_scores_give(folder: Path, tmp_path: Path) -> None:
+    experiment, budget = folder.parent.name, folder.name
+    chosen = selection.load(RESULTS / "scores", experiment, budget)
+    built = report.build_tables(
+        chosen, reference_dir=RESULTS / "reference", baselines_dir=RESULTS / "baselines"
+    )
+    rebuilt = {path.name: path.read_text() for path in report.write_tables(built, tmp_path)}
+    # Only the report's tables: a folder may also hold another script's (the pilot's pilot.csv).
+    committed = {
+        path.name: path.read_text()
+        for path in folder.iterdir()
+        if path.stem in report.TABLES and path.suffix in (".csv", ".md", ".tex")
+    }
+    assert sorted(rebuilt) == sorted(committed)
+    stale = [name for name in rebuilt if rebuilt[name] != committed[name]]
+    assert stale == [], f"{folder}: rebuilt from results/scores these differ: {stale}"
+
+
+def test_the_readme_copies_are_the_committed_tables() -> None:
+    assert readme.stale((REPO / "README.md").read_text(encoding="utf-8"), REPO) == []
