@@ -15,14 +15,16 @@ folder (compact scores, manifest, summary, train trace) is written to results/sc
 commit), and its final checkpoint is measured by ``reproduce/diagnose.py`` (its policy on more
 episodes from shared starts, its world model's action effects: `phbench.diagnostics`), which
 adds diagnostics.json to that score folder; a complete run found here without one is measured
-first (--no-diagnose: never). Checkpoints are not committed, so this is the one chance to measure
+first (--no-diagnose: never). After each run's score folder and each diagnosis the study's
+tables and figures are rewritten, so what a stopped study leaves matches its scores and can be
+committed with them. Checkpoints are not committed, so this is the one chance to measure
 a run on a machine that keeps nothing. At the end every table and figure of the experiment is
 written (reproduce/report.py); a failed run or diagnosis is reported and the artefacts are
 written from what is complete, with exit status 1. SIGTERM is passed on to the runs in progress,
-which checkpoint where they are (phbench.loop); no new run starts, no table or figure is written
-(a run that completes meanwhile still gets its score folder), and the script exits with status
-143: the same command resumes. ``--hours H`` does the same by itself after H hours, for a
-machine or allocation that ends at a known time (it then kills what runs; a checkpoint every
+which checkpoint where they are (phbench.loop); no new run starts, the final write is skipped
+(a run that completes meanwhile still gets its score folder and tables), and the script exits
+with status 143: the same command resumes. ``--hours H`` does the same by itself after H hours,
+for a machine or allocation that ends at a known time (it then kills what runs; a checkpoint every
 `budget.checkpoint_every_frames` would lose up to that much of each run). With ``--fit`` a run
 starts only if its training left, at its method's recorded rate (`phbench.results.progress`),
 ends before that deadline with `DIAGNOSE_S` to spare for its diagnosis (a diagnosis starts
@@ -318,6 +320,8 @@ def train(args: argparse.Namespace, experiment: catalog.Experiment) -> list[str]
                     ok = ended(args, experiment, job, code, bool(stopping))
                     if ok and not stopping and not args.no_diagnose:
                         probes.append(job)  # ended() while not stopping: the run completed
+                if ok and code == 0:  # new scores or diagnostics
+                    rewrite_artefacts(args, experiment, job_name(job))
                 if not ok:
                     what = "" if kind == "train" else " (diagnosis)"
                     failed.append(f"{records.run_folder(Path(), *job)}{what}")
@@ -342,6 +346,32 @@ def train(args: argparse.Namespace, experiment: catalog.Experiment) -> list[str]
         print(f"study.py: stopped by {stopping[0]}; the same command resumes", file=sys.stderr)
         raise SystemExit(records.STOPPED_EXIT)
     return failed
+
+
+def artefacts(args: argparse.Namespace, experiment: catalog.Experiment) -> list[Path]:
+    """Every table and figure of the study from its scores (`report.report`); the paths."""
+    return report.report(
+        experiment.experiment_name,
+        experiment.budget,
+        None,
+        args.runs_root,
+        args.scores_dir,
+        args.tables_dir,
+        args.figures_dir,
+    )
+
+
+def rewrite_artefacts(args: argparse.Namespace, experiment: catalog.Experiment, after: str) -> None:
+    """Rewrite the tables and figures while the study goes on, once a run's scores or
+    diagnostics are written: a study stopped later (a stop exits before the final write) leaves
+    tables that match its scores, to be committed with them. A failure is printed, not raised:
+    the other jobs go on, and the final write reports it again."""
+    try:
+        paths = artefacts(args, experiment)
+    except (SelectionError, records.RecordError, report.EmptierTable) as error:
+        print(f"study.py: tables not rewritten after {after}: {error}", flush=True)
+        return
+    print(f"rewrote {len(paths)} tables and figures after {after}", flush=True)
 
 
 def _stopped(returncode: int, stopping: bool) -> bool:
@@ -407,15 +437,7 @@ def run(args: argparse.Namespace) -> list[Path]:
         return []
     failed = [] if args.no_run else train(args, experiment)
     try:
-        paths = report.report(
-            experiment.experiment_name,
-            experiment.budget,
-            None,
-            args.runs_root,
-            args.scores_dir,
-            args.tables_dir,
-            args.figures_dir,
-        )
+        paths = artefacts(args, experiment)
     except (SelectionError, records.RecordError, report.EmptierTable) as error:
         print(f"study.py: {error}", file=sys.stderr)
         raise SystemExit(1) from None

@@ -609,6 +609,27 @@ def test_a_run_that_exits_143_unasked_is_a_failed_run(tmp_path, monkeypatch) -> 
     assert failed == ["r2dreamer/walker_stand/seed0"]
 
 
+def test_a_completed_run_rewrites_the_tables_before_the_study_ends(tmp_path, monkeypatch) -> None:
+    """A study stopped after a run completed skips its final write; the tables it leaves hold
+    that run all the same, since train() rewrites them once the run's scores are written."""
+    study = load_script("study")
+    runs = tmp_path / "runs"
+    fixture._write_run(runs, "r2dreamer", "walker_stand", 0, "cpu", complete=True)
+    shutil.move(runs / fixture.EXPERIMENT, runs / "cpu_study")
+    # As if its training had just ended: the job is queued and its command exits 0.
+    monkeypatch.setattr(study, "todo", lambda *args: [("r2dreamer", "walker_stand", 0)])
+    monkeypatch.setattr(study, "command", lambda *a: [sys.executable, "-c", "pass"])
+    args = study.parser().parse_args(
+        [f"--{kind}-{'root' if kind == 'runs' else 'dir'}={tmp_path / kind}" for kind in OUTPUTS]
+        + ["--methods", "r2dreamer", "--seeds", "0", "--no-diagnose"]
+    )
+    assert not (tmp_path / "tables").exists()
+    assert study.train(args, catalog.experiment("cpu_study")) == []
+    returns = (tmp_path / "tables" / "cpu_study" / "cpu" / "table1_returns.csv").read_text()
+    assert report.filled_cells(returns) > 0  # R2-Dreamer's cell, from the scores just written
+    assert (tmp_path / "figures" / "cpu_study" / "cpu" / "learning_curves.png").exists()
+
+
 def test_study_no_run_writes_every_table_and_figure_of_the_study(tmp_path) -> None:
     runs = tmp_path / "runs"
     for method in ("r2dreamer", "ph_dreamer"):
