@@ -348,6 +348,11 @@ def train(args: argparse.Namespace, experiment: catalog.Experiment) -> list[str]
     return failed
 
 
+# What writing the tables and figures can raise: nothing to build from, an unreadable record, a
+# table that would hold fewer numbers than the one it replaces.
+ARTEFACT_ERRORS = (SelectionError, records.RecordError, report.EmptierTable)
+
+
 def artefacts(args: argparse.Namespace, experiment: catalog.Experiment) -> list[Path]:
     """Every table and figure of the study from its scores (`report.report`); the paths."""
     return report.report(
@@ -368,7 +373,7 @@ def rewrite_artefacts(args: argparse.Namespace, experiment: catalog.Experiment, 
     the other jobs go on, and the final write reports it again."""
     try:
         paths = artefacts(args, experiment)
-    except (SelectionError, records.RecordError, report.EmptierTable) as error:
+    except ARTEFACT_ERRORS as error:
         print(f"study.py: tables not rewritten after {after}: {error}", flush=True)
         return
     print(f"rewrote {len(paths)} tables and figures after {after}", flush=True)
@@ -438,7 +443,7 @@ def run(args: argparse.Namespace) -> list[Path]:
     failed = [] if args.no_run else train(args, experiment)
     try:
         paths = artefacts(args, experiment)
-    except (SelectionError, records.RecordError, report.EmptierTable) as error:
+    except ARTEFACT_ERRORS as error:
         print(f"study.py: {error}", file=sys.stderr)
         raise SystemExit(1) from None
     for path in paths:

@@ -74,6 +74,11 @@ def assert_complete_records(run_dir: Path, method: str, budget_frames: int = 600
     return evals
 
 
+def method_class(method: str) -> str:
+    """The class a method config trains (`method._target_`)."""
+    return compose_config(f"method={method}").method._target_
+
+
 def one_method_per_class() -> list[str]:
     """The method configs whose runs the CLI tests check: one per method class (`method._target_`),
     the first in name order, i.e. the base whose name its variants extend. A variant config only
@@ -83,7 +88,7 @@ def one_method_per_class() -> list[str]:
     test_training_step_state, test_host_reads)."""
     by_class: dict[str, str] = {}
     for method in METHODS:
-        by_class.setdefault(compose_config(f"method={method}").method._target_, method)
+        by_class.setdefault(method_class(method), method)
     return list(by_class.values())
 
 
@@ -91,10 +96,7 @@ SMOKE_METHODS = one_method_per_class()
 
 
 def test_smoke_runs_cover_every_method_class_once_by_its_base() -> None:
-    def target(method: str) -> str:
-        return compose_config(f"method={method}").method._target_
-
-    assert sorted(map(target, SMOKE_METHODS)) == sorted({target(m) for m in METHODS})
+    assert sorted(map(method_class, SMOKE_METHODS)) == sorted(set(map(method_class, METHODS)))
     assert "ph_dreamer" in SMOKE_METHODS  # the base, not one of its ablations
 
 
@@ -184,8 +186,7 @@ def test_manifest_lists_the_method_deviations(method: str, smoke_runs) -> None:
     from phbench.train import BACKBONE_DEVIATIONS
 
     manifest = json.loads((smoke_runs[method] / "manifest.json").read_text())
-    target = compose_config(f"method={method}").method._target_
-    module = importlib.import_module(target.rpartition(".")[0])
+    module = importlib.import_module(method_class(method).rpartition(".")[0])
     *listed, budget_line = manifest["deviations"]
     assert listed == [*BACKBONE_DEVIATIONS, *module.DEVIATIONS]
     assert budget_line.startswith("budget=smoke is not the paper's protocol")
