@@ -220,12 +220,18 @@ def trainer_precision(cfg: DictConfig, device: str) -> str:
     return str(cfg.precision)
 
 
-def describe_device(device: str, bf16_kernels: str | None) -> str:
-    """The manifest's device line; on CPU it names the processor and, under bf16-mixed, whether
-    the matmuls and convolutions ran on bf16 kernels or on fp32 ones (`phbench.cpu_bf16`)."""
+def machine(device: str) -> str:
+    """The processor a run on `device` ("cpu" or "cuda") trains on: the GPU's name, or "cpu
+    (<model>)"; what `records.processor` reads back from a manifest's device line."""
     if device == "cuda":
         return torch.cuda.get_device_name()
-    text = f"cpu ({cpu_bf16.cpu_model() or 'unknown model'})"
+    return f"cpu ({cpu_bf16.cpu_model() or 'unknown model'})"
+
+
+def describe_device(device: str, bf16_kernels: str | None) -> str:
+    """The manifest's device line: the `machine` and, on CPU under bf16-mixed, whether the
+    matmuls and convolutions ran on bf16 kernels or on fp32 ones (`phbench.cpu_bf16`)."""
+    text = machine(device)
     return text if bf16_kernels is None else f"{text}, {bf16_kernels} bf16 kernels"
 
 

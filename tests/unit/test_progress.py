@@ -124,3 +124,57 @@ def test_study_status_prints_the_grid_and_trains_nothing(roots, capsys, monkeypa
     monkeypatch.setattr(study.catalog, "experiment", lambda name: budgetless)
     with pytest.raises(SystemExit, match="names no budget of its own"):
         study.main(argv)
+
+
+def _manifest(folder: Path, devices: list[str], segments: bool = True) -> None:
+    content = {"device": devices[-1]}
+    if segments:
+        content["segments"] = [{"device": device} for device in devices]
+    _write(folder, records.MANIFEST_FILE, content)
+
+
+EPYC = "cpu (AMD EPYC)"
+
+
+@pytest.mark.parametrize(
+    ("devices", "segments", "expected"),
+    [
+        ([f"{EPYC}, emulated bf16 kernels", EPYC], True, EPYC),  # the kernel note is not a machine
+        (["NVIDIA H100 80GB HBM3"], True, "NVIDIA H100 80GB HBM3"),
+        ([EPYC, "cpu (Intel Xeon)"], True, None),  # resumed on another machine
+        (["cpu"], False, None),  # a manifest from before the processor was named
+        ([f"{EPYC}, native bf16 kernels"], False, EPYC),  # older than segments: its device
+    ],
+)
+def test_a_run_is_trained_on_the_processor_every_start_names(
+    tmp_path, devices, segments, expected
+) -> None:
+    _manifest(tmp_path, devices, segments)
+    assert records.trained_on(tmp_path) == expected
+    assert records.trained_on(tmp_path / "absent") is None
+
+
+def test_rates_prefer_runs_trained_on_this_machine(tmp_path) -> None:
+    def run(method, state, frames, wall_s, machine) -> progress.Cell:
+        return progress.Cell(method, WALKER, 0, state, frames, TARGET, wall_s, trained_on=machine)
+
+    xeon = "cpu (Intel Xeon)"
+    cells = [
+        run("r2dreamer", "scored", TARGET, 0.1 * TARGET, xeon),
+        run("r2dreamer", "scored", TARGET, 0.3 * TARGET, EPYC),
+        run("dreamerv3", "scored", TARGET, 0.1 * TARGET, xeon),
+        run("dreamerv3", "started", TARGET // 4, 0.3 * TARGET // 4, EPYC),
+        run("hrssm", "scored", TARGET, 0.1 * TARGET, xeon),
+        run("hrssm", "started", 1000, 1000.0, EPYC),  # under a tenth of its frames: not yet
+        run("ph_dreamer", "started", 1000, 200.0, None),
+    ]
+    expected = {"r2dreamer": 0.3, "dreamerv3": 0.3, "hrssm": 0.1, "ph_dreamer": 0.2}
+    assert progress.rates(cells, EPYC) == pytest.approx(expected)
+    anywhere = {"r2dreamer": 0.2, "dreamerv3": 0.1, "hrssm": 0.1, "ph_dreamer": 0.2}
+    assert progress.rates(cells) == pytest.approx(anywhere)
+    # The cell reads its machine from the score folder's manifest (or the run folder's).
+    scored = tmp_path / "scores"
+    _write(scored, scores.SCORE_FILE, {"format": scores.FORMAT, "env_frames": TARGET})
+    _manifest(scored, [f"{EPYC}, emulated bf16 kernels"])
+    found = progress.cell("r2dreamer", WALKER, 0, tmp_path / "run", scored, TARGET)
+    assert (found.state, found.trained_on) == ("scored", EPYC)

@@ -16,9 +16,10 @@ of the run folders that exist; this is the grid's view, with the cells that have
 The time a cell still needs is its frames left times a rate in seconds per env frame: the
 method's recorded training time over frames (``wall_s``, summed over every segment of a run) in
 this experiment's finished runs, or while none has finished, in its started runs (the
-checkpoint's ``wall_s`` and frames so far); else the rate of the method config it builds on (an
-ablation's base); else the median of the methods' rates. Rates are those of whichever machines
-and thread counts trained the records, so the total is in hours of one such training job.
+checkpoint's ``wall_s`` and frames so far), those trained on this machine's processor first
+(`rates`); else the rate of the method config it builds on (an ablation's base); else the median
+of the methods' rates. The total is in hours of one training job at the thread count the records
+were trained with.
 """
 
 from __future__ import annotations
@@ -46,6 +47,8 @@ class Cell:
         target: Env frames the run trains in all.
         wall_s: Seconds of training recorded so far (0 where nothing is recorded).
         training: A live process holds the run's lock (always False for a finished run).
+        trained_on: The processor every recorded start of the run trained on
+            (`records.trained_on`), None where unknown or mixed.
     """
 
     method: str
@@ -56,6 +59,7 @@ class Cell:
     target: int
     wall_s: float
     training: bool = False
+    trained_on: str | None = None
 
     @property
     def finished(self) -> bool:
@@ -75,7 +79,8 @@ def cell(method: str, task: str, seed: int, run_dir: Path, score_dir: Path, targ
     finished = _finished(score_dir, run_dir)
     if finished is not None:
         state, frames, wall_s = finished
-        return Cell(method, task, seed, state, frames, frames, wall_s)
+        machine = records.trained_on(score_dir if state == "scored" else run_dir)
+        return Cell(method, task, seed, state, frames, frames, wall_s, trained_on=machine)
     training = lock.holder(run_dir) is not None
     checkpoint = run_dir / records.CHECKPOINT_FILE
     if not checkpoint.exists():
@@ -85,7 +90,8 @@ def cell(method: str, task: str, seed: int, run_dir: Path, score_dir: Path, targ
     except records.RecordError:
         return Cell(method, task, seed, "checkpoint unreadable", 0, target, 0.0, training)
     frames, wall_s = int(counters.get("env_frames", 0)), float(counters.get("wall_s", 0.0))
-    return Cell(method, task, seed, "started", frames, target, wall_s, training)
+    machine = records.trained_on(run_dir)
+    return Cell(method, task, seed, "started", frames, target, wall_s, training, machine)
 
 
 def _finished(score_dir: Path, run_dir: Path) -> tuple[str, int, float] | None:
@@ -131,12 +137,28 @@ def cells(experiment: catalog.Experiment, runs_root: Path, scores_root: Path) ->
     ]
 
 
-def rates(cells: Iterable[Cell]) -> dict[str, float]:
-    """Seconds per env frame of each method that has trained: its finished runs' training time
-    over their frames, or while none has finished, that of its started runs so far."""
+# A started run's rate counts among this machine's once it has trained this share of its frames
+# (before, its start-up and first evaluation weigh too much in it).
+STARTED_SHARE_HERE = 0.1
+
+
+def rates(cells: Iterable[Cell], here: str | None = None) -> dict[str, float]:
+    """Seconds per env frame of each method that has trained: its training time over frames in
+    the first of these pools that holds a run of it: the finished runs trained on processor
+    `here` (this machine's, `records.processor`), its started runs there past
+    `STARTED_SHARE_HERE` of their frames, the finished runs of any machine, the started ones.
+    Machines differ by up to ~2x at the cpu budget (a Xeon's bf16 kernels against an AVX2 EPYC's
+    emulated ones), so a rate measured here is preferred to a longer record from elsewhere."""
     cells = list(cells)
+    local = [c for c in cells if here is not None and c.trained_on == here]
+    pools = (
+        [c for c in local if c.finished],
+        [c for c in local if c.state == "started" and c.frames >= STARTED_SHARE_HERE * c.target],
+        [c for c in cells if c.finished],
+        [c for c in cells if c.state == "started"],
+    )
     rate: dict[str, float] = {}
-    for pool in ([c for c in cells if c.finished], [c for c in cells if c.state == "started"]):
+    for pool in pools:
         for method in dict.fromkeys(c.method for c in pool if c.method not in rate):
             trained = [c for c in pool if c.method == method and c.frames > 0 and c.wall_s > 0]
             if trained:
@@ -164,9 +186,10 @@ def hours_text(seconds: float) -> str:
     return "?" if math.isnan(seconds) else f"{seconds / 3600:.2f}"
 
 
-def render(experiment: catalog.Experiment, cells: Sequence[Cell]) -> str:
-    """The grid as a text table, then the count of each state and the hours of training left."""
-    method_rates = rates(cells)
+def render(experiment: catalog.Experiment, cells: Sequence[Cell], here: str | None = None) -> str:
+    """The grid as a text table, then the count of each state and the hours of training left;
+    rates as `rates` finds them for processor `here`."""
+    method_rates = rates(cells, here)
     width = max([len("method"), *(len(c.method) for c in cells)])
     state_width = max([len("state"), *(len(c.state) for c in cells)])
     lines = [
@@ -190,8 +213,8 @@ def render(experiment: catalog.Experiment, cells: Sequence[Cell]) -> str:
         f"{experiment.name} at budget {experiment.budget}: {len(cells)} runs: {counts}",
         f"left: {known or 'unknown (no run has trained yet)'} of training for one job at a time "
         "(divide by the jobs run at once)",
-        "(s per env frame: the recorded training time of the method's finished runs, else of its "
-        "started ones, else its base method's, else the median method's, on whichever machines "
-        "trained them)",
+        "(s per env frame: the recorded training time of the method's finished runs on this "
+        f"machine's processor ({here or 'unknown'}), else of its started ones here, else of its "
+        "runs on any machine, else its base method's, else the median method's)",
     ]
     return "\n".join(lines)

@@ -437,6 +437,28 @@ def read_summary(run_dir: Path | str) -> dict[str, Any]:
     return _read_json(Path(run_dir) / SUMMARY_FILE)
 
 
+def processor(device: str) -> str | None:
+    """The machine part of a manifest's device line (`phbench.train.describe_device`): "cpu
+    (AMD EPYC)" of "cpu (AMD EPYC), emulated bf16 kernels", a GPU's name as it is; None for the
+    bare "cpu" of manifests that did not name the processor."""
+    machine = device.split(", ")[0]
+    return None if machine == "cpu" else machine
+
+
+def trained_on(folder: Path | str) -> str | None:
+    """The processor (`processor`) that every recorded start of a run trained on: each entry of
+    its manifest's ``segments``, or its top-level device for a manifest older than them. None
+    when the manifest is missing or unreadable, a start does not name its processor, or the
+    starts ran on different ones. `folder`: a run folder or a score folder (which holds a copy)."""
+    try:
+        manifest = _read_json(Path(folder) / MANIFEST_FILE)
+    except RecordError:
+        return None
+    starts = manifest.get("segments") or [manifest]
+    machines = {processor(str(start.get("device", "cpu"))) for start in starts}
+    return machines.pop() if len(machines) == 1 else None
+
+
 def is_complete(run_dir: Path | str) -> bool:
     """Whether the run finished: summary.json exists, parses, and has status "complete"."""
     path = Path(run_dir) / SUMMARY_FILE
