@@ -17,7 +17,7 @@ import numpy as np
 import pandas as pd
 
 from phbench.metrics import control, imagination, phase_volume, returns, stats
-from phbench.results import baselines, catalog, scores
+from phbench.results import baselines, catalog, records, scores
 from phbench.results.selection import Selection
 from phbench.results.tabledata import MIN_CI_SEEDS, TableData, cell
 
@@ -1133,3 +1133,78 @@ def diagnostics(
     return _per_run_table(
         "diagnostics", title, selection, methods, tasks, seeds, _DIAGNOSTIC_COLUMNS, cells, notes
     )
+
+
+_COMPUTE_LABELS = {"runs": "Runs", "hours": "Training h per run", "total": "Training h in all"}
+_COMPUTE_DECIMALS = {"runs": 0, "hours": 2, "total": 1}
+NOT_RECORDED = "machine not recorded"
+ALL_RUNS = "all"
+
+
+def compute(selection: Selection, methods: Sequence[str], tasks: Sequence[str]) -> TableData:
+    """What the complete runs took to train, per method and per machine (one sub-row each): the
+    run count, the training hours per run (mean ± sample std) and in all, and a last row over
+    every method. The machine is the processor every start of a run names in its manifest
+    (`records.trained_on`); the hours are summary.json's ``wall_s`` (copied into score.json)."""
+    runs = [r for r in selection.of(methods) if r.task in tasks and "wall_s" in r.score]
+    machine = {r.name: records.trained_on(r.folder) or NOT_RECORDED for r in runs}
+    machines = sorted(set(machine.values()), key=lambda m: (m == NOT_RECORDED, m))
+    rows = [m for m in methods if any(r.method == m for r in runs)]
+    rows += [ALL_RUNS] if rows else []
+    cells: list[dict[str, Any]] = []
+    for row in rows:
+        for on in machines:
+            hours = np.array(
+                [
+                    float(r.score["wall_s"]) / 3600
+                    for r in runs
+                    if row in (ALL_RUNS, r.method) and machine[r.name] == on
+                ]
+            )
+            if not hours.size:
+                cells += [cell(row, on, column) for column in _COMPUTE_LABELS]
+                continue
+            spread = float(hours.std(ddof=1)) if hours.size > 1 else np.nan
+            cells += [
+                cell(row, on, "runs", float(hours.size), n=int(hours.size)),
+                cell(row, on, "hours", float(hours.mean()), std=spread, n=int(hours.size)),
+                cell(row, on, "total", float(hours.sum()), n=int(hours.size)),
+            ]
+    threads = pd.Series([_torch_threads(r.folder) for r in runs], dtype=object).value_counts()
+    counts = ", ".join(
+        f"{t} ({n} run{'s' * (n > 1)})" for t, n in sorted(threads.items(), key=lambda x: str(x))
+    )
+    notes = [
+        "Training h: the run's recorded training time (summary.json wall_s: environment steps, "
+        "updates and evaluations of every start of the run, summed; not the waits between "
+        "starts). Machine: the processor that every start of the run names in its "
+        f"manifest.json ('{NOT_RECORDED}': a manifest that does not name it, or starts on "
+        "different machines). Torch threads per run, as its last start set them: "
+        f"{counts or 'none'}. A run that shared the cores with other runs took longer than one "
+        "alone."
+    ]
+    return TableData(
+        name="compute",
+        title="Training time of the complete runs, per method and per machine that trained them",
+        protocol=selection.protocol(methods),
+        rows=rows,
+        row_labels=_labels(rows[:-1]) | {ALL_RUNS: "All methods"},
+        columns=list(_COMPUTE_LABELS),
+        column_labels=dict(_COMPUTE_LABELS),
+        cells=cells,
+        higher_is_better={},
+        decimals=dict(_COMPUTE_DECIMALS),
+        stats=machines,
+        stat_labels={m: m for m in machines},
+        bold_stat="",
+        notes=notes,
+    )
+
+
+def _torch_threads(folder: Path) -> str:
+    """The torch thread count in a score folder's manifest config, 'not recorded' without one."""
+    try:
+        config = records.recorded_config(folder) or {}
+    except records.RecordError:
+        config = {}
+    return str(config.get("torch_threads", "not recorded"))

@@ -77,6 +77,7 @@ BUILDERS: dict[str, Callable[[Selection, tuple[str, ...], tuple[str, ...], Input
     "diagnostics": lambda chosen, rows, tasks, inputs: aggregate.diagnostics(
         chosen, rows, tasks, inputs.seeds
     ),
+    "compute": lambda chosen, rows, tasks, _: aggregate.compute(chosen, rows, tasks),
 }
 TABLES = tuple(BUILDERS)
 # The paper experiment whose grid gives a table's rows, where it files runs in the folder.
