@@ -165,18 +165,18 @@ def estimates(
     """Training seconds each run of the grid still needs (`progress.seconds_left`: its frames left
     at its method's recorded seconds per frame; nan where no run has a rate)."""
     cells = progress.cells(experiment, args.runs_root, args.scores_dir)
-    method_rates = progress.rates(cells, this_machine())
+    method_rates = progress.rates(cells, this_machine(args))
     return {(c.method, c.task, c.seed): progress.seconds_left(c, method_rates)[0] for c in cells}
 
 
-def this_machine() -> str:
-    """The processor this study's runs train on (`phbench.train.machine`: the GPU where CUDA is
-    available, as phbench-train's device=auto picks it), whose own rates the estimates prefer."""
-    import torch
-
+def this_machine(args: argparse.Namespace) -> str:
+    """The machine this study's runs train on (`phbench.train.machine`), on the device the last
+    ``device=`` override names (default ``auto``: the GPU where CUDA is available), whose own
+    rates the estimates prefer."""
     from phbench import train as phbench_train  # Lightning and Hydra: only when estimating
 
-    return phbench_train.machine("cuda" if torch.cuda.is_available() else "cpu")
+    devices = [o.partition("=")[2] for o in args.overrides if o.startswith("device=")]
+    return phbench_train.machine(phbench_train.resolve_device(devices[-1] if devices else "auto"))
 
 
 def next_job(queue: list, seconds_left: float | None, needs: dict) -> tuple | None:
@@ -448,7 +448,7 @@ def run(args: argparse.Namespace) -> list[Path]:
             cells = progress.cells(experiment, args.runs_root, args.scores_dir)
         except (ValueError, records.RecordError) as error:
             raise SystemExit(f"study.py: {error}") from None
-        print(progress.render(experiment, cells, this_machine()))
+        print(progress.render(experiment, cells, this_machine(args)))
         return []
     failed = [] if args.no_run else train(args, experiment)
     try:

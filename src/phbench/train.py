@@ -185,9 +185,14 @@ def emulated_bf16_conflict(cfg: DictConfig) -> str | None:
 
 
 def device_of(cfg: DictConfig) -> str:
-    if cfg.device == "auto":
+    return resolve_device(cfg.device)
+
+
+def resolve_device(device: str) -> str:
+    """The `device` key's value as the device a run uses: "auto" is CUDA where available."""
+    if device == "auto":
         return "cuda" if torch.cuda.is_available() else "cpu"
-    return cfg.device
+    return device
 
 
 def build_envs(cfg: DictConfig) -> tuple[VectorEnv, VectorEnv]:
@@ -221,8 +226,8 @@ def trainer_precision(cfg: DictConfig, device: str) -> str:
 
 
 def machine(device: str) -> str:
-    """The processor a run on `device` ("cpu" or "cuda") trains on: the GPU's name, or "cpu
-    (<model>)"; what `records.processor` reads back from a manifest's device line."""
+    """The machine a run on `device` ("cpu" or "cuda") trains on: the GPU's name, or "cpu
+    (<model>)"; what `records.machine_of` reads back from a manifest's device line."""
     if device == "cuda":
         return torch.cuda.get_device_name()
     return f"cpu ({cpu_bf16.cpu_model() or 'unknown model'})"

@@ -886,32 +886,40 @@ def test_the_runs_table_shows_the_seeds_asked_for(scores_root) -> None:
 
 def test_compute_table_sums_each_methods_training_hours_per_machine(tmp_path) -> None:
     runs, epyc, xeon = tmp_path / "runs", "cpu (AMD EPYC)", "cpu (Intel Xeon)"
-    # (method, seed): training hours and the devices of its starts ([] : manifest without one).
+    # (method, task, seed): training hours (None: not recorded), the devices of its starts ([]:
+    # a manifest without them) and its torch threads.
     trained = {
-        ("r2dreamer", 0): (1.0, [f"{epyc}, emulated bf16 kernels", epyc]),
-        ("r2dreamer", 1): (2.0, [epyc]),
-        ("r2dreamer", 2): (4.0, [xeon]),
-        ("ph_dreamer", 0): (3.0, [epyc, xeon]),  # resumed elsewhere: machine not recorded
-        ("ph_dreamer", 1): (5.0, []),
+        ("r2dreamer", "cheetah_run", 0): (1.0, [f"{epyc}, emulated bf16 kernels", epyc], 1),
+        ("r2dreamer", "cheetah_run", 1): (2.0, [epyc], 10),
+        ("r2dreamer", "cheetah_run", 2): (4.0, [xeon], 1),
+        ("ph_dreamer", "cheetah_run", 0): (3.0, [epyc, xeon], None),  # resumed elsewhere
+        ("ph_dreamer", "cheetah_run", 1): (5.0, [], 2),
+        ("ph_dreamer", "cheetah_run", 2): (None, [epyc], 1),  # no training time: left out
+        ("ph_dreamer", "walker_walk", 0): (7.0, [epyc], 1),  # another task: left out
     }
-    for (method, seed), (hours, devices) in trained.items():
-        run = fixture._write_run(runs, method, "cheetah_run", seed, "smoke", complete=True)
-        summary = json.loads((run / "summary.json").read_text()) | {"wall_s": 3600 * hours}
+    for (method, task, seed), (hours, devices, threads) in trained.items():
+        run = fixture._write_run(runs, method, task, seed, "smoke", complete=True)
+        summary = json.loads((run / "summary.json").read_text())
+        summary["wall_s"] = None if hours is None else 3600 * hours
         (run / "summary.json").write_text(json.dumps(summary))
-        manifest = {"budget": "smoke", "device": "cpu", "config": {"torch_threads": 1 + seed % 2}}
+        manifest = {"budget": "smoke", "device": "cpu", "config": {"torch_threads": threads}}
         if devices:
             manifest["segments"] = [{"device": d} for d in devices]
         (run / "manifest.json").write_text(json.dumps(manifest))
     chosen = report.collect(fixture.EXPERIMENT, None, None, None, runs, tmp_path / "scores")
     data = aggregate.compute(chosen, ["r2dreamer", "dreamerv3", "ph_dreamer"], ["cheetah_run"])
-    assert data.rows == ["r2dreamer", "ph_dreamer", aggregate.ALL_RUNS]  # dreamerv3: no run
-    assert data.stats == [epyc, xeon, aggregate.NOT_RECORDED]
+    everything = aggregate.ALL_METHODS_ROW
+    assert data.rows == ["r2dreamer", "ph_dreamer", everything]  # dreamerv3: no run
+    assert data.stats == [epyc, xeon, aggregate.UNKNOWN_MACHINE]
+    pair = (1.5, np.std([1.0, 2.0], ddof=1))
+    mixed = (4.0, np.std([3.0, 5.0], ddof=1))
     expected = {
-        ("r2dreamer", epyc): (2, 1.5, np.std([1.0, 2.0], ddof=1), 3.0),
+        ("r2dreamer", epyc): (2, *pair, 3.0),
         ("r2dreamer", xeon): (1, 4.0, np.nan, 4.0),
-        ("ph_dreamer", aggregate.NOT_RECORDED): (2, 4.0, np.std([3.0, 5.0], ddof=1), 8.0),
-        (aggregate.ALL_RUNS, epyc): (2, 1.5, np.std([1.0, 2.0], ddof=1), 3.0),
-        (aggregate.ALL_RUNS, aggregate.NOT_RECORDED): (2, 4.0, np.std([3.0, 5.0], ddof=1), 8.0),
+        ("ph_dreamer", aggregate.UNKNOWN_MACHINE): (2, *mixed, 8.0),
+        (everything, epyc): (2, *pair, 3.0),
+        (everything, xeon): (1, 4.0, np.nan, 4.0),
+        (everything, aggregate.UNKNOWN_MACHINE): (2, *mixed, 8.0),
     }
     for (row, machine), (count, mean, spread, total) in expected.items():
         assert data.cell(row, machine, "runs")["value"] == count
@@ -922,4 +930,6 @@ def test_compute_table_sums_each_methods_training_hours_per_machine(tmp_path) ->
     assert data.cell("ph_dreamer", epyc, "runs")["status"] == "missing"
     text = tables.to_markdown(data)
     assert "| R2-Dreamer | cpu (AMD EPYC) | 2 | 1.50 ± 0.71 | 3.0 |" in text
-    assert "as its last start set them: 1 (3 runs), 2 (2 runs)" in text
+    threads = "Torch threads per run: 1 (2 runs), 2 (1 run), 10 (1 run), torch default (1 run)."
+    assert threads in text
+    assert "1 complete run(s) without a recorded training time are left out." in text

@@ -159,22 +159,75 @@ def test_rates_prefer_runs_trained_on_this_machine(tmp_path) -> None:
         return progress.Cell(method, WALKER, 0, state, frames, TARGET, wall_s, trained_on=machine)
 
     xeon = "cpu (Intel Xeon)"
+    quarter = TARGET // 4
     cells = [
         run("r2dreamer", "scored", TARGET, 0.1 * TARGET, xeon),
         run("r2dreamer", "scored", TARGET, 0.3 * TARGET, EPYC),
+        run("r2dreamer", "started", quarter, 0.9 * quarter, EPYC),  # finished here come first
         run("dreamerv3", "scored", TARGET, 0.1 * TARGET, xeon),
-        run("dreamerv3", "started", TARGET // 4, 0.3 * TARGET // 4, EPYC),
+        run("dreamerv3", "started", quarter, 0.3 * quarter, EPYC),
         run("hrssm", "scored", TARGET, 0.1 * TARGET, xeon),
         run("hrssm", "started", 1000, 1000.0, EPYC),  # under a tenth of its frames: not yet
+        run("hrssm", "started", quarter, 0.7 * quarter, None),  # machine unknown: not here
         run("ph_dreamer", "started", 1000, 200.0, None),
     ]
     expected = {"r2dreamer": 0.3, "dreamerv3": 0.3, "hrssm": 0.1, "ph_dreamer": 0.2}
     assert progress.rates(cells, EPYC) == pytest.approx(expected)
     anywhere = {"r2dreamer": 0.2, "dreamerv3": 0.1, "hrssm": 0.1, "ph_dreamer": 0.2}
     assert progress.rates(cells) == pytest.approx(anywhere)
-    # The cell reads its machine from the score folder's manifest (or the run folder's).
-    scored = tmp_path / "scores"
-    _write(scored, scores.SCORE_FILE, {"format": scores.FORMAT, "env_frames": TARGET})
-    _manifest(scored, [f"{EPYC}, emulated bf16 kernels"])
-    found = progress.cell("r2dreamer", WALKER, 0, tmp_path / "run", scored, TARGET)
-    assert (found.state, found.trained_on) == ("scored", EPYC)
+    assert "on this machine (cpu (AMD EPYC))" in progress.render(EXPERIMENT, cells, EPYC)
+    assert "on this machine" not in progress.render(EXPERIMENT, cells)
+
+
+def test_a_cell_reads_its_machine_from_the_folder_its_state_comes_from(tmp_path) -> None:
+    runs, scored = tmp_path / "runs", tmp_path / "scores"
+    xeon = "cpu (Intel Xeon)"
+    # Scored: the score folder's manifest, though the run folder (resumed elsewhere) has one too.
+    _write(records.run_folder(scored, "r2dreamer", WALKER, 0), scores.SCORE_FILE, {"a": 1})
+    _manifest(records.run_folder(scored, "r2dreamer", WALKER, 0), [EPYC])
+    _manifest(records.run_folder(runs, "r2dreamer", WALKER, 0), [EPYC, xeon])
+    # Complete but not scored, and started: their run folder's.
+    complete = records.run_folder(runs, "dreamerv3", WALKER, 0)
+    _write(complete, records.SUMMARY_FILE, {"status": "complete", "env_frames": TARGET})
+    _manifest(complete, [xeon])
+    started = records.run_folder(runs, "hrssm", WALKER, 0)
+    _checkpoint(started, {"env_frames": 5000, "wall_s": 2500.0})
+    _manifest(started, [f"{EPYC}, emulated bf16 kernels"])
+    found = {
+        (m, seed): progress.cell(
+            m,
+            WALKER,
+            seed,
+            records.run_folder(runs, m, WALKER, seed),
+            records.run_folder(scored, m, WALKER, seed),
+            TARGET,
+        )
+        for m, seed in (("r2dreamer", 0), ("dreamerv3", 0), ("hrssm", 0), ("hrssm", 1))
+    }
+    assert {key: (c.state, c.trained_on) for key, c in found.items()} == {
+        ("r2dreamer", 0): ("scored", EPYC),
+        ("dreamerv3", 0): ("complete", xeon),
+        ("hrssm", 0): ("started", EPYC),
+        ("hrssm", 1): ("not started", None),
+    }
+    assert found["r2dreamer", 0].wall_s == 0.0  # a score without a training time: none counted
+
+
+@pytest.mark.parametrize("kernels", [None, "native", "emulated"])
+def test_the_machine_a_manifest_names_is_the_machine_a_run_trains_on(monkeypatch, kernels) -> None:
+    from phbench import cpu_bf16, train
+
+    monkeypatch.setattr(cpu_bf16, "cpu_model", lambda: "Vendor CPU, 2 sockets")
+    line = train.describe_device("cpu", kernels)
+    assert records.machine_of(line) == train.machine("cpu") == "cpu (Vendor CPU, 2 sockets)"
+
+
+def test_study_estimates_for_the_device_its_overrides_name(monkeypatch) -> None:
+    from phbench import train
+
+    study = load_script("study")
+    monkeypatch.setattr(train, "machine", lambda device: f"machine of {device}")
+    args = study.parser().parse_args(["device=cuda", "seed=3", "device=cpu"])
+    assert study.this_machine(args) == "machine of cpu"
+    monkeypatch.setattr(train.torch.cuda, "is_available", lambda: True)
+    assert study.this_machine(study.parser().parse_args([])) == "machine of cuda"

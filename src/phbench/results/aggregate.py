@@ -8,6 +8,7 @@ complete run is ``missing``, never filled or averaged over what remains.
 
 from __future__ import annotations
 
+from collections import Counter
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -1137,58 +1138,55 @@ def diagnostics(
 
 _COMPUTE_LABELS = {"runs": "Runs", "hours": "Training h per run", "total": "Training h in all"}
 _COMPUTE_DECIMALS = {"runs": 0, "hours": 2, "total": 1}
-NOT_RECORDED = "machine not recorded"
-ALL_RUNS = "all"
+UNKNOWN_MACHINE = "machine unknown or mixed"
+ALL_METHODS_ROW = "all"
 
 
 def compute(selection: Selection, methods: Sequence[str], tasks: Sequence[str]) -> TableData:
-    """What the complete runs took to train, per method and per machine (one sub-row each): the
-    run count, the training hours per run (mean ± sample std) and in all, and a last row over
-    every method. The machine is the processor every start of a run names in its manifest
-    (`records.trained_on`); the hours are summary.json's ``wall_s`` (copied into score.json)."""
-    runs = [r for r in selection.of(methods) if r.task in tasks and "wall_s" in r.score]
-    machine = {r.name: records.trained_on(r.folder) or NOT_RECORDED for r in runs}
-    machines = sorted(set(machine.values()), key=lambda m: (m == NOT_RECORDED, m))
-    rows = [m for m in methods if any(r.method == m for r in runs)]
-    rows += [ALL_RUNS] if rows else []
-    cells: list[dict[str, Any]] = []
-    for row in rows:
-        for on in machines:
-            hours = np.array(
-                [
-                    float(r.score["wall_s"]) / 3600
-                    for r in runs
-                    if row in (ALL_RUNS, r.method) and machine[r.name] == on
-                ]
-            )
-            if not hours.size:
-                cells += [cell(row, on, column) for column in _COMPUTE_LABELS]
-                continue
-            spread = float(hours.std(ddof=1)) if hours.size > 1 else np.nan
-            cells += [
-                cell(row, on, "runs", float(hours.size), n=int(hours.size)),
-                cell(row, on, "hours", float(hours.mean()), std=spread, n=int(hours.size)),
-                cell(row, on, "total", float(hours.sum()), n=int(hours.size)),
-            ]
-    threads = pd.Series([_torch_threads(r.folder) for r in runs], dtype=object).value_counts()
-    counts = ", ".join(
-        f"{t} ({n} run{'s' * (n > 1)})" for t, n in sorted(threads.items(), key=lambda x: str(x))
-    )
-    notes = [
-        "Training h: the run's recorded training time (summary.json wall_s: environment steps, "
-        "updates and evaluations of every start of the run, summed; not the waits between "
-        "starts). Machine: the processor that every start of the run names in its "
-        f"manifest.json ('{NOT_RECORDED}': a manifest that does not name it, or starts on "
-        "different machines). Torch threads per run, as its last start set them: "
-        f"{counts or 'none'}. A run that shared the cores with other runs took longer than one "
-        "alone."
+    """What the complete runs took to train (docs/metrics.md §13), per method and per machine
+    (one sub-row each): the run count, the training hours per run (mean ± sample std) and in
+    all, and a last row over every method. The machine is the one every start of a run names in
+    its manifest (`records.trained_on`); the hours are summary.json's ``wall_s``, which
+    score.json copies (runs without one are left out and counted in the caption)."""
+    chosen = [r for r in selection.of(methods) if r.task in tasks]
+    timed = [r for r in chosen if r.score.get("wall_s") is not None]
+    machine_of = {r.name: records.trained_on(r.folder) or UNKNOWN_MACHINE for r in timed}
+    machines = sorted(set(machine_of.values()), key=lambda m: (m == UNKNOWN_MACHINE, m))
+    methods_timed = [m for m in methods if any(r.method == m for r in timed)]
+    rows = [*methods_timed, ALL_METHODS_ROW] if methods_timed else []
+    cells = [
+        c
+        for row in rows
+        for machine in machines
+        for c in _compute_cells(
+            row,
+            machine,
+            [
+                float(r.score["wall_s"]) / 3600
+                for r in timed
+                if row in (ALL_METHODS_ROW, r.method) and machine_of[r.name] == machine
+            ],
+        )
     ]
+    untimed = len(chosen) - len(timed)
+    notes = [
+        "Training h: the run's recorded training time (summary.json wall_s: the environment "
+        "steps, updates, evaluations and checkpoint saves of every start, summed; not a start's "
+        "set-up, nor frames trained again after a stop, since a resume continues from the "
+        "checkpoint's count). Machine: the one every start of the run names in its "
+        f"manifest.json ('{UNKNOWN_MACHINE}': no manifest, a manifest that does not name the "
+        "processor, or starts on different machines; a manifest older than its per-start "
+        "records names only its last start's). " + _threads_note(timed) + " A run that shared "
+        "the cores with other runs took longer than one alone would."
+    ]
+    if untimed:
+        notes.append(f"{untimed} complete run(s) without a recorded training time are left out.")
     return TableData(
         name="compute",
         title="Training time of the complete runs, per method and per machine that trained them",
         protocol=selection.protocol(methods),
         rows=rows,
-        row_labels=_labels(rows[:-1]) | {ALL_RUNS: "All methods"},
+        row_labels=_labels(methods_timed) | {ALL_METHODS_ROW: "All methods"},
         columns=list(_COMPUTE_LABELS),
         column_labels=dict(_COMPUTE_LABELS),
         cells=cells,
@@ -1201,10 +1199,44 @@ def compute(selection: Selection, methods: Sequence[str], tasks: Sequence[str]) 
     )
 
 
-def _torch_threads(folder: Path) -> str:
-    """The torch thread count in a score folder's manifest config, 'not recorded' without one."""
+def _compute_cells(row: str, machine: str, hours: list[float]) -> list[dict[str, Any]]:
+    """The `compute` cells of one method (or all) on one machine from its runs' hours."""
+    if not hours:
+        return [cell(row, machine, column) for column in _COMPUTE_LABELS]
+    values, n = np.asarray(hours), len(hours)
+    spread = float(values.std(ddof=1)) if n > 1 else np.nan
+    return [
+        cell(row, machine, "runs", float(n), n=n),
+        cell(row, machine, "hours", float(values.mean()), std=spread, n=n),
+        cell(row, machine, "total", float(values.sum()), n=n),
+    ]
+
+
+def _threads_note(runs: Sequence) -> str:
+    """How many runs used each torch thread count (their manifest config's, as their last start
+    set it): counts in order, then torch's default (null: every core), then unrecorded."""
+    counts = Counter(_torch_threads(r.folder) for r in runs)
+
+    def order(threads: int | None | str) -> tuple[int, int]:
+        return (0, threads) if isinstance(threads, int) else (1 if threads is None else 2, 0)
+
+    def label(threads: int | None | str) -> str:
+        return {None: "torch default", "?": "not recorded"}.get(threads, str(threads))
+
+    parts = [
+        f"{label(t)} ({counts[t]} run{'' if counts[t] == 1 else 's'})"
+        for t in sorted(counts, key=order)
+    ]
+    return f"Torch threads per run: {', '.join(parts)}." if parts else ""
+
+
+def _torch_threads(folder: Path) -> int | None | str:
+    """`torch_threads` of a score folder's manifest config: an int, None (torch's default), or
+    "?" where the manifest or the key is missing."""
     try:
-        config = records.recorded_config(folder) or {}
+        config = records.recorded_config(folder)
     except records.RecordError:
-        config = {}
-    return str(config.get("torch_threads", "not recorded"))
+        config = None
+    if config is None or "torch_threads" not in config:
+        return "?"
+    return config["torch_threads"]

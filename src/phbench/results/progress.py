@@ -16,10 +16,10 @@ of the run folders that exist; this is the grid's view, with the cells that have
 The time a cell still needs is its frames left times a rate in seconds per env frame: the
 method's recorded training time over frames (``wall_s``, summed over every segment of a run) in
 this experiment's finished runs, or while none has finished, in its started runs (the
-checkpoint's ``wall_s`` and frames so far), those trained on this machine's processor first
-(`rates`); else the rate of the method config it builds on (an ablation's base); else the median
-of the methods' rates. The total is in hours of one training job at the thread count the records
-were trained with.
+checkpoint's ``wall_s`` and frames so far), those trained on this machine first (`rates`);
+else the rate of the method config it builds on (an ablation's base); else the median of the
+methods' rates. The total is in hours of one training job at the thread count the records were
+trained with.
 """
 
 from __future__ import annotations
@@ -47,7 +47,7 @@ class Cell:
         target: Env frames the run trains in all.
         wall_s: Seconds of training recorded so far (0 where nothing is recorded).
         training: A live process holds the run's lock (always False for a finished run).
-        trained_on: The processor every recorded start of the run trained on
+        trained_on: The machine every recorded start of the run trained on
             (`records.trained_on`), None where unknown or mixed.
     """
 
@@ -91,7 +91,7 @@ def cell(method: str, task: str, seed: int, run_dir: Path, score_dir: Path, targ
         return Cell(method, task, seed, "checkpoint unreadable", 0, target, 0.0, training)
     frames, wall_s = int(counters.get("env_frames", 0)), float(counters.get("wall_s", 0.0))
     machine = records.trained_on(run_dir)
-    return Cell(method, task, seed, "started", frames, target, wall_s, training, machine)
+    return Cell(method, task, seed, "started", frames, target, wall_s, training, trained_on=machine)
 
 
 def _finished(score_dir: Path, run_dir: Path) -> tuple[str, int, float] | None:
@@ -103,10 +103,10 @@ def _finished(score_dir: Path, run_dir: Path) -> tuple[str, int, float] | None:
             content = scores.read(score_dir).score
         except records.RecordError:
             content = {}
-        return "scored", int(content.get("env_frames", 0)), float(content.get("wall_s", 0.0))
+        return "scored", int(content.get("env_frames", 0)), float(content.get("wall_s") or 0.0)
     if records.is_complete(run_dir):
         summary = records.read_summary(run_dir)
-        return "complete", int(summary.get("env_frames", 0)), float(summary.get("wall_s", 0.0))
+        return "complete", int(summary.get("env_frames", 0)), float(summary.get("wall_s") or 0.0)
     return None
 
 
@@ -144,8 +144,8 @@ STARTED_SHARE_HERE = 0.1
 
 def rates(cells: Iterable[Cell], here: str | None = None) -> dict[str, float]:
     """Seconds per env frame of each method that has trained: its training time over frames in
-    the first of these pools that holds a run of it: the finished runs trained on processor
-    `here` (this machine's, `records.processor`), its started runs there past
+    the first of these pools that holds a run of it: the finished runs trained on machine
+    `here` (this one's, as `records.machine_of` names it), its started runs there past
     `STARTED_SHARE_HERE` of their frames, the finished runs of any machine, the started ones.
     Machines differ by up to ~2x at the cpu budget (a Xeon's bf16 kernels against an AVX2 EPYC's
     emulated ones), so a rate measured here is preferred to a longer record from elsewhere."""
@@ -188,7 +188,7 @@ def hours_text(seconds: float) -> str:
 
 def render(experiment: catalog.Experiment, cells: Sequence[Cell], here: str | None = None) -> str:
     """The grid as a text table, then the count of each state and the hours of training left;
-    rates as `rates` finds them for processor `here`."""
+    rates as `rates` finds them for machine `here`."""
     method_rates = rates(cells, here)
     width = max([len("method"), *(len(c.method) for c in cells)])
     state_width = max([len("state"), *(len(c.state) for c in cells)])
@@ -213,8 +213,13 @@ def render(experiment: catalog.Experiment, cells: Sequence[Cell], here: str | No
         f"{experiment.name} at budget {experiment.budget}: {len(cells)} runs: {counts}",
         f"left: {known or 'unknown (no run has trained yet)'} of training for one job at a time "
         "(divide by the jobs run at once)",
-        "(s per env frame: the recorded training time of the method's finished runs on this "
-        f"machine's processor ({here or 'unknown'}), else of its started ones here, else of its "
-        "runs on any machine, else its base method's, else the median method's)",
+        "(s per env frame: the recorded training time of the method's finished runs "
+        + (
+            f"on this machine ({here}), else of its runs started here past "
+            f"{STARTED_SHARE_HERE:.0%} of their frames, else of its finished runs elsewhere, "
+            if here
+            else ""
+        )
+        + "else of its started ones, else its base method's, else the median method's)",
     ]
     return "\n".join(lines)

@@ -31,6 +31,7 @@ import io
 import json
 import math
 import os
+import re
 import subprocess
 import uuid
 import zipfile
@@ -311,17 +312,23 @@ def write_manifest(
 
 
 def _earlier_segments(path: Path) -> list[dict[str, Any]]:
-    """The starts recorded in an existing manifest (one for a manifest older than `segments`)."""
+    """The starts recorded in an existing manifest (`starts`)."""
     if not path.exists():
         return []
     try:
         earlier = _read_json(path)
     except RecordError:
         return []  # unreadable: its history is lost, the new start is still recorded
-    if "segments" in earlier:
-        return list(earlier["segments"])
+    return starts(earlier)
+
+
+def starts(manifest: Mapping[str, Any]) -> list[dict[str, Any]]:
+    """Every start of a run's training a manifest records: its ``segments``; for a manifest older
+    than them, one start from its top-level keys (which are its last start's)."""
+    if "segments" in manifest:
+        return list(manifest["segments"])
     keys = ("start_time_utc", "device", "git")
-    return [{k: earlier[k] for k in keys if k in earlier}]
+    return [{k: manifest[k] for k in keys if k in manifest}]
 
 
 # -- eval.csv -----------------------------------------------------------------------------------
@@ -437,25 +444,26 @@ def read_summary(run_dir: Path | str) -> dict[str, Any]:
     return _read_json(Path(run_dir) / SUMMARY_FILE)
 
 
-def processor(device: str) -> str | None:
-    """The machine part of a manifest's device line (`phbench.train.describe_device`): "cpu
-    (AMD EPYC)" of "cpu (AMD EPYC), emulated bf16 kernels", a GPU's name as it is; None for the
-    bare "cpu" of manifests that did not name the processor."""
-    machine = device.split(", ")[0]
-    return None if machine == "cpu" else machine
+_BF16_KERNELS_NOTE = re.compile(r", (native|emulated) bf16 kernels$")
+
+
+def machine_of(device: str) -> str | None:
+    """The machine a manifest's device line names (`phbench.train.describe_device`), without its
+    bf16-kernel note: "cpu (AMD EPYC)" of "cpu (AMD EPYC), emulated bf16 kernels", a GPU's name
+    as it is; None for the bare "cpu" of manifests written before the processor was named."""
+    name = _BF16_KERNELS_NOTE.sub("", device)
+    return None if name == "cpu" else name
 
 
 def trained_on(folder: Path | str) -> str | None:
-    """The processor (`processor`) that every recorded start of a run trained on: each entry of
-    its manifest's ``segments``, or its top-level device for a manifest older than them. None
-    when the manifest is missing or unreadable, a start does not name its processor, or the
-    starts ran on different ones. `folder`: a run folder or a score folder (which holds a copy)."""
+    """The machine (`machine_of`) that every start of a run (`starts`) trained on. None when the
+    manifest is missing or unreadable, a start does not name its machine, or the starts ran on
+    different ones. `folder`: a run folder or a score folder (which holds a copy)."""
     try:
         manifest = _read_json(Path(folder) / MANIFEST_FILE)
     except RecordError:
         return None
-    starts = manifest.get("segments") or [manifest]
-    machines = {processor(str(start.get("device", "cpu"))) for start in starts}
+    machines = {machine_of(str(start.get("device", "cpu"))) for start in starts(manifest)}
     return machines.pop() if len(machines) == 1 else None
 
 
