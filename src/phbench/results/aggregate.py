@@ -1150,8 +1150,8 @@ def compute(selection: Selection, methods: Sequence[str], tasks: Sequence[str]) 
     score.json copies (runs without one are left out and counted in the caption)."""
     chosen = [r for r in selection.of(methods) if r.task in tasks]
     timed = [r for r in chosen if r.score.get("wall_s") is not None]
-    machine_of = {r.name: records.trained_on(r.folder) or UNKNOWN_MACHINE for r in timed}
-    machines = sorted(set(machine_of.values()), key=lambda m: (m == UNKNOWN_MACHINE, m))
+    machine_by_run = {r.name: records.trained_on(r.folder) or UNKNOWN_MACHINE for r in timed}
+    machines = sorted(set(machine_by_run.values()), key=lambda m: (m == UNKNOWN_MACHINE, m))
     methods_timed = [m for m in methods if any(r.method == m for r in timed)]
     rows = [*methods_timed, ALL_METHODS_ROW] if methods_timed else []
     cells = [
@@ -1164,7 +1164,7 @@ def compute(selection: Selection, methods: Sequence[str], tasks: Sequence[str]) 
             [
                 float(r.score["wall_s"]) / 3600
                 for r in timed
-                if row in (ALL_METHODS_ROW, r.method) and machine_of[r.name] == machine
+                if row in (ALL_METHODS_ROW, r.method) and machine_by_run[r.name] == machine
             ],
         )
     ]
