@@ -6,6 +6,7 @@ numbers or files, not a copy of an expected output.
 
 from __future__ import annotations
 
+import io
 import json
 import os
 import shutil
@@ -927,9 +928,26 @@ def test_compute_table_sums_each_methods_training_hours_per_machine(tmp_path) ->
         assert hours["value"] == pytest.approx(mean)
         assert hours["std"] == pytest.approx(spread, nan_ok=True)
         assert data.cell(row, machine, "total")["value"] == pytest.approx(total)
-    assert data.cell("ph_dreamer", epyc, "runs")["status"] == "missing"
+    # A method's machines without a run of it are left out, in every format.
+    assert data.sub_rows() == [
+        ("r2dreamer", epyc),
+        ("r2dreamer", xeon),
+        ("ph_dreamer", aggregate.UNKNOWN_MACHINE),
+        (everything, epyc),
+        (everything, xeon),
+        (everything, aggregate.UNKNOWN_MACHINE),
+    ]
+    with pytest.raises(KeyError):
+        data.cell("ph_dreamer", epyc, "runs")
     text = tables.to_markdown(data)
     assert "| R2-Dreamer | cpu (AMD EPYC) | 2 | 1.50 ± 0.71 | 3.0 |" in text
+    assert "|  | cpu (Intel Xeon) | 1 | 4.00 | 4.0 |" in text
+    assert f"| PH-Dreamer | {aggregate.UNKNOWN_MACHINE} | 2 | 4.00 ± 1.41 | 8.0 |" in text
+    assert not any("--" in line for line in tables.markdown_rows(data)[2:])  # after the rule
+    csv = pd.read_csv(io.StringIO(tables.to_csv(data)), comment="#")
+    assert list(csv["id"]) == [row for row, _ in data.sub_rows()]
+    assert list(csv["statistic"]) == [machine for _, machine in data.sub_rows()]
+    assert tables.to_latex(data).count("PH-Dreamer") == 1
     threads = "Torch threads per run: 1 (2 runs), 2 (1 run), 10 (1 run), torch default (1 run)."
     assert threads in text
     assert "1 complete run(s) without a recorded training time are left out." in text

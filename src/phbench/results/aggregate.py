@@ -1196,13 +1196,15 @@ def compute(selection: Selection, methods: Sequence[str], tasks: Sequence[str]) 
         stat_labels={m: m for m in machines},
         bold_stat="",
         notes=notes,
+        sparse=True,
     )
 
 
 def _compute_cells(row: str, machine: str, hours: list[float]) -> list[dict[str, Any]]:
-    """The `compute` cells of one method (or all) on one machine from its runs' hours."""
+    """The `compute` cells of one method (or all) on one machine from its runs' hours; none
+    where no run of it trained there (the table is sparse: that sub-row is left out)."""
     if not hours:
-        return [cell(row, machine, column) for column in _COMPUTE_LABELS]
+        return []
     values, n = np.asarray(hours), len(hours)
     spread = float(values.std(ddof=1)) if n > 1 else np.nan
     return [

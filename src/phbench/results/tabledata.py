@@ -83,6 +83,9 @@ class TableData:
             `MIN_CI_SEEDS` seeds, the seed count).
         missing: (row, column) cells of the bold stat without a complete run.
         notes: Extra sentences for the caption.
+        sparse: Leave out a row's sub-row that has no cell, for tables whose stats differ from
+            row to row (the machines of the compute table); otherwise every row shows every
+            stat, an absent cell as "n/r".
     """
 
     name: str
@@ -102,6 +105,7 @@ class TableData:
     ci_stats: tuple[str, ...] = ()
     missing: list[tuple[str, str]] = field(default_factory=list)
     notes: list[str] = field(default_factory=list)
+    sparse: bool = False
 
     def __post_init__(self) -> None:
         if isinstance(self.cells, list):
@@ -127,6 +131,15 @@ class TableData:
         if hit.empty:
             raise KeyError((row, stat, column))
         return hit.iloc[0].to_dict()
+
+    def sub_rows(self) -> list[tuple[str, str]]:
+        """(row, stat) of each line of the table, in order: every pair, or with `sparse` only
+        the pairs that have a cell."""
+        pairs = [(row, stat) for row in self.rows for stat in self.stats]
+        if not self.sparse:
+            return pairs
+        present = set(zip(self.cells["row"], self.cells["stat"], strict=True))
+        return [pair for pair in pairs if pair in present]
 
     def filled(self) -> int:
         """Cells of our stats holding a number (a table with fewer is emptier)."""

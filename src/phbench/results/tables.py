@@ -142,24 +142,21 @@ def display_frame(data: TableData, latex: bool = False) -> pd.DataFrame:
     bold = bold_cells(data)
     lookup = {(r.row, r.stat, r.column): r._asdict() for r in data.cells.itertuples(index=False)}
     body, index = [], []
-    for row in data.rows:
-        for stat in data.stats:
-            line = []
-            for column in data.columns:
-                cell = lookup.get((row, stat, column))
-                text = (
-                    format_cell(cell, data.decimals[column], stat in data.ci_stats)
-                    if cell
-                    else "n/r"
-                )
-                if latex:
-                    text = latex_escape(text)
-                    if stat == data.bold_stat and (row, column) in bold:
-                        text = rf"\textbf{{{text}}}"
-                line.append(text)
-            body.append(line)
-            labels = (data.row_labels.get(row, row), data.stat_labels.get(stat, stat))
-            index.append(tuple(latex_escape(x) for x in labels) if latex else labels)
+    for row, stat in data.sub_rows():
+        line = []
+        for column in data.columns:
+            cell = lookup.get((row, stat, column))
+            text = (
+                format_cell(cell, data.decimals[column], stat in data.ci_stats) if cell else "n/r"
+            )
+            if latex:
+                text = latex_escape(text)
+                if stat == data.bold_stat and (row, column) in bold:
+                    text = rf"\textbf{{{text}}}"
+            line.append(text)
+        body.append(line)
+        labels = (data.row_labels.get(row, row), data.stat_labels.get(stat, stat))
+        index.append(tuple(latex_escape(x) for x in labels) if latex else labels)
     headers = [data.column_labels.get(c, c) for c in data.columns]
     if latex:
         headers = [latex_escape(h) for h in headers]
@@ -170,7 +167,7 @@ def display_frame(data: TableData, latex: bool = False) -> pd.DataFrame:
 def to_csv(data: TableData) -> str:
     """CSV text: '#' lines with caption and legend, then the table (read with comment='#')."""
     frame = display_frame(data).reset_index()
-    frame.insert(0, "id", [row for row in data.rows for _ in data.stats])
+    frame.insert(0, "id", [row for row, _ in data.sub_rows()])
     header = f"# {caption(data)}\n# {footnote(data)}\n"
     return header + frame.to_csv(index=False, lineterminator="\n")
 
