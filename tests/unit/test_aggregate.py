@@ -265,7 +265,9 @@ def test_committed_tables_regenerate_identically_from_the_committed_scores(tmp_p
         pytest.skip("no committed tables")
     for folder in committed:
         experiment, budget = folder.parent.name, folder.name
-        chosen = selection.load(REPO / "results" / "scores", experiment, budget)
+        chosen = selection.load(
+            REPO / "results" / "scores", experiment, budget, report.grid_tasks(experiment)
+        )
         built = report.build_tables(chosen, reference_dir=REFERENCE, baselines_dir=BASELINES)
         out = tmp_path / experiment / budget
         report.write_tables(built, out)
@@ -883,6 +885,33 @@ def test_the_runs_table_shows_the_seeds_asked_for(scores_root) -> None:
     [data] = report.build_tables(only, ["runs"], fixture.TASKS, baselines_dir=None)
     assert data.stats == ["cheetah_run/seed1", "walker_walk/seed1"]
     assert "seed 0" not in tables.to_csv(data)
+
+
+def test_report_loads_only_the_experiments_grid_tasks(tmp_path, monkeypatch) -> None:
+    """Runs of a task outside the experiment's grid (trained before it joins) are exported but
+    change no table: with walker_walk (where ph_dreamer has 1 complete seed) outside the grid,
+    every cell has 2 seeds."""
+    runs = fixture.make_runs(tmp_path / "runs")
+    grid = catalog.Experiment(
+        "grid", fixture.EXPERIMENT, fixture.METHODS, ("cheetah_run",), fixture.SEEDS, None
+    )
+    out = {name: tmp_path / name for name in ("scores", "tables", "figures")}
+
+    def tables_written(found) -> str:
+        monkeypatch.setattr(catalog, "experiment_for_folder", lambda name: found)
+        report.report(
+            fixture.EXPERIMENT, fixture.BUDGET, None, runs, out["scores"], out["tables"],
+            out["figures"], None, force=True, baselines_dir=None,
+        )  # fmt: skip
+        folder = out["tables"] / fixture.EXPERIMENT / fixture.BUDGET
+        return (folder / "table1_returns.md").read_text() + (folder / "runs.md").read_text()
+
+    assert "1-2 seed(s) per cell" in tables_written(None)  # no grid: every task's scores
+    text = tables_written(grid)
+    assert "2 seed(s) per cell" in text and "1-2 seed(s)" not in text
+    assert "Walker-W" not in text
+    exported = out["scores"] / fixture.EXPERIMENT / fixture.BUDGET / "ph_dreamer" / "walker_walk"
+    assert exported.is_dir()
 
 
 def test_compute_table_sums_each_methods_training_hours_per_machine(tmp_path) -> None:

@@ -27,7 +27,7 @@ def test_there_are_committed_tables() -> None:
 )
 def test_committed_tables_are_what_the_committed_scores_give(folder: Path, tmp_path: Path) -> None:
     experiment, budget = folder.parent.name, folder.name
-    chosen = selection.load(RESULTS / "scores", experiment, budget)
+    chosen = selection.load(RESULTS / "scores", experiment, budget, report.grid_tasks(experiment))
     built = report.build_tables(
         chosen, reference_dir=RESULTS / "reference", baselines_dir=RESULTS / "baselines"
     )

@@ -129,6 +129,14 @@ def rows(table: str, experiment: str) -> tuple[str, ...]:
     return tuple(aggregate.ablation_methods(methods)) if table == "ablations" else methods
 
 
+def grid_tasks(experiment: str) -> tuple[str, ...] | None:
+    """The tasks whose scores an experiment folder's tables are built from: its config's grid
+    (None, every task, where the folder has none), so that a task's runs trained before it
+    joins the grid change nothing."""
+    found = catalog.experiment_for_folder(experiment)
+    return found.tasks if found and found.tasks else None
+
+
 def columns(experiment: str, chosen: Selection) -> tuple[str, ...]:
     """The tasks (columns): the experiment's grid, else those the scores hold."""
     found = catalog.experiment_for_folder(experiment)
@@ -240,7 +248,7 @@ def report(
     baselines_dir: Path | str | None = BASELINES_DIR,
 ) -> list[Path]:
     """Every table and figure of one experiment folder and budget; returns the paths written."""
-    chosen = collect(experiment, budget, None, seeds, runs_root, scores_root)
+    chosen = collect(experiment, budget, grid_tasks(experiment), seeds, runs_root, scores_root)
     built = build_tables(chosen, reference_dir=reference_dir, baselines_dir=baselines_dir)
     paths = write_tables(built, out_dir(tables_root, experiment, chosen.budget), force)
     paths += write_figures(
