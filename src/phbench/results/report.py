@@ -139,9 +139,9 @@ def grid_tasks(experiment: str) -> tuple[str, ...] | None:
 
 def columns(experiment: str, chosen: Selection) -> tuple[str, ...]:
     """The tasks (columns): the experiment's grid, else those the scores hold."""
-    found = catalog.experiment_for_folder(experiment)
-    if found and found.tasks:
-        return found.tasks
+    grid = grid_tasks(experiment)
+    if grid:
+        return grid
     order = list(catalog.paper_tasks())
     return tuple(sorted({r.task for r in chosen.records}, key=lambda t: (t not in order, t)))
 
