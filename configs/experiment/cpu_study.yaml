@@ -10,9 +10,9 @@
 # blanks the task averages (Table 3, the ablations) of every method without them. Until then a
 # cell is trained with `phbench-train experiment=cpu_study env.task=cheetah_run method=<m>
 # seed=<s>` and exported with `python reproduce/diagnose.py <its run folder>`. Its R2-Dreamer
-# seed 0 is the pilot's run (same config: `experiment_name` is a runtime key): copy
-# results/scores/cpu_pilot/cpu/r2dreamer/cheetah_run/seed0/ to the same path under cpu_study/
-# (what scores.export_run of the pilot's run folder writes there, byte for byte).
+# seed 0 is the pilot's run (same config: `experiment_name` is a runtime key), committed under
+# cpu_study/ as a byte-for-byte copy of results/scores/cpu_pilot/cpu/r2dreamer/cheetah_run/seed0/
+# (what scores.export_run of the pilot's run folder writes there).
 #   make study                                # trains what is missing, then every table/figure
 #   phbench-train experiment=cpu_study method=ph_dreamer seed=0   # one cell
 defaults:
