@@ -20,6 +20,8 @@ compile_norms: false              # fuse the encoder's channel norms with torch.
 compile: false                    # compile each update's losses and gradients (phbench.compiled; CUDA graphs on CUDA)
 torch_threads: null               # CPU intra-op threads; null = torch's default (all cores)
 resume: true                      # rerunning the same command resumes from checkpoints/last.ckpt
+keep_checkpoints: []              # env-frame counts whose checkpoint pair is kept (checkpoints/kept/frames-<N>/; methods add their stage starts)
+stop_after_frames: null           # end the process at the first update boundary at or past this many env frames (resumable; schedules unchanged)
 logger:                           # the logger group (configs/logger/) adds its kind
   log_every: 1                    # updates per train.csv row; the row holds their means
 

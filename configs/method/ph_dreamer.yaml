@@ -21,6 +21,7 @@ energy:
   action_hidden: 64              # phi: A-64-A
   decay: 0.99                    # EMA rate of the energy / dq normalisers (G15)
 constraints:
+  kind: energy                   # energy: C_energy + C_smooth (Eqs. 7-8) | action_l2: mean ||a||^2, the physics-free control
   samples: 1024                  # replay posterior states per update with a valid q history (G18)
   calibration_updates: 1000      # at most this many updates with lambda = 0 at stage-2 start (G17)
   calibration_fraction: 0.1      # ... and at most this fraction of the stage-2 frames

@@ -173,6 +173,15 @@ class WorldModelAgent(L.LightningModule, HostMirroredBuffers, abc.ABC):
         """True while the world model must not change (PH-Dreamer's stage 2)."""
         return False
 
+    def stage_start_frames(self) -> tuple[int, ...]:
+        """Env frames at which a later training stage begins; every run keeps its checkpoint
+        pair there (phbench.loop), so forks can start from it. Default: none."""
+        return ()
+
+    def start_fork(self, checkpoint: dict[str, Any]) -> None:
+        """Adapt another run's checkpoint (its `state_dict`) before a fork of this config loads
+        it (phbench.fork), e.g. to state a stage has not begun to use. Default: nothing."""
+
     # -- shared machinery; methods do not override below this line -----------------------
     def world_model_pass(self, batch: Batch) -> WorldModelPass:
         """Encode the batch and filter it through the RSSM from the stored context latents."""
@@ -379,6 +388,12 @@ class WorldModelAgent(L.LightningModule, HostMirroredBuffers, abc.ABC):
     def frames_seen(self) -> int:
         """The env-frame clock as a Python int (no device read)."""
         return self.host("env_frames")
+
+    fork_start = False  # phbench-train sets it when this agent starts a fork from a checkpoint
+
+    def on_load_checkpoint(self, checkpoint: dict[str, Any]) -> None:
+        if self.fork_start:
+            self.start_fork(checkpoint)
 
     def configure_optimizers(self) -> torch.optim.Optimizer:
         params = [p for p in self.parameters() if p.requires_grad]

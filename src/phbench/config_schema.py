@@ -167,6 +167,19 @@ SCHEMA: dict[str, Rule] = {
     "compile": flag(),
     "torch_threads": integer(1, nullable=True),
     "resume": flag(),
+    "keep_checkpoints.*": integer(1),
+    "stop_after_frames": integer(1, nullable=True),
+    # the paired experiment's plan (reproduce/paired.py; only in its runs' configs)
+    "paired.frames": integer(1, **METHOD),
+    "paired.eval_episodes": integer(1, **METHOD),
+    "paired.arms.*.fork_seeds.*": integer(0, MAX_SEED - 1, **METHOD),
+    # a fork's origin (phbench.fork; only in forks' configs)
+    "fork.parent": text(**METHOD),
+    "fork.frames": integer(1, **METHOD),
+    "fork.seed": integer(0, MAX_SEED - 1, **METHOD),
+    "fork.arm": text(**METHOD),
+    "fork.parent_config_sha256": text(**METHOD),
+    "fork.parent_commit": text(**METHOD),
     # replay and the update schedule
     "train.batch_size": POSITIVE,
     "train.batch_length": POSITIVE,
@@ -237,6 +250,7 @@ SCHEMA: dict[str, Rule] = {
     "method.energy.tcn_channels": integer(1, **METHOD),
     "method.energy.action_hidden": integer(1, **METHOD),
     "method.energy.decay": number(0.0, below=1.0, **METHOD),
+    "method.constraints.kind": one_of("energy", "action_l2", **METHOD),
     "method.constraints.samples": integer(1, **METHOD),
     "method.constraints.calibration_updates": integer(0, **METHOD),
     "method.constraints.calibration_fraction": number(0.0, 1.0, **METHOD),

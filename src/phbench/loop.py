@@ -32,6 +32,7 @@ pins.
 from __future__ import annotations
 
 import os
+import shutil
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -58,6 +59,25 @@ class CheckpointError(RuntimeError):
     from different saves)."""
 
 
+class FrameLimitReached(Exception):
+    """`stop_after_frames` was reached at an update boundary; the run is checkpointed there
+    (raised out of `Trainer.fit`, like SIGTERM's stop, and caught by phbench-train)."""
+
+    def __init__(self, env_frames: int) -> None:
+        super().__init__(f"stopped at {env_frames} env frames (stop_after_frames)")
+        self.env_frames = env_frames
+
+
+KEPT_DIR = "checkpoints/kept"  # kept pairs: checkpoints/kept/frames-<N>/{state.ckpt,replay.npz}
+KEPT_CHECKPOINT = "state.ckpt"
+KEPT_REPLAY = "replay.npz"
+
+
+def kept_pair_dir(run_dir: Path, frames: int) -> Path:
+    """The folder of a run's checkpoint pair kept at `frames` (`OnlineLoop.keep_checkpoint`)."""
+    return Path(run_dir) / KEPT_DIR / f"frames-{int(frames)}"
+
+
 @dataclass
 class LoopSettings:
     """Counts of the loop, all in env frames except the batch geometry and the ratio."""
@@ -72,6 +92,8 @@ class LoopSettings:
     action_repeat: int
     train_start_frames: int  # env frames the initial actor collects before the first update
     log_every: int = 1  # updates per train.csv row (the row holds their means)
+    keep_frames: tuple[int, ...] = ()  # env-frame counts whose checkpoint pair is kept
+    stop_after_frames: int | None = None  # end the process here (the run stays resumable)
 
     @classmethod
     def from_config(cls, cfg: Any) -> LoopSettings:
@@ -87,6 +109,8 @@ class LoopSettings:
             action_repeat=cfg.env.action_repeat,
             train_start_frames=cfg.budget.train_start_frames,
             log_every=cfg.logger.log_every,
+            keep_frames=tuple(sorted({int(f) for f in cfg.get("keep_checkpoints") or ()})),
+            stop_after_frames=cfg.get("stop_after_frames"),
         )
 
 
@@ -122,6 +146,11 @@ class OnlineLoop(L.Callback):
         self.last_eval_return = float("nan")
         self.checkpoint_saves = 0
         self.replay_file = REPLAY_FILE  # the snapshot paired with the last checkpoint
+        self.keep_checked_frames = 0  # env frames up to which kept pairs have been written
+        # Where `load_state_dict` finds the replay snapshot: the run's checkpoints, or the
+        # parent's kept pair for a fork's first start (phbench-train sets it).
+        self.restore_dir = self.run_dir / "checkpoints"
+        self.fork_seed: int | None = None  # set for a fork's first start (`start_fork`)
         # Transient acting state (a resumed run starts fresh episodes).
         self.obs: dict[str, np.ndarray] | None = None
         self.act_state = None
@@ -168,6 +197,16 @@ class OnlineLoop(L.Callback):
             self.agent_steps - self.train_start_steps
         ) * s.train_ratio < replayed and self.env_frames < s.budget_frames:
             self.collect_step()
+        # Kept pairs and the frame limit: the state here is the one before this update (its
+        # collection done, the agent's clock not yet moved on), so a pair kept at a stage's first
+        # frame holds nothing of that stage.
+        due = [f for f in s.keep_frames if self.keep_checked_frames < f <= self.env_frames]
+        self.keep_checked_frames = self.env_frames  # also in the kept pairs: none is kept twice
+        for frames in due:
+            self.keep_checkpoint(frames)
+        if s.stop_after_frames is not None and self.env_frames >= s.stop_after_frames:
+            self.save_checkpoint()
+            raise FrameLimitReached(self.env_frames)
         self.agent.set_env_frames(self.env_frames)
 
     def on_train_batch_end(self, trainer, pl_module, outputs, batch, batch_idx) -> None:
@@ -394,6 +433,37 @@ class OnlineLoop(L.Callback):
             if stale.name != self.replay_file:
                 stale.unlink()
 
+    def start_fork(self, pair_dir: Path, stream_seed: int) -> None:
+        """Restore from another run's kept pair in `pair_dir` (`phbench.fork`): its replay
+        sampling then draws from `stream_seed`, and training time counts from 0."""
+        self.restore_dir, self.fork_seed = Path(pair_dir), int(stream_seed)
+
+    def keep_checkpoint(self, frames: int) -> Path:
+        """checkpoints/kept/frames-<N>/: this moment's checkpoint and replay, never deleted.
+
+        Both files are written into a temporary folder that one rename then commits: a kill
+        before it leaves no kept pair (the rerun keeps it again when it next reaches N), a kill
+        after it the whole pair. The checkpoint names its replay `replay.npz` (`load_state_dict`
+        reads it from the folder it restores from). A pair kept already is left as it is.
+        """
+        target = kept_pair_dir(self.run_dir, frames)
+        if target.exists():
+            return target
+        target.parent.mkdir(parents=True, exist_ok=True)
+        for stale in target.parent.glob(f".{target.name}.*.tmp"):  # a killed keep's leftovers
+            shutil.rmtree(stale)
+        self.flush_metrics()
+        tmp = target.parent / f".{target.name}.{os.getpid()}.tmp"
+        tmp.mkdir()
+        self.replay.save(tmp / KEPT_REPLAY)
+        rolling, self.replay_file = self.replay_file, KEPT_REPLAY
+        try:
+            self.trainer.save_checkpoint(tmp / KEPT_CHECKPOINT, weights_only=False)
+        finally:
+            self.replay_file = rolling
+        os.replace(tmp, target)
+        return target
+
     @property
     def state_key(self) -> str:
         # Lightning's default (the class name), pinned: `records.loop_counters` reads it back.
@@ -411,6 +481,7 @@ class OnlineLoop(L.Callback):
             "last_eval_return": self.last_eval_return,
             "checkpoint_saves": self.checkpoint_saves,
             "replay_file": self.replay_file,
+            "keep_checked_frames": self.keep_checked_frames,
         }
 
     def load_state_dict(self, state: dict[str, Any]) -> None:
@@ -422,11 +493,12 @@ class OnlineLoop(L.Callback):
         episodes, and no return may bootstrap across into them.
         """
         # Checkpoints written before these keys: the ratio counts from 0, the replay is
-        # replay.npz.
-        state = {"train_start_steps": 0, "checkpoint_saves": 0, "replay_file": REPLAY_FILE, **state}
+        # replay.npz, no pair is kept before the frame the checkpoint was saved at.
+        defaults = {"train_start_steps": 0, "checkpoint_saves": 0, "replay_file": REPLAY_FILE}
+        state = {**defaults, "keep_checked_frames": state["env_frames"], **state}
         for key, value in state.items():
             setattr(self, key, value)
-        path = self.run_dir / "checkpoints" / self.replay_file
+        path = self.restore_dir / self.replay_file
         try:
             self.replay.load(path)
         except ValueError as error:
@@ -439,6 +511,10 @@ class OnlineLoop(L.Callback):
             )
         self.replay.close_open_episodes()
         self.eval_log.truncate_after(self.env_frames)
+        if self.fork_seed is not None:  # a fork: fresh replay sampling, its own training time
+            self.replay.rng = np.random.default_rng(self.fork_seed)
+            self.wall_s = 0.0
+            self.restore_dir = self.run_dir / "checkpoints"
 
     def log_row(self, metrics: dict[str, float]) -> None:
         """Env-side metrics (episode returns, eval return) into every logger, at this update."""

@@ -26,6 +26,7 @@ throughout, separating the effect of the constraints from that of the freeze;
 
 from __future__ import annotations
 
+import math
 from collections.abc import Iterator
 from contextlib import contextmanager
 from typing import Any
@@ -39,7 +40,7 @@ from phbench.agent import Batch, WorldModelAgent, WorldModelPass
 from phbench.behavior import Imagination
 from phbench.nets.layers import init_backbone_
 from phbench.objectives import barlow_twins_loss
-from phbench.ph.constraints import DualAscent, energy_constraints
+from phbench.ph.constraints import CONSTRAINT_NAMES, DualAscent, constraint_values
 from phbench.ph.energy_model import EnergyModel, JointSpec, joint_spec_for_task
 from phbench.ph.ph_rssm import ShadowTransition, scale_action
 
@@ -101,8 +102,9 @@ class PHDreamer(WorldModelAgent):
             paper's fine-tuning phase); false keeps training them beside the constraints.
         ph: `state_dim`, `hidden`, `lambda_max`, `anneal_fraction`, `grad_into_rssm`.
         energy: `history`, `hidden`, `tcn_channels`, `action_hidden`, `decay`.
-        constraints: `samples`, `calibration_updates`, `calibration_fraction`, `dual_lr`,
-            `margin`, `lambda_cap`, `log_sample_action`.
+        constraints: `kind` (energy | action_l2, `phbench.ph.constraints`), `samples`,
+            `calibration_updates`, `calibration_fraction`, `dual_lr`, `margin`, `lambda_cap`,
+            `log_sample_action`.
         **base: the shared `WorldModelAgent` arguments (env_spec must hold `task`, `agent_dt`).
     """
 
@@ -146,6 +148,11 @@ class PHDreamer(WorldModelAgent):
         self.energy_model: EnergyModel | None = None
         self.dual: DualAscent | None = None
         self.constraint_cfg = dict(constraints)
+        self.constraint_kind = str(self.constraint_cfg.get("kind", "energy"))
+        if self.constraint_kind not in CONSTRAINT_NAMES:
+            raise ValueError(
+                f"constraints.kind={self.constraint_kind}; valid: {', '.join(CONSTRAINT_NAMES)}"
+            )
         if explicit:
             joints = self.joint_spec()
             self.energy_model = EnergyModel(joints, self.act_dim, **dict(energy))
@@ -154,8 +161,9 @@ class PHDreamer(WorldModelAgent):
                 constraints["dual_lr"],
                 constraints["margin"],
                 constraints["lambda_cap"],
+                CONSTRAINT_NAMES[self.constraint_kind],
             )
-        self._constraint_values: tuple[Tensor, Tensor] | None = None
+        self._constraint_values: tuple[Tensor, ...] | None = None
         # Stage 2: the constraint term's gradient on the actor (scaled as in the total loss),
         # kept until the backward so the policy loss's share can be measured beside it.
         self._constraint_grads: list[Tensor] | None = None
@@ -181,6 +189,34 @@ class PHDreamer(WorldModelAgent):
     def world_model_frozen(self) -> bool:
         """Stage 2, unless the variant keeps training the world model (`freeze_world_model`)."""
         return self.freeze_world_model and self.in_stage2()
+
+    def stage_start_frames(self) -> tuple[int, ...]:
+        """The first env frame of stage 2 (`in_stage2`), where every run keeps its pair."""
+        if self.budget_frames <= 0:
+            return ()
+        frames = math.ceil(self.stage2_fraction * self.budget_frames)
+        while frames > 0 and min(1.0, (frames - 1) / self.budget_frames) >= self.stage2_fraction:
+            frames -= 1
+        while min(1.0, frames / self.budget_frames) < self.stage2_fraction:
+            frames += 1
+        return (frames,)
+
+    def start_fork(self, checkpoint: dict[str, Any]) -> None:
+        """A fork starts stage 2 afresh: the checkpoint's multipliers and calibration must not
+        have begun, and they are replaced by this config's (its constraint kind, calibration
+        length), so any constraint kind can start from the same pair."""
+        if self.dual is None:
+            return
+        state = checkpoint["state_dict"]
+        begun = int(state.get("dual.updates", torch.zeros(())))
+        if begun:
+            raise ValueError(
+                f"the checkpoint's constraints have taken {begun} dual steps: a fork starts from "
+                "a pair kept before stage 2's first update"
+            )
+        for key in [k for k in state if k.startswith("dual.")]:
+            del state[key]
+        state |= {f"dual.{k}": v.clone() for k, v in self.dual.state_dict().items()}
 
     def ph_weight(self) -> float:
         """`lambda_PH(s) = lambda_max min(1, s / (anneal_fraction S))` (paper: linear; G7)."""
@@ -250,23 +286,22 @@ class PHDreamer(WorldModelAgent):
             keep = torch.randperm(len(feat), device=feat.device, generator=generator)[:limit]
             feat, history = feat[keep], history[keep]
         policy = self.behavior.policy(feat)
+        kind = self.constraint_kind
         with as_constants(self.energy_model):
             action = scale_action(policy.mean.float())  # (M, A), graph into the actor
-            c_energy, c_smooth = energy_constraints(self.energy_model, history, action, self.dt)
-            penalty, stats = self.dual.penalty(c_energy, c_smooth)
+            values = constraint_values(kind, self.energy_model, history, action, self.dt)
+            penalty, stats = self.dual.penalty(*values)
             if self.constraint_cfg["log_sample_action"]:  # what a sample would have scored
                 few = slice(0, self.LOGGED_SAMPLES)  # a logged estimate: a subset is enough
                 mean, std = policy.mean[few].detach(), policy.stddev[few].detach()
                 noise = torch.randn(mean.shape, device=feat.device, generator=generator)
                 sample = scale_action((mean + std * noise).float())
-                sample_e, sample_s = energy_constraints(
-                    self.energy_model, history[few], sample, self.dt
-                )
+                sampled = constraint_values(kind, self.energy_model, history[few], sample, self.dt)
                 stats |= {
-                    "c_energy_sample": sample_e.detach(),
-                    "c_smooth_sample": sample_s.detach(),
+                    f"c_{name}_sample": value.detach()
+                    for name, value in zip(self.dual.NAMES, sampled, strict=True)
                 }
-        self._constraint_values = (c_energy.detach(), c_smooth.detach())
+        self._constraint_values = tuple(value.detach() for value in values)
         stats |= {"samples": float(len(feat)), "action_std": policy.stddev.mean().detach()}
         if not self.dual.calibrating and self.dual.host("updates") % self.GRADIENT_SPLIT_EVERY == 0:
             actor = [p for p in self.behavior.actor.parameters() if p.requires_grad]

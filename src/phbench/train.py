@@ -27,6 +27,7 @@ from lightning.pytorch.utilities.exceptions import SIGTERMException
 from omegaconf import DictConfig, OmegaConf, open_dict
 
 from phbench import cpu_bf16
+from phbench import fork as forks
 from phbench.agent import NonFiniteLossError
 from phbench.compiled import compile_update
 from phbench.config_schema import config_problems, problem_line
@@ -36,7 +37,7 @@ from phbench.data.replay import Replay
 from phbench.envs import VectorEnv
 from phbench.envs.dmc import resolve_task
 from phbench.loggers import TrainCSVLogger, wandb_logger
-from phbench.loop import CheckpointError, LoopSettings, OnlineLoop
+from phbench.loop import CheckpointError, FrameLimitReached, LoopSettings, OnlineLoop
 from phbench.nets.layers import compile_channel_norms
 from phbench.results.lock import RunLocked, describe_holder
 from phbench.results.lock import acquire as lock_run_dir
@@ -195,7 +196,18 @@ def resolve_device(device: str) -> str:
     return device
 
 
+def train_stream_seed(cfg: DictConfig) -> int:
+    """The seed of a run's torch, replay-sampling and training-env streams: the run's seed, or
+    a fork's own (`phbench.fork.stream_seed`)."""
+    if "fork" not in cfg:
+        return int(cfg.seed)
+    return forks.stream_seed(cfg.seed, cfg.fork.frames, cfg.fork.seed)
+
+
 def build_envs(cfg: DictConfig) -> tuple[VectorEnv, VectorEnv]:
+    """Training envs seeded from `train_stream_seed`, evaluation envs from the run's seed (a
+    fork evaluates from its parent's start states)."""
+    train_seed = train_stream_seed(cfg)
     env_kwargs = dict(
         image_size=cfg.env.image_size,
         action_repeat=cfg.env.action_repeat,
@@ -204,7 +216,7 @@ def build_envs(cfg: DictConfig) -> tuple[VectorEnv, VectorEnv]:
     )
     train = VectorEnv(
         cfg.env.task,
-        [env_seed(cfg.seed, i, "train") for i in range(cfg.train.env_num)],
+        [env_seed(train_seed, i, "train") for i in range(cfg.train.env_num)],
         parallel=cfg.train.env_num > 1,
         **env_kwargs,
     )
@@ -310,6 +322,14 @@ class Resume(NamedTuple):
     counters: dict[str, Any]
 
 
+def checkpoint_to_resume_from(path: Path) -> Resume:
+    """A fork's start: the parent's kept checkpoint and its counters; exits naming a corrupt one."""
+    try:
+        return Resume(path, loop_counters(path))
+    except RecordError as error:
+        fail(f"corrupt kept checkpoint {error}; the parent's pair cannot be forked")
+
+
 def checkpoint_to_resume(run_dir: Path, resume: bool) -> Resume | None:
     """The run's last checkpoint if it should be resumed; exits naming it if it is corrupt."""
     path = run_dir / CHECKPOINT_FILE
@@ -341,12 +361,18 @@ def check_same_run(run_dir: Path, config: dict) -> None:
         )
 
 
-def train(cfg: DictConfig) -> Path:
-    """Train and evaluate one run; return its run dir. The config is checked first, and the
-    run dir is locked for this process while it trains (`phbench.results.lock`)."""
+def train(cfg: DictConfig, run_dir: Path | None = None) -> Path:
+    """Train and evaluate one run; return its run dir (Hydra's, unless given: a fork's). The
+    config is checked first, and the run dir is locked for this process while it trains
+    (`phbench.results.lock`)."""
     quiet_third_party_output()
-    run_dir = Path(HydraConfig.get().runtime.output_dir)
-    refuse_bad_config(cfg, run_dir)
+    if run_dir is None:
+        run_dir = Path(HydraConfig.get().runtime.output_dir)
+        refuse_bad_config(cfg, run_dir)
+    elif problems := config_problems(cfg):
+        fail(problem_line(problems))
+    elif (conflict := emulated_bf16_conflict(cfg)) is not None:
+        fail(conflict)
     require_logger_package(cfg)
     try:
         lock = lock_run_dir(run_dir)
@@ -368,11 +394,19 @@ def train_locked(cfg: DictConfig, run_dir: Path) -> Path:
     if is_complete(run_dir):
         print(f"phbench-train: {run_dir} is complete (summary.json exists); nothing to do")
         return run_dir
+    resumed = checkpoint_to_resume(run_dir, cfg.resume)
+    limit = cfg.get("stop_after_frames")
+    if resumed is not None and limit is not None and resumed.counters["env_frames"] >= limit:
+        print(
+            f"phbench-train: {run_dir} stopped at {resumed.counters['env_frames']} env frames, "
+            f"past stop_after_frames={limit}; nothing to do"
+        )
+        return run_dir
     write_run_config(run_dir, config)  # not for a complete run: it keeps the config it ran with
     if cfg.torch_threads:
         torch.set_num_threads(cfg.torch_threads)
     retain_freed_memory()  # no page faults on every update's large tensors (phbench.runtime)
-    L.seed_everything(cfg.seed, workers=True, verbose=False)
+    L.seed_everything(train_stream_seed(cfg), workers=True, verbose=False)
     torch.use_deterministic_algorithms(cfg.deterministic, warn_only=True)
     device = device_of(cfg)
     if device == "cuda":  # TF32 tensor cores for fp32 matmuls and convolutions, as the reference
@@ -381,10 +415,14 @@ def train_locked(cfg: DictConfig, run_dir: Path) -> Path:
     bf16_kernels = cpu_bf16_kernels(cfg)
     if bf16_kernels is not None:
         cpu_bf16.configure(bf16_kernels)
-    resumed = checkpoint_to_resume(run_dir, cfg.resume)
     checkpoint = resumed.checkpoint if resumed else None
+    fork_start = checkpoint is None and "fork" in cfg  # a fork's first start: the parent's pair
     if checkpoint is None and (moved := set_aside_attempt(run_dir)) is not None:
-        print(f"phbench-train: starting over from frame 0; the earlier records are in {moved}")
+        start = "the parent's pair" if fork_start else "frame 0"
+        print(f"phbench-train: starting over from {start}; the earlier records are in {moved}")
+    if fork_start:
+        checkpoint = forks.start_checkpoint(cfg)
+        resumed = checkpoint_to_resume_from(checkpoint)
     write_manifest(
         run_dir,
         config,
@@ -402,6 +440,7 @@ def train_locked(cfg: DictConfig, run_dir: Path) -> Path:
             compile_update(agent, device)
         replay = Replay(train_env.num_envs, cfg.train.replay_capacity, seed=cfg.seed)
         settings = LoopSettings.from_config(cfg)
+        settings.keep_frames = tuple(sorted({*settings.keep_frames, *agent.stage_start_frames()}))
         run_info = dict(
             method=cfg.method.name,
             task=cfg.env.task,
@@ -409,9 +448,14 @@ def train_locked(cfg: DictConfig, run_dir: Path) -> Path:
             budget=cfg.budget.name,
             experiment=cfg.experiment_name,
         )
+        if "fork" in cfg:
+            run_info["fork"] = forks.identity(cfg)
         loop = OnlineLoop(
             train_env, eval_env, replay, settings, run_dir, run_info, progress=sys.stderr.isatty()
         )
+        if fork_start:
+            loop.start_fork(checkpoint.parent, train_stream_seed(cfg))
+            agent.fork_start = True
         stream = ReplayStream(
             replay,
             cfg.train.batch_size,
@@ -453,6 +497,12 @@ def train_locked(cfg: DictConfig, run_dir: Path) -> Path:
                 f"phbench-train: cannot resume: {error}; pass resume=false to start this run "
                 "over (the old records then go to discarded/)"
             )
+        except FrameLimitReached as stop:
+            print(
+                f"phbench-train: {stop}, checkpointed in {run_dir / 'checkpoints'}; run the same "
+                "command without stop_after_frames (or with a larger one) to continue"
+            )
+            return run_dir
         except SIGTERMException:
             # At or after the final update the run is complete: it ends as one (exit 0).
             if not loop.finished:
@@ -481,7 +531,19 @@ def hydra_main(cfg: DictConfig) -> None:
     train(cfg)
 
 
+def fork_main(args: list[str]) -> None:
+    """`phbench-train fork.parent=... fork.frames=... fork.seed=... <overrides>` (phbench.fork)."""
+    try:
+        cfg, run_dir = forks.fork_config(forks.parse(args))
+    except forks.ForkError as error:
+        fail(str(error))
+    train(cfg, run_dir)
+
+
 def main() -> None:
+    if forks.is_fork_command(sys.argv[1:]):
+        fork_main(sys.argv[1:])
+        return
     check_command_line(sys.argv[1:])
     check_config_before_start(sys.argv[1:])
     hydra_main()

@@ -15,6 +15,14 @@ curvature signed by the direction of motion), so `Cbar_s` can be ~0 while each b
 not: dividing by `|Cbar_s|` would turn batch noise into large violations, while `mean |C_s|` is
 at least of the order of that noise. Either way the violation is `(C - Cbar) / s + 0.1`: the
 constraint asks for a 10 % (of the typical magnitude) improvement over the calibration mean.
+
+`constraints.kind: action_l2` replaces both by one physics-free constraint on the same states,
+through the same calibration, normalisation, margin and dual ascent,
+
+    C_action = 1/N sum_i ||a_i||^2
+
+(`a_i` the executed policy mean): a saving it makes comes from smaller actions alone, against
+which the energy model's share of the `energy` kind's saving can be told apart.
 """
 
 from __future__ import annotations
@@ -61,8 +69,31 @@ def energy_constraints(
     return c_energy, c_smooth
 
 
+CONSTRAINT_NAMES: dict[str, tuple[str, ...]] = {
+    "energy": ("energy", "smooth"),  # Eqs. 7-8 through the energy model
+    "action_l2": ("action",),  # the physics-free control
+}
+"""The constraints of each `constraints.kind`, in the order `constraint_values` returns them."""
+
+
+def action_l2_constraint(action: Tensor) -> Tensor:
+    """`C_action = mean_i ||a_i||^2`, graph kept. Shapes: action (N, A) -> ()."""
+    return action.float().pow(2).sum(-1).mean()
+
+
+def constraint_values(
+    kind: str, energy_model: EnergyModel, q_hist: Tensor, action: Tensor, dt: float
+) -> tuple[Tensor, ...]:
+    """The constraints of `kind` (`CONSTRAINT_NAMES`) on N states, graphs into `action` kept."""
+    if kind == "energy":
+        return energy_constraints(energy_model, q_hist, action, dt)
+    if kind == "action_l2":
+        return (action_l2_constraint(action),)
+    raise ValueError(f"unknown constraints.kind '{kind}'; valid: {', '.join(CONSTRAINT_NAMES)}")
+
+
 class DualAscent(HostMirroredBuffers):
-    """Lagrange multipliers of the two constraints, with calibration and normalisation (G17).
+    """Lagrange multipliers of the constraints, with calibration and normalisation (G17).
 
     All state lives in buffers, so it is saved and restored with the agent's checkpoint.
 
@@ -74,9 +105,8 @@ class DualAscent(HostMirroredBuffers):
         lr: `eta_lambda`, the dual step size.
         margin: requested improvement over the calibration mean, in units of `mean |C|`.
         lambda_cap: upper bound of both multipliers (projected ascent onto `[0, lambda_cap]`).
+        names: the constraints, one multiplier each (`CONSTRAINT_NAMES` of the kind).
     """
-
-    NAMES = ("energy", "smooth")
 
     def __init__(
         self,
@@ -84,9 +114,11 @@ class DualAscent(HostMirroredBuffers):
         lr: float = 0.01,
         margin: float = 0.1,
         lambda_cap: float = 10.0,
+        names: tuple[str, ...] = CONSTRAINT_NAMES["energy"],
     ) -> None:
         super().__init__()
         self.lr, self.margin, self.lambda_cap = lr, margin, lambda_cap
+        self.NAMES = tuple(names)
         self.register_mirrored("calibration_updates", calibration_updates, torch.long)
         for name in self.NAMES:
             self.register_buffer(f"lambda_{name}", torch.zeros(()))
@@ -118,16 +150,17 @@ class DualAscent(HostMirroredBuffers):
         count = min(self.host("updates"), self.host("calibration_updates"))
         return (getattr(self, f"sq_dev_{name}") / max(count - 1, 1)).sqrt()
 
-    def normalised(self, c_energy: Tensor, c_smooth: Tensor) -> tuple[Tensor, Tensor]:
-        """`Ctilde - eps` for both constraints (graphs kept). Shapes: (), () -> (), ()."""
-        energy, smooth = (
+    def normalised(self, *values: Tensor) -> tuple[Tensor, ...]:
+        """`Ctilde - eps` for each constraint (graphs kept). Shapes: () each -> () each."""
+        return tuple(
             value / self.scale(name) - self.threshold(name)
-            for name, value in zip(self.NAMES, (c_energy, c_smooth), strict=True)
+            for name, value in zip(self.NAMES, values, strict=True)
         )
-        return energy, smooth
 
-    def penalty(self, c_energy: Tensor, c_smooth: Tensor) -> tuple[Tensor, dict[str, Tensor]]:
-        """The term added to the actor loss, `lambda_e (Ctilde_e - eps_e) + lambda_s (...)`.
+    def penalty(self, *values: Tensor) -> tuple[Tensor, dict[str, Tensor]]:
+        """The term added to the actor loss, `sum_c lambda_c (Ctilde_c - eps_c)`, from the
+        constraints' values in `NAMES` order (energy kind: `lambda_e (Ctilde_e - eps_e) +
+        lambda_s (...)`).
 
         During calibration the multipliers are 0 and the term is an exact zero that still
         carries the constraints' graph (so the backward sees the same graph in both phases).
@@ -137,9 +170,9 @@ class DualAscent(HostMirroredBuffers):
             (`cbar_*`, `mean_abs_*`, `std_*`) and, after calibration, `Ctilde` and
             `Ctilde - eps` (`margin_*`).
         """
-        values = dict(zip(self.NAMES, (c_energy, c_smooth), strict=True))
+        named = dict(zip(self.NAMES, values, strict=True))
         stats: dict[str, Tensor | float] = {"calibrating": float(self.calibrating)}
-        for name, value in values.items():
+        for name, value in named.items():
             stats |= {
                 f"c_{name}": value.detach(),
                 f"lambda_{name}": getattr(self, f"lambda_{name}").clone(),
@@ -148,22 +181,22 @@ class DualAscent(HostMirroredBuffers):
                 f"std_{name}": self.calibration_std(name),
             }
         if self.calibrating:
-            return 0.0 * (c_energy + c_smooth), stats
-        violation_e, violation_s = self.normalised(c_energy, c_smooth)
-        stats |= {"margin_energy": violation_e.detach(), "margin_smooth": violation_s.detach()}
-        for name, value in values.items():  # Ctilde itself, = margin + eps
+            return 0.0 * sum(values), stats
+        violations = dict(zip(self.NAMES, self.normalised(*values), strict=True))
+        stats |= {f"margin_{name}": v.detach() for name, v in violations.items()}
+        for name, value in named.items():  # Ctilde itself, = margin + eps
             stats[f"ctilde_{name}"] = value.detach() / self.scale(name)
-        penalty = self.lambda_energy * violation_e + self.lambda_smooth * violation_s
+        penalty = sum(getattr(self, f"lambda_{name}") * v for name, v in violations.items())
         return penalty, stats
 
     @torch.no_grad()
-    def step(self, c_energy: Tensor, c_smooth: Tensor) -> None:
+    def step(self, *constraints: Tensor) -> None:
         """One dual update after the primal step, from the same batch's (detached) values.
 
         Calibration: running mean of `C` and `|C|`, Welford's sum of squared deviations.
         Afterwards: `lambda <- clip(lambda + eta (Ctilde - eps), 0, lambda_cap)`.
         """
-        values = dict(zip(self.NAMES, (c_energy.detach(), c_smooth.detach()), strict=True))
+        values = dict(zip(self.NAMES, (c.detach() for c in constraints), strict=True))
         if self.calibrating:
             count = self.host("updates") + 1
             for name, value in values.items():

@@ -212,6 +212,9 @@ RUNTIME_KEYS = (
     "device",
     "logger",
     "experiment_name",
+    "keep_checkpoints",
+    "stop_after_frames",
+    "paired",  # the paired experiment's plan (configs/experiment/stage2_paired.yaml)
 )
 
 
@@ -231,7 +234,7 @@ def _flatten(config: Mapping[str, Any], prefix: str = "") -> dict[str, Any]:
 # this value, so a run started before the key was added still resumes (and still counts as the
 # same cell) when the new default keeps the old behaviour; an override to another value is a
 # change like any other. A new key whose default changes what is computed does not belong here.
-ADDED_KEY_DEFAULTS: dict[str, Any] = {}
+ADDED_KEY_DEFAULTS: dict[str, Any] = {"method.constraints.kind": "energy"}
 
 
 def config_changes(previous: Mapping[str, Any], current: Mapping[str, Any]) -> list[str]:
