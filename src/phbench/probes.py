@@ -79,13 +79,16 @@ def probe_env(cfg: DictConfig, seed: int = PROBE_ENV_SEED) -> VectorEnv:
     )
 
 
-def load_run(run_dir: Path | str, device: str = "cpu") -> LoadedRun:
-    """Rebuild a run's agent (phbench.train.build_agent) and load its checkpoints/last.ckpt."""
+def load_run(
+    run_dir: Path | str, device: str = "cpu", checkpoint: Path | str | None = None
+) -> LoadedRun:
+    """Rebuild a run's agent (phbench.train.build_agent) and load its checkpoints/last.ckpt, or
+    `checkpoint` (e.g. a kept pair's state.ckpt)."""
     from phbench.train import build_agent  # Hydra entry module: imported only when needed
 
     run_dir = Path(run_dir)
     cfg = run_config(run_dir)
-    checkpoint = run_dir / CHECKPOINT_FILE
+    checkpoint = run_dir / CHECKPOINT_FILE if checkpoint is None else Path(checkpoint)
     if not checkpoint.exists():
         raise FileNotFoundError(f"{checkpoint}: the run has no checkpoint")
     env = probe_env(cfg)

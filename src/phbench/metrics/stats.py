@@ -177,3 +177,15 @@ def summarize(
         "iqm_high": high,
         "n": float(sum(column.size for column in columns)),
     }
+
+
+def t_interval(values: Sequence[float], confidence: float = CONFIDENCE) -> tuple[float, float]:
+    """Student-t interval of the mean of `values` (n - 1 degrees of freedom, sample std ddof 1);
+    (mean, mean) for a constant sample, (nan, nan) for fewer than 2 finite values."""
+    x = np.asarray(values, dtype=np.float64)
+    x = x[np.isfinite(x)]
+    if x.size < 2:
+        return float("nan"), float("nan")
+    point = float(x.mean())
+    half = float(scipy_stats.t.ppf((1 + confidence) / 2, x.size - 1)) * x.std(ddof=1) / np.sqrt(x.size)
+    return point - half, point + half
