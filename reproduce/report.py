@@ -45,6 +45,9 @@ def folders(args: argparse.Namespace) -> list[str]:
     for root, has in ((args.scores_dir, scores.SCORE_FILE), (args.runs_root, records.SUMMARY_FILE)):
         if Path(root).is_dir():
             found |= {p.name for p in Path(root).iterdir() if p.is_dir() and any(p.rglob(has))}
+    # A paired experiment's folder has its own tables (reproduce/paired.py --report).
+    paired = {e.experiment_name for n in catalog.experiment_names() if (e := catalog.experiment(n)).paired}
+    found -= paired
     if not found:
         raise SelectionError(
             f"no compact scores in {args.scores_dir} and no complete run in {args.runs_root}: "

@@ -406,6 +406,7 @@ class OnlineLoop(L.Callback):
                 "updates": self.updates,
                 "wall_s": round(self.wall_s, 1),
                 "status": "complete",
+                **({"fork": self.run_info["fork"]} if "fork" in self.run_info else {}),
             },
         )
         self.finished = True

@@ -111,6 +111,8 @@ class Experiment:
         tasks: Column order.
         seeds: Seeds of the sweep.
         budget: The budget the experiment selects itself (``override /budget``), else None.
+        paired: The plan of a paired experiment (its ``paired`` node: arms forked from kept
+            pairs, reported by reproduce/paired.py instead of the grid tables), else None.
     """
 
     name: str
@@ -119,6 +121,7 @@ class Experiment:
     tasks: tuple[str, ...]
     seeds: tuple[int, ...]
     budget: str | None
+    paired: dict[str, Any] | None = None
 
 
 def experiment_names(config_dir: Path = CONFIG_DIR) -> list[str]:
@@ -152,6 +155,7 @@ def experiment(name: str, config_dir: Path = CONFIG_DIR) -> Experiment:
         tasks=tuple(grid.get("env.task", ())),
         seeds=tuple(int(s) for s in grid.get("seed", ())),
         budget=budget,
+        paired=content.get("paired"),
     )
 
 

@@ -481,6 +481,15 @@ def is_complete(run_dir: Path | str) -> bool:
         return False
 
 
+def is_fork(run_dir: Path | str) -> bool:
+    """Whether a run folder holds a fork (phbench.fork): its manifest's config has a fork node."""
+    path = Path(run_dir) / MANIFEST_FILE
+    try:
+        return bool(path.exists() and (_read_json(path).get("config") or {}).get("fork"))
+    except RecordError:
+        return False
+
+
 def run_folder(root: Path | str, method: str, task: str, seed: int) -> Path:
     """``<root>/<method>/<task>/seed<k>``: a run's folder below ``<runs root>/<experiment>`` (the
     layout above), and its score folder below ``<scores root>/<experiment>/<budget>``."""

@@ -407,8 +407,8 @@ def export_runs(
     seen: dict[tuple, Path] = {}
     written = []
     for run_dir in records.find_runs(runs_dir):
-        if not records.is_complete(run_dir):
-            continue
+        if not records.is_complete(run_dir) or records.is_fork(run_dir):
+            continue  # a fork shares its parent's (method, task, seed): reproduce/paired.py
         compact = extract(run_dir)
         key = (*compact.identity, compact.score["budget"])
         if key in seen:

@@ -1,0 +1,265 @@
+"""The paired stage-2 experiment (configs/experiment/stage2_paired.yaml): train, fork, evaluate,
+report.
+
+    python reproduce/paired.py                      # everything missing, 2 jobs of 1 thread
+    python reproduce/paired.py --parents 0,1        # only these parents and what hangs on them
+    python reproduce/paired.py --status             # what is done, what is left
+    python reproduce/paired.py --report             # tables and figures from the scores only
+
+Jobs, each a subprocess, `--jobs` at a time, in this order of preference (a job starts once what
+it needs is done, so a parent's forks and evaluations go before the next parent's training):
+
+    parent p         phbench-train experiment=stage2_paired seed=p (ends at its kept pair)
+    gradient p       reproduce/action_gradient.py on the parent's pair
+    evaluate p       reproduce/paired_eval.py on the parent's pair
+    fork p arm k     phbench-train fork.parent=... fork.frames=N fork.seed=k fork.arm=arm ...
+    evaluate fork    reproduce/paired_eval.py on the fork's final checkpoint
+
+A job is done when its output exists, so the same command resumes (an interrupted training job
+resumes from its checkpoint). As each job ends, its compact records go to
+``results/scores/<experiment>/<budget>/`` (parents/, forks/, paired_eval/, action_gradient/),
+the files to commit; the tables and figures are rebuilt from those alone
+(`phbench.results.paired`), so `--report` on a fresh clone gives the same files.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import subprocess
+import sys
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from phbench.loop import KEPT_CHECKPOINT, kept_pair_dir
+from phbench.results import catalog, paired, records, scores
+
+REPO = Path(__file__).resolve().parents[1]
+RUNS_ROOT = Path("results/runs")
+SCORES_ROOT = Path("results/scores")
+TABLES_ROOT = Path("results/tables")
+FIGURES_ROOT = Path("results/figures")
+
+
+@dataclass
+class Job:
+    name: str
+    command: list[str]
+    done: Callable[[], bool]
+    needs: list[str] = field(default_factory=list)
+    export: Callable[[], None] = lambda: None
+
+
+@dataclass(frozen=True)
+class Layout:
+    """Where the experiment's runs and compact records live."""
+
+    experiment: catalog.Experiment
+    runs_root: Path
+    scores_root: Path
+
+    @property
+    def plan(self) -> dict:
+        return self.experiment.paired
+
+    @property
+    def frames(self) -> int:
+        return int(self.plan["frames"])
+
+    @property
+    def runs(self) -> Path:
+        return self.runs_root / self.experiment.experiment_name
+
+    @property
+    def scores(self) -> Path:
+        return scores.budget_folder(
+            self.scores_root, self.experiment.experiment_name, self.experiment.budget or "cpu"
+        )
+
+    def parent(self, seed: int) -> Path:
+        (method,), (task,) = self.experiment.methods, self.experiment.tasks
+        return records.run_folder(self.runs, method, task, seed)
+
+    def fork(self, seed: int, arm: str, fork_seed: int) -> Path:
+        (method,), (task,) = self.experiment.methods, self.experiment.tasks
+        return (
+            self.runs / "forks" / method / task / f"seed{seed}" / f"frames{self.frames}" / arm
+            / f"fork_seed{fork_seed}"
+        )
+
+    def evaluation(self, seed: int, arm: str, fork_seed: int | None = None) -> Path:
+        return paired.evaluation_path(self.scores / "paired_eval", seed, arm, fork_seed)
+
+    def gradient(self, seed: int) -> Path:
+        return self.scores / "action_gradient" / f"seed{seed}.csv"
+
+
+def python(script: str, *args: object) -> list[str]:
+    return [sys.executable, str(REPO / "reproduce" / script), *map(str, args)]
+
+
+def export_records(run_dir: Path, folder: Path) -> None:
+    """A run's compact records: manifest, summary (if complete), evaluations, train trace."""
+    for name in (records.MANIFEST_FILE, records.SUMMARY_FILE):
+        if (run_dir / name).exists():
+            records.atomic_write_bytes(folder / name, (run_dir / name).read_bytes())
+    rows = records.read_eval(run_dir / records.EVAL_FILE)
+    records.atomic_write_text(folder / scores.EVAL_FILE, scores.eval_text(rows))
+    if (run_dir / records.TRAIN_FILE).exists():
+        records.atomic_write_bytes(folder / scores.TRAIN_TRACE_FILE, scores.train_trace_bytes(run_dir))
+
+
+def jobs(layout: Layout, parents: list[int], episodes: int, threads: int) -> list[Job]:
+    plan, n = layout.plan, layout.frames
+    train = [sys.executable, "-m", "phbench.train"]
+    out: list[Job] = []
+    for p in parents:
+        parent_dir = layout.parent(p)
+        pair = kept_pair_dir(parent_dir, n) / KEPT_CHECKPOINT
+        parent_name = f"parent {p}"
+        out.append(
+            Job(
+                parent_name,
+                [*train, f"experiment={layout.experiment.name}", f"seed={p}",
+                 f"torch_threads={threads}", f"hydra.sweep.dir={layout.runs.resolve()}"],
+                pair.exists,
+                export=lambda d=parent_dir, p=p: export_records(d, layout.scores / "parents" / f"seed{p}"),
+            )
+        )
+        out.append(
+            Job(
+                f"gradient {p}",
+                python("action_gradient.py", parent_dir, "--kept", n, "--out", layout.gradient(p),
+                       "--threads", threads),
+                layout.gradient(p).exists,
+                [parent_name],
+            )
+        )
+        out.append(
+            Job(
+                f"evaluate parent {p}",
+                python("paired_eval.py", parent_dir, "--kept", n, "--episodes", episodes,
+                       "--out", layout.evaluation(p, paired.PARENT_ARM), "--threads", threads),
+                layout.evaluation(p, paired.PARENT_ARM).exists,
+                [parent_name],
+            )
+        )
+        for arm, spec in plan["arms"].items():
+            for k in spec["fork_seeds"]:
+                run_dir = layout.fork(p, arm, k)
+                fork_name = f"fork {p} {arm} {k}"
+                out.append(
+                    Job(
+                        fork_name,
+                        [*train, f"fork.parent={parent_dir}", f"fork.frames={n}", f"fork.seed={k}",
+                         f"fork.arm={arm}", *spec["overrides"], f"torch_threads={threads}",
+                         f"hydra.run.dir={run_dir}"],
+                        lambda d=run_dir: records.is_complete(d),
+                        [parent_name],
+                        export=lambda d=run_dir, p=p, arm=arm, k=k: export_records(
+                            d, layout.scores / "forks" / f"seed{p}" / arm / f"fork_seed{k}"
+                        ),
+                    )
+                )
+                target = layout.evaluation(p, arm, k)
+                out.append(
+                    Job(
+                        f"evaluate {p} {arm} {k}",
+                        python("paired_eval.py", run_dir, "--episodes", episodes, "--out", target,
+                               "--threads", threads),
+                        target.exists,
+                        [fork_name],
+                    )
+                )
+    return out
+
+
+def run_jobs(queue: list[Job], slots: int, logs: Path, report: Callable[[], None]) -> int:
+    """Run the queue, `slots` at a time; returns the number of failed jobs."""
+    logs.mkdir(parents=True, exist_ok=True)
+    finished = {job.name for job in queue if job.done()}
+    failed: set[str] = set()
+    running: dict[str, tuple[Job, subprocess.Popen]] = {}
+    pending = [job for job in queue if job.name not in finished]
+    env = {**os.environ, "OMP_NUM_THREADS": os.environ.get("OMP_NUM_THREADS", "1")}
+    while pending or running:
+        for job in list(pending):
+            if len(running) >= slots:
+                break
+            if any(need in failed for need in job.needs):
+                pending.remove(job)
+                failed.add(job.name)
+                print(f"paired.py: {job.name}: skipped, a job it needs failed", flush=True)
+            elif all(need in finished for need in job.needs):
+                pending.remove(job)
+                log = open(logs / f"{job.name.replace(' ', '_')}.log", "ab")  # noqa: SIM115
+                running[job.name] = (job, subprocess.Popen(job.command, cwd=REPO, stdout=log, stderr=log, env=env))
+                print(f"paired.py: {job.name}: started", flush=True)
+        time.sleep(2)
+        for name, (job, proc) in list(running.items()):
+            if proc.poll() is None:
+                continue
+            del running[name]
+            if proc.returncode == 0 and job.done():
+                job.export()
+                finished.add(name)
+                print(f"paired.py: {name}: done", flush=True)
+                report()
+            else:
+                failed.add(name)
+                print(f"paired.py: {name}: failed (exit {proc.returncode}); see {logs}", flush=True)
+    return len(failed)
+
+
+def write_report(layout: Layout, tables_root: Path, figures_root: Path) -> list[Path]:
+    """Tables and figures from the compact records; [] while no run has both arms evaluated."""
+    from phbench.results import paired_report
+
+    return paired_report.write(layout.scores, layout.plan, tables_root, figures_root, layout.experiment)
+
+
+def parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--experiment", default="stage2_paired")
+    p.add_argument("--parents", help="parent seeds, e.g. 0,1 (default: the experiment's)")
+    p.add_argument("--jobs", type=int, default=2)
+    p.add_argument("--threads", type=int, default=1)
+    p.add_argument("--status", action="store_true", help="print what is done and left")
+    p.add_argument("--report", action="store_true", help="only tables and figures from scores")
+    p.add_argument("--runs-root", type=Path, default=RUNS_ROOT)
+    p.add_argument("--scores-dir", type=Path, default=SCORES_ROOT)
+    p.add_argument("--tables-dir", type=Path, default=TABLES_ROOT)
+    p.add_argument("--figures-dir", type=Path, default=FIGURES_ROOT)
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = parser().parse_args(argv)
+    try:
+        experiment = catalog.experiment(args.experiment)
+    except ValueError as error:
+        raise SystemExit(f"paired.py: {error}") from None
+    if not experiment.paired:
+        raise SystemExit(f"paired.py: experiment {args.experiment} has no paired plan")
+    layout = Layout(experiment, args.runs_root, args.scores_dir)
+    report = lambda: [print(f"wrote {p}") for p in write_report(layout, args.tables_dir, args.figures_dir)]  # noqa: E731
+    if args.report:
+        if not report():
+            raise SystemExit(f"paired.py: no paired evaluations in {layout.scores}: nothing written")
+        return 0
+    seeds = [int(s) for s in args.parents.split(",")] if args.parents else list(experiment.seeds)
+    unknown = sorted(set(seeds) - set(experiment.seeds))
+    if unknown:
+        raise SystemExit(f"paired.py: parents {unknown} not in {experiment.name}: {list(experiment.seeds)}")
+    queue = jobs(layout, seeds, int(experiment.paired["eval_episodes"]), args.threads)
+    if args.status:
+        for job in queue:
+            print(f"{'done' if job.done() else 'todo'}  {job.name}")
+        return 0
+    return 1 if run_jobs(queue, args.jobs, layout.runs / "logs", report) else 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
