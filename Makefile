@@ -7,7 +7,7 @@ BIN := $(VENV)/bin
 BUDGET ?=
 export MUJOCO_GL ?= egl
 
-.PHONY: install test smoke bench gpu-check lint table1 table2 table3 ablations figures tables-from-records scores study pilot learning-check clean
+.PHONY: install test smoke bench gpu-check lint table1 table2 table3 ablations figures tables-from-records scores study pilot paired learning-check clean
 
 # torch is installed first and pinned, so no multi-GB CUDA build is pulled in as a dependency.
 $(BIN)/.installed: pyproject.toml
@@ -81,6 +81,8 @@ figures: install
 tables-from-records: install
 	$(BIN)/python reproduce/report.py $(if $(EXPERIMENT),--experiment $(EXPERIMENT)) \
 	  $(if $(BUDGET),--budget $(BUDGET)) $(ARGS)
+	if [ -z "$(EXPERIMENT)" ] && [ -d results/scores/stage2_paired ]; then \
+	  $(BIN)/python reproduce/paired.py --report; fi
 	$(BIN)/python reproduce/readme_tables.py
 
 # Compact scores of every complete run of results/runs/$(EXPERIMENT) (the files to commit).
@@ -106,6 +108,16 @@ study: install
 # Beside a running study: make pilot STUDY_JOBS=1
 pilot: install
 	$(BIN)/python reproduce/pilot.py --jobs $(STUDY_JOBS) --threads $(THREADS) $(ARGS)
+
+# The paired stage-2 experiment (configs/experiment/stage2_paired.yaml, docs/metrics.md §14):
+# PH-Dreamer parents to their kept stage-2 pair, six stage-2 forks of each, paired evaluations
+# and the action-gradient check, STUDY_JOBS jobs of THREADS threads at a time (a parent's forks
+# and evaluations before the next parent; done jobs are skipped, so the same command resumes);
+# each job's compact records go to results/scores/stage2_paired/cpu/ as it ends, then the tables
+# and figures. ARGS: e.g. ARGS="--parents 0,1" or ARGS="--status". Detached:
+#   setsid nohup make paired > paired.log 2>&1 &
+paired: install
+	$(BIN)/python reproduce/paired.py --jobs $(STUDY_JOBS) --threads $(THREADS) $(ARGS)
 
 # Does each method learn at all on a small budget? Trains every comparison method on
 # LEARNING_TASK (walker_stand) at budget=cpu (complete runs are skipped, interrupted ones resume), measures
