@@ -85,7 +85,13 @@ class Layout:
     def fork(self, seed: int, arm: str, fork_seed: int) -> Path:
         (method,), (task,) = self.experiment.methods, self.experiment.tasks
         return (
-            self.runs / "forks" / method / task / f"seed{seed}" / f"frames{self.frames}" / arm
+            self.runs
+            / "forks"
+            / method
+            / task
+            / f"seed{seed}"
+            / f"frames{self.frames}"
+            / arm
             / f"fork_seed{fork_seed}"
         )
 
@@ -108,7 +114,9 @@ def export_records(run_dir: Path, folder: Path) -> None:
     rows = records.read_eval(run_dir / records.EVAL_FILE)
     records.atomic_write_text(folder / scores.EVAL_FILE, scores.eval_text(rows))
     if (run_dir / records.TRAIN_FILE).exists():
-        records.atomic_write_bytes(folder / scores.TRAIN_TRACE_FILE, scores.train_trace_bytes(run_dir))
+        records.atomic_write_bytes(
+            folder / scores.TRAIN_TRACE_FILE, scores.train_trace_bytes(run_dir)
+        )
 
 
 def jobs(layout: Layout, parents: list[int], episodes: int, threads: int) -> list[Job]:
@@ -122,17 +130,32 @@ def jobs(layout: Layout, parents: list[int], episodes: int, threads: int) -> lis
         out.append(
             Job(
                 parent_name,
-                [*train, f"experiment={layout.experiment.name}", f"seed={p}",
-                 f"torch_threads={threads}", f"hydra.sweep.dir={layout.runs.resolve()}"],
+                [
+                    *train,
+                    f"experiment={layout.experiment.name}",
+                    f"seed={p}",
+                    f"torch_threads={threads}",
+                    f"hydra.sweep.dir={layout.runs.resolve()}",
+                ],
                 pair.exists,
-                export=lambda d=parent_dir, p=p: export_records(d, layout.scores / "parents" / f"seed{p}"),
+                export=lambda d=parent_dir, p=p: export_records(
+                    d, layout.scores / "parents" / f"seed{p}"
+                ),
             )
         )
         out.append(
             Job(
                 f"gradient {p}",
-                python("action_gradient.py", parent_dir, "--kept", n, "--out", layout.gradient(p),
-                       "--threads", threads),
+                python(
+                    "action_gradient.py",
+                    parent_dir,
+                    "--kept",
+                    n,
+                    "--out",
+                    layout.gradient(p),
+                    "--threads",
+                    threads,
+                ),
                 layout.gradient(p).exists,
                 [parent_name],
             )
@@ -140,8 +163,18 @@ def jobs(layout: Layout, parents: list[int], episodes: int, threads: int) -> lis
         out.append(
             Job(
                 f"evaluate parent {p}",
-                python("paired_eval.py", parent_dir, "--kept", n, "--episodes", episodes,
-                       "--out", layout.evaluation(p, paired.PARENT_ARM), "--threads", threads),
+                python(
+                    "paired_eval.py",
+                    parent_dir,
+                    "--kept",
+                    n,
+                    "--episodes",
+                    episodes,
+                    "--out",
+                    layout.evaluation(p, paired.PARENT_ARM),
+                    "--threads",
+                    threads,
+                ),
                 layout.evaluation(p, paired.PARENT_ARM).exists,
                 [parent_name],
             )
@@ -153,9 +186,16 @@ def jobs(layout: Layout, parents: list[int], episodes: int, threads: int) -> lis
                 out.append(
                     Job(
                         fork_name,
-                        [*train, f"fork.parent={parent_dir}", f"fork.frames={n}", f"fork.seed={k}",
-                         f"fork.arm={arm}", *spec["overrides"], f"torch_threads={threads}",
-                         f"hydra.run.dir={run_dir}"],
+                        [
+                            *train,
+                            f"fork.parent={parent_dir}",
+                            f"fork.frames={n}",
+                            f"fork.seed={k}",
+                            f"fork.arm={arm}",
+                            *spec["overrides"],
+                            f"torch_threads={threads}",
+                            f"hydra.run.dir={run_dir}",
+                        ],
                         lambda d=run_dir: records.is_complete(d),
                         [parent_name],
                         export=lambda d=run_dir, p=p, arm=arm, k=k: export_records(
@@ -167,8 +207,16 @@ def jobs(layout: Layout, parents: list[int], episodes: int, threads: int) -> lis
                 out.append(
                     Job(
                         f"evaluate {p} {arm} {k}",
-                        python("paired_eval.py", run_dir, "--episodes", episodes, "--out", target,
-                               "--threads", threads),
+                        python(
+                            "paired_eval.py",
+                            run_dir,
+                            "--episodes",
+                            episodes,
+                            "--out",
+                            target,
+                            "--threads",
+                            threads,
+                        ),
                         target.exists,
                         [fork_name],
                     )
@@ -180,6 +228,9 @@ def run_jobs(queue: list[Job], slots: int, logs: Path, report: Callable[[], None
     """Run the queue, `slots` at a time; returns the number of failed jobs."""
     logs.mkdir(parents=True, exist_ok=True)
     finished = {job.name for job in queue if job.done()}
+    for job in queue:  # records of jobs done before (e.g. a parent trained by hand)
+        if job.name in finished:
+            job.export()
     failed: set[str] = set()
     running: dict[str, tuple[Job, subprocess.Popen]] = {}
     pending = [job for job in queue if job.name not in finished]
@@ -195,7 +246,10 @@ def run_jobs(queue: list[Job], slots: int, logs: Path, report: Callable[[], None
             elif all(need in finished for need in job.needs):
                 pending.remove(job)
                 log = open(logs / f"{job.name.replace(' ', '_')}.log", "ab")  # noqa: SIM115
-                running[job.name] = (job, subprocess.Popen(job.command, cwd=REPO, stdout=log, stderr=log, env=env))
+                running[job.name] = (
+                    job,
+                    subprocess.Popen(job.command, cwd=REPO, stdout=log, stderr=log, env=env),
+                )
                 print(f"paired.py: {job.name}: started", flush=True)
         time.sleep(2)
         for name, (job, proc) in list(running.items()):
@@ -217,7 +271,9 @@ def write_report(layout: Layout, tables_root: Path, figures_root: Path) -> list[
     """Tables and figures from the compact records; [] while no run has both arms evaluated."""
     from phbench.results import paired_report
 
-    return paired_report.write(layout.scores, layout.plan, tables_root, figures_root, layout.experiment)
+    return paired_report.write(
+        layout.scores, layout.plan, tables_root, figures_root, layout.experiment
+    )
 
 
 def parser() -> argparse.ArgumentParser:
@@ -244,15 +300,25 @@ def main(argv: list[str] | None = None) -> int:
     if not experiment.paired:
         raise SystemExit(f"paired.py: experiment {args.experiment} has no paired plan")
     layout = Layout(experiment, args.runs_root, args.scores_dir)
-    report = lambda: [print(f"wrote {p}") for p in write_report(layout, args.tables_dir, args.figures_dir)]  # noqa: E731
+
+    def report() -> list[Path]:
+        written = write_report(layout, args.tables_dir, args.figures_dir)
+        for path in written:
+            print(f"wrote {path}")
+        return written
+
     if args.report:
         if not report():
-            raise SystemExit(f"paired.py: no paired evaluations in {layout.scores}: nothing written")
+            raise SystemExit(
+                f"paired.py: no paired evaluations in {layout.scores}: nothing written"
+            )
         return 0
     seeds = [int(s) for s in args.parents.split(",")] if args.parents else list(experiment.seeds)
     unknown = sorted(set(seeds) - set(experiment.seeds))
     if unknown:
-        raise SystemExit(f"paired.py: parents {unknown} not in {experiment.name}: {list(experiment.seeds)}")
+        raise SystemExit(
+            f"paired.py: parents {unknown} not in {experiment.name}: {list(experiment.seeds)}"
+        )
     queue = jobs(layout, seeds, int(experiment.paired["eval_episodes"]), args.threads)
     if args.status:
         for job in queue:

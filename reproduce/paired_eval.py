@@ -36,7 +36,11 @@ def parser() -> argparse.ArgumentParser:
 
 
 def checkpoint(run: Path, kept: int | None) -> Path:
-    path = run / records.CHECKPOINT_FILE if kept is None else kept_pair_dir(run, kept) / KEPT_CHECKPOINT
+    path = (
+        run / records.CHECKPOINT_FILE
+        if kept is None
+        else kept_pair_dir(run, kept) / KEPT_CHECKPOINT
+    )
     if not path.is_file():
         raise SystemExit(f"paired_eval.py: {path} does not exist")
     return path

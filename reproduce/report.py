@@ -46,7 +46,9 @@ def folders(args: argparse.Namespace) -> list[str]:
         if Path(root).is_dir():
             found |= {p.name for p in Path(root).iterdir() if p.is_dir() and any(p.rglob(has))}
     # A paired experiment's folder has its own tables (reproduce/paired.py --report).
-    paired = {e.experiment_name for n in catalog.experiment_names() if (e := catalog.experiment(n)).paired}
+    paired = {
+        e.experiment_name for n in catalog.experiment_names() if (e := catalog.experiment(n)).paired
+    }
     found -= paired
     if not found:
         raise SelectionError(

@@ -90,7 +90,9 @@ def parse(args: Sequence[str]) -> ForkCommand:
         if key.startswith("fork."):
             name = key.removeprefix("fork.")
             if name not in FORK_KEYS:
-                raise ForkError(f"unknown fork key '{key}'; valid: fork.{', fork.'.join(FORK_KEYS)}")
+                raise ForkError(
+                    f"unknown fork key '{key}'; valid: fork.{', fork.'.join(FORK_KEYS)}"
+                )
             fork[name] = value
         elif key == "hydra.run.dir":
             run_dir = Path(value)
@@ -98,7 +100,10 @@ def parse(args: Sequence[str]) -> ForkCommand:
             overrides.append((key, value))
     missing = [f"fork.{k}" for k in ("parent", "frames", "seed") if k not in fork]
     if missing:
-        raise ForkError(f"a fork needs {', '.join(missing)} (fork.parent=<run dir> fork.frames=<N> fork.seed=<k>)")
+        raise ForkError(
+            f"a fork needs {', '.join(missing)} "
+            "(fork.parent=<run dir> fork.frames=<N> fork.seed=<k>)"
+        )
     for name in ("frames", "seed"):
         if not fork[name].isdigit():
             raise ForkError(f"fork.{name}={fork[name]} (valid: a non-negative integer)")
@@ -108,7 +113,9 @@ def parse(args: Sequence[str]) -> ForkCommand:
     arm = fork.get("arm")
     if arm is not None and (not arm or "/" in arm or arm.startswith(".")):
         raise ForkError(f"fork.arm={arm} (valid: a folder name without '/')")
-    return ForkCommand(Path(fork["parent"]), int(fork["frames"]), seed, arm, tuple(overrides), run_dir)
+    return ForkCommand(
+        Path(fork["parent"]), int(fork["frames"]), seed, arm, tuple(overrides), run_dir
+    )
 
 
 def kept_frames(parent: Path) -> list[int]:
@@ -154,7 +161,8 @@ def fork_config(command: ForkCommand) -> tuple[DictConfig, Path]:
         listed = ", ".join(map(str, kept)) or "none"
         raise ForkError(
             f"fork.frames={command.frames}: {parent} kept no checkpoint pair there "
-            f"(kept at: {listed}); a run keeps pairs at keep_checkpoints and its method's stage starts"
+            f"(kept at: {listed}); a run keeps pairs at keep_checkpoints and at its method's "
+            "stage starts"
         )
     cfg = OmegaConf.load(config_path)
     if "fork" in cfg:
@@ -168,21 +176,28 @@ def fork_config(command: ForkCommand) -> tuple[DictConfig, Path]:
                 f"or a parameter's shape (valid: {', '.join(p + '*' for p in FORKABLE_PREFIXES)}, "
                 f"{', '.join(FORKABLE_KEYS)}, and the runtime keys {', '.join(RUNTIME_KEYS)})"
             )
-        if key.split(".")[0] not in RUNTIME_KEYS and OmegaConf.select(cfg, key, default="<none>") == "<none>":
+        if (
+            key.split(".")[0] not in RUNTIME_KEYS
+            and OmegaConf.select(cfg, key, default="<none>") == "<none>"
+        ):
             raise ForkError(f"{key}: the parent's config has no such key")
         OmegaConf.update(cfg, key, _parse_value(value), merge=False, force_add=True)
-    manifest = _parent_manifest(parent)
     arm = command.arm or default_arm(command.overrides)
-    cfg.fork = {
+    cfg.fork = fork_node(parent, command.frames, command.seed, arm, _parent_manifest(parent))
+    run_dir = command.run_dir or fork_run_dir(cfg)
+    return cfg, run_dir
+
+
+def fork_node(parent: Path, frames: int, seed: int, arm: str, manifest: dict[str, Any]) -> dict:
+    """The `fork` node of a fork's config: what it was forked from."""
+    return {
         "parent": str(parent),
-        "frames": command.frames,
-        "seed": command.seed,
+        "frames": int(frames),
+        "seed": int(seed),
         "arm": arm,
         "parent_config_sha256": manifest.get("config_sha256", "unknown"),
         "parent_commit": manifest.get("git", {}).get("commit", "unknown"),
     }
-    run_dir = command.run_dir or fork_run_dir(cfg)
-    return cfg, run_dir
 
 
 def fork_run_dir(cfg: DictConfig, root: Path = RUNS_ROOT) -> Path:

@@ -118,8 +118,13 @@ def test_a_stopped_run_rerun_with_the_same_limit_does_nothing(parent) -> None:
 
 def fork(parent: Path, run_dir: Path, seed: int, *extra: str) -> subprocess.CompletedProcess:
     return train(
-        f"fork.parent={parent}", f"fork.frames={STAGE2}", f"fork.seed={seed}", "fork.arm=frozen",
-        "method.constraints.dual_lr=0", *extra, f"hydra.run.dir={run_dir}",
+        f"fork.parent={parent}",
+        f"fork.frames={STAGE2}",
+        f"fork.seed={seed}",
+        "fork.arm=frozen",
+        "method.constraints.dual_lr=0",
+        *extra,
+        f"hydra.run.dir={run_dir}",
     )
 
 
@@ -133,10 +138,18 @@ def test_a_fork_starts_from_the_parents_pair(parent, tmp_path) -> None:
     assert theirs["state_dict"].keys() == ours["state_dict"].keys()
     for key, value in theirs["state_dict"].items():
         assert torch.equal(value, ours["state_dict"][key]), key
-    for a, b in zip(theirs["optimizer_states"][0]["state"].values(), ours["optimizer_states"][0]["state"].values(), strict=True):
+    for a, b in zip(
+        theirs["optimizer_states"][0]["state"].values(),
+        ours["optimizer_states"][0]["state"].values(),
+        strict=True,
+    ):
         for name in a:
             assert torch.equal(torch.as_tensor(a[name]), torch.as_tensor(b[name])), name
-    replay = run_dir / "checkpoints" / records.loop_counters(run_dir / records.CHECKPOINT_FILE)["replay_file"]
+    replay = (
+        run_dir
+        / "checkpoints"
+        / records.loop_counters(run_dir / records.CHECKPOINT_FILE)["replay_file"]
+    )
     with np.load(kept / KEPT_REPLAY) as p, np.load(replay) as f:
         np.testing.assert_array_equal(p["total"], f["total"])
         for key in p.files:
@@ -155,7 +168,11 @@ def test_a_fork_starts_from_the_parents_pair(parent, tmp_path) -> None:
 @pytest.fixture(scope="module")
 def forked(parent, tmp_path_factory) -> dict[str, Path]:
     root = tmp_path_factory.mktemp("forks")
-    runs = {"a": (0, "experiment_name=a"), "b": (0, "experiment_name=b"), "other": (1, "experiment_name=a")}
+    runs = {
+        "a": (0, "experiment_name=a"),
+        "b": (0, "experiment_name=b"),
+        "other": (1, "experiment_name=a"),
+    }
     out = {}
     for name, (seed, extra) in runs.items():
         proc = fork(parent, root / name, seed, extra)
@@ -173,7 +190,9 @@ def test_the_same_fork_command_trains_the_same_fork(forked) -> None:
     evals = [pd.read_csv(r / "eval.csv").drop(columns="wall_s") for r in (a, b)]
     pd.testing.assert_frame_equal(*evals)
     rows = [update_rows(r) for r in (a, b)]
-    columns = [c for c in rows[0].columns if c.startswith("train/") and "wall" not in c and "fps" not in c]
+    columns = [
+        c for c in rows[0].columns if c.startswith("train/") and "wall" not in c and "fps" not in c
+    ]
     pd.testing.assert_frame_equal(rows[0][columns], rows[1][columns])
     summary = json.loads((a / records.SUMMARY_FILE).read_text())
     assert summary["fork"]["arm"] == "frozen" and summary["env_frames"] == 160

@@ -193,6 +193,13 @@ def shipped() -> dict[tuple[str, str, str], dict]:
     loggers = compose_many(*[[f"logger={g}"] for g in LOGGERS])
     for logger, config in zip(LOGGERS, loggers, strict=True):
         configs[("smoke", f"logger={logger}", "")] = config
+    # a fork of a paired experiment's parent, with a kept pair asked for (phbench.fork)
+    from phbench.fork import fork_node
+
+    fork = copy.deepcopy(configs[("cpu", "experiment=stage2_paired", "")])
+    fork["keep_checkpoints"] = [18_000]
+    fork["fork"] = fork_node(Path("parent"), 16_000, 1, "frozen", {"config_sha256": "0" * 64})
+    configs[("cpu", "fork", "")] = fork
     # each budget as composed with its own model, checked against the substitution above
     for budget, base in budgets.items():
         assert configs[(budget, base["method"]["name"], base["model"]["name"])] == base

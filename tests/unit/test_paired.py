@@ -25,7 +25,9 @@ def test_action_l2_value_and_gradient_by_hand() -> None:
 
 
 def test_one_constraint_runs_the_same_calibration_and_ascent() -> None:
-    dual = DualAscent(calibration_updates=2, lr=0.1, margin=0.5, names=CONSTRAINT_NAMES["action_l2"])
+    dual = DualAscent(
+        calibration_updates=2, lr=0.1, margin=0.5, names=CONSTRAINT_NAMES["action_l2"]
+    )
     for value in (2.0, 4.0):
         penalty, stats = dual.penalty(torch.tensor(value))
         assert penalty.item() == 0.0 and stats["calibrating"] == 1
@@ -55,7 +57,10 @@ def test_stage2_starts_at_the_first_frame_of_stage_2(ph_agent) -> None:
 
 def test_a_fork_replaces_the_dual_state_and_refuses_a_begun_one(walker_info, ph_agent) -> None:
     l2 = make_agent(
-        "ph_dreamer", walker_info, "budget.env_frames=20000", "method.constraints.kind=action_l2",
+        "ph_dreamer",
+        walker_info,
+        "budget.env_frames=20000",
+        "method.constraints.kind=action_l2",
         "method.constraints.calibration_updates=7",
     )
     checkpoint = {"state_dict": {k: v.clone() for k, v in ph_agent.state_dict().items()}}
@@ -126,11 +131,15 @@ def test_a_detection_needs_the_interval_and_every_parent() -> None:
             frame("strong", 0, p, [100, 100], [10 * factor, 10 * factor]),
         ]
     episodes = paired.episode_measures(pd.concat(rows, ignore_index=True))
-    table = paired.contrast_rows(episodes, [paired.Contrast("strong", "frozen", ("tec",), True)], "frozen")
+    table = paired.contrast_rows(
+        episodes, [paired.Contrast("strong", "frozen", ("tec",), True)], "frozen"
+    )
     assert bool(table["detected"].iloc[0])
     rows[-1] = frame("strong", 0, 3, [100, 100], [12.0, 12.0])  # one parent the other way
     episodes = paired.episode_measures(pd.concat(rows, ignore_index=True))
-    table = paired.contrast_rows(episodes, [paired.Contrast("strong", "frozen", ("tec",), True)], "frozen")
+    table = paired.contrast_rows(
+        episodes, [paired.Contrast("strong", "frozen", ("tec",), True)], "frozen"
+    )
     assert not bool(table["detected"].iloc[0]) and not bool(table["same_sign"].iloc[0])
 
 
@@ -148,7 +157,9 @@ def test_paired_episodes_share_start_states_and_noise(walker_info) -> None:
     from phbench.probes import LoadedRun
     from tests.helpers import compose_config
 
-    cfg = compose_config("method=r2dreamer", "model=tiny", "env.task=walker_walk", "env.time_limit=20")
+    cfg = compose_config(
+        "method=r2dreamer", "model=tiny", "env.task=walker_walk", "env.time_limit=20"
+    )
     noise: list[list[bytes]] = []
 
     def loaded(seed: int) -> LoadedRun:
@@ -183,7 +194,8 @@ def test_paired_eval_refuses_runs_of_different_tasks(tmp_path) -> None:
     for name, task in (("a", "walker_walk"), ("b", "cheetah_run")):
         (tmp_path / name / ".hydra").mkdir(parents=True)
         (tmp_path / name / ".hydra" / "config.yaml").write_text(
-            f"env: {{task: {task}, image_size: 64, action_repeat: 2, time_limit: 1000, camera: null}}\n"
+            f"env: {{task: {task}, image_size: 64, action_repeat: 2, time_limit: 1000, "
+            "camera: null}\n"
         )
     with pytest.raises(paired_eval.PairedEvalError, match="walker_walk.*cheetah_run"):
         paired_eval.check_same_task([tmp_path / "a", tmp_path / "b"])

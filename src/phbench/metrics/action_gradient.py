@@ -116,8 +116,16 @@ def summarize(rows: pd.DataFrame) -> pd.DataFrame:
         n = len(cos)
         mean = float(cos.mean()) if n else float("nan")
         low, high = t_interval(cos)
-        agree = float((np.sign(moved[name]) == np.sign(moved["mujoco"])).mean()) if len(moved) else float("nan")
-        rho = float(stats.spearmanr(rows[name], rows["mujoco"]).statistic) if len(rows) > 2 else float("nan")
+        agree = (
+            float((np.sign(moved[name]) == np.sign(moved["mujoco"])).mean())
+            if len(moved)
+            else float("nan")
+        )
+        rho = (
+            float(stats.spearmanr(rows[name], rows["mujoco"]).statistic)
+            if len(rows) > 2
+            else float("nan")
+        )
         out.append(
             {
                 "predictor": name,

@@ -187,5 +187,7 @@ def t_interval(values: Sequence[float], confidence: float = CONFIDENCE) -> tuple
     if x.size < 2:
         return float("nan"), float("nan")
     point = float(x.mean())
-    half = float(scipy_stats.t.ppf((1 + confidence) / 2, x.size - 1)) * x.std(ddof=1) / np.sqrt(x.size)
+    half = (
+        float(scipy_stats.t.ppf((1 + confidence) / 2, x.size - 1)) * x.std(ddof=1) / np.sqrt(x.size)
+    )
     return point - half, point + half

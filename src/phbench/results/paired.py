@@ -67,10 +67,14 @@ def check_pairing(episodes: pd.DataFrame) -> None:
     for parent, group in episodes.groupby("parent_seed"):
         starts = group.groupby(["arm", "fork_seed"])["start_state"].apply(tuple)
         if starts.nunique() > 1:
-            raise ValueError(f"parent seed {parent}: runs were evaluated from different start states")
+            raise ValueError(
+                f"parent seed {parent}: runs were evaluated from different start states"
+            )
 
 
-def arm_episodes(episodes: pd.DataFrame, parent: int, arm: str, fork_seed: int | None = None) -> pd.DataFrame:
+def arm_episodes(
+    episodes: pd.DataFrame, parent: int, arm: str, fork_seed: int | None = None
+) -> pd.DataFrame:
     """(episodes, measures) of one arm at one parent, fork seeds averaged (or one seed's)."""
     group = episodes[(episodes["parent_seed"] == parent) & (episodes["arm"] == arm)]
     if fork_seed is not None:
@@ -81,8 +85,12 @@ def arm_episodes(episodes: pd.DataFrame, parent: int, arm: str, fork_seed: int |
 
 
 def per_parent(
-    episodes: pd.DataFrame, arm: str, against: str, measure: str,
-    arm_seed: int | None = None, against_seed: int | None = None,
+    episodes: pd.DataFrame,
+    arm: str,
+    against: str,
+    measure: str,
+    arm_seed: int | None = None,
+    against_seed: int | None = None,
 ) -> dict[int, float]:
     """d_p for every parent that has both arms: the episode-mean difference of `measure`."""
     out = {}
@@ -93,7 +101,9 @@ def per_parent(
         except KeyError:
             continue
         if not a.index.equals(b.index):
-            raise ValueError(f"parent seed {parent}: arms '{arm}' and '{against}' have different episodes")
+            raise ValueError(
+                f"parent seed {parent}: arms '{arm}' and '{against}' have different episodes"
+            )
         out[int(parent)] = float((a - b).mean())
     return out
 

@@ -30,21 +30,36 @@ def _number(value: float, decimals: int = 3) -> str:
     return "" if value is None or not np.isfinite(value) else f"{value:.{decimals}f}"
 
 
+def _with_interval(row: pd.Series, prefix: str, decimals: int) -> str:
+    """`mean [low, high]` of a contrast row's columns `<prefix>mean|low|high`."""
+    mean, low, high = (_number(row[f"{prefix}{k}"], decimals) for k in ("mean", "low", "high"))
+    return f"{mean} [{low}, {high}]"
+
+
 def contrasts_markdown(table: pd.DataFrame, parents: list[int]) -> str:
-    head = ["contrast", "measure", *[f"parent {p}" for p in parents], "mean [95% t CI]",
-            "A/A null [95% t CI]", "in A/A units", "rule"]
+    head = [
+        "contrast",
+        "measure",
+        *[f"parent {p}" for p in parents],
+        "mean [95% t CI]",
+        "A/A null [95% t CI]",
+        "in A/A units",
+        "rule",
+    ]
     lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
     for _, row in table.iterrows():
         decimals = 1 if row["measure"] == "return" else 3
-        rule = ("detected" if row["detected"] else "not detected") if row["primary"] else "exploratory"
+        rule = (
+            ("detected" if row["detected"] else "not detected") if row["primary"] else "exploratory"
+        )
         if row["measure"] == "return" and row.get("equal_return") is True:
             rule += "; equal return"
         cells = [
             f"{row['arm']} vs {row['against']}",
             MEASURE_LABELS[row["measure"]],
             *[_number(row.get(f"parent{p}", np.nan), decimals) for p in parents],
-            f"{_number(row['mean'], decimals)} [{_number(row['low'], decimals)}, {_number(row['high'], decimals)}]",
-            f"{_number(row['aa_mean'], decimals)} [{_number(row['aa_low'], decimals)}, {_number(row['aa_high'], decimals)}]",
+            _with_interval(row, "", decimals),
+            _with_interval(row, "aa_", decimals),
             _number(row["in_aa_units"], 2),
             rule,
         ]
@@ -61,11 +76,14 @@ def contrasts_latex(table: pd.DataFrame) -> str:
     ]
     for _, row in table.iterrows():
         d = 1 if row["measure"] == "return" else 3
-        rule = ("detected" if row["detected"] else "not detected") if row["primary"] else "exploratory"
+        rule = (
+            ("detected" if row["detected"] else "not detected") if row["primary"] else "exploratory"
+        )
         name = f"{row['arm']} vs {row['against']}".replace("_", r"\_")
         lines.append(
             f"{name} & {MEASURE_LABELS[row['measure']]} & {_number(row['mean'], d)} & "
-            f"[{_number(row['low'], d)}, {_number(row['high'], d)}] & {_number(row['aa_mean'], d)} & {rule} \\\\"
+            f"[{_number(row['low'], d)}, {_number(row['high'], d)}] & "
+            f"{_number(row['aa_mean'], d)} & {rule} \\\\"
         )
     lines += [r"\bottomrule", r"\end{tabular}"]
     return "\n".join(lines) + "\n"
@@ -105,12 +123,17 @@ def figure(means: pd.DataFrame, reference: str, x: str, path: Path, xlabel: str)
     arms = sorted(means["arm"].unique(), key=lambda a: (a != reference, a))
     colours = dict(zip(arms, sns.color_palette("colorblind", len(arms)), strict=False))
     fig, ax = plt.subplots(figsize=(5.5, 4.0))
-    for parent, group in means.groupby("parent_seed"):
+    for _, group in means.groupby("parent_seed"):
         ref = group[group["arm"] == reference]
         for _, row in group.iterrows():
             if len(ref) and row["arm"] != reference:
-                ax.plot([ref[x].iloc[0], row[x]], [ref["tec"].iloc[0], row["tec"]],
-                        color=colours[row["arm"]], lw=0.8, alpha=0.6)
+                ax.plot(
+                    [ref[x].iloc[0], row[x]],
+                    [ref["tec"].iloc[0], row["tec"]],
+                    color=colours[row["arm"]],
+                    lw=0.8,
+                    alpha=0.6,
+                )
     for arm, group in means.groupby("arm"):
         ax.scatter(group[x], group["tec"], color=colours[arm], label=arm, s=28, zorder=3)
     ax.set_xlabel(xlabel)
@@ -122,13 +145,19 @@ def figure(means: pd.DataFrame, reference: str, x: str, path: Path, xlabel: str)
     for suffix in (".png", ".pdf"):
         target = path.with_suffix(suffix)
         target.parent.mkdir(parents=True, exist_ok=True)
-        fig.savefig(target, dpi=150, metadata={"CreationDate": None} if suffix == ".pdf" else {"Software": None})
+        fig.savefig(
+            target,
+            dpi=150,
+            metadata={"CreationDate": None} if suffix == ".pdf" else {"Software": None},
+        )
         written.append(target)
     plt.close(fig)
     return written
 
 
-def write(scores: Path, plan: Mapping, tables_root: Path, figures_root: Path, experiment) -> list[Path]:
+def write(
+    scores: Path, plan: Mapping, tables_root: Path, figures_root: Path, experiment
+) -> list[Path]:
     """Every paired table and figure that the records allow; the paths written."""
     budget = experiment.budget or "cpu"
     tables = Path(tables_root) / experiment.experiment_name / budget
@@ -136,7 +165,9 @@ def write(scores: Path, plan: Mapping, tables_root: Path, figures_root: Path, ex
     written: list[Path] = []
     gradient = gradient_table(scores / "action_gradient")
     if not gradient.empty:
-        records.atomic_write_text(tables / "action_gradient.csv", gradient.to_csv(index=False, float_format="%.6g"))
+        records.atomic_write_text(
+            tables / "action_gradient.csv", gradient.to_csv(index=False, float_format="%.6g")
+        )
         records.atomic_write_text(tables / "action_gradient.md", gradient_markdown(gradient))
         written += [tables / "action_gradient.csv", tables / "action_gradient.md"]
     try:
@@ -146,22 +177,41 @@ def write(scores: Path, plan: Mapping, tables_root: Path, figures_root: Path, ex
     episodes = paired.episode_measures(raw)
     paired.check_pairing(episodes)
     means = paired.arm_means(episodes)
-    records.atomic_write_text(tables / "paired_arms.csv", means.to_csv(index=False, float_format="%.6g"))
+    records.atomic_write_text(
+        tables / "paired_arms.csv", means.to_csv(index=False, float_format="%.6g")
+    )
     written.append(tables / "paired_arms.csv")
     reference = plan["reference"]
     contrasts = [
-        c for c in paired.contrasts_of(plan)
+        c
+        for c in paired.contrasts_of(plan)
         if {c.arm, c.against} <= set(episodes["arm"]) and reference in set(episodes["arm"])
     ]
     if contrasts:
         table = paired.contrast_rows(episodes, contrasts, reference)
         parents = sorted(int(p) for p in episodes["parent_seed"].unique())
-        records.atomic_write_text(tables / "paired_contrasts.csv", table.to_csv(index=False, float_format="%.6g"))
-        records.atomic_write_text(tables / "paired_contrasts.md", contrasts_markdown(table, parents))
+        records.atomic_write_text(
+            tables / "paired_contrasts.csv", table.to_csv(index=False, float_format="%.6g")
+        )
+        records.atomic_write_text(
+            tables / "paired_contrasts.md", contrasts_markdown(table, parents)
+        )
         records.atomic_write_text(tables / "paired_contrasts.tex", contrasts_latex(table))
         written += [tables / f"paired_contrasts.{s}" for s in ("csv", "md", "tex")]
     forks = means[means["arm"] != paired.PARENT_ARM]
     if reference in set(forks["arm"]):
-        written += figure(forks, reference, "return", figures / "paired_tec_return", "return, mean over paired episodes")
-        written += figure(forks, reference, "mean_abs_action", figures / "paired_tec_action", "mean |a| over steps and dims")
+        written += figure(
+            forks,
+            reference,
+            "return",
+            figures / "paired_tec_return",
+            "return, mean over paired episodes",
+        )
+        written += figure(
+            forks,
+            reference,
+            "mean_abs_action",
+            figures / "paired_tec_action",
+            "mean |a| over steps and dims",
+        )
     return written
