@@ -402,7 +402,7 @@ class OnlineLoop(L.Callback):
                 **{k: self.run_info[k] for k in ("method", "task", "seed", "budget", "experiment")},
                 "env_frames": self.env_frames,
                 "final_return": float(returns.mean()),
-                "final_return_std": float(returns.std()),
+                "final_return_std": float(returns.std(ddof=1)) if len(returns) > 1 else 0.0,
                 "updates": self.updates,
                 "wall_s": round(self.wall_s, 1),
                 "status": "complete",

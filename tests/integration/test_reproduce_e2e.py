@@ -100,7 +100,7 @@ def test_reduced_table1_through_submitit_local(swept: dict) -> None:
 
     # The table has every cell of the grid, states its budget, and the paper rows are there.
     table = pd.read_csv(tables / "table1_returns.csv", comment="#", dtype=str)
-    ours = table[table["statistic"] == "ours: best of seeds"]
+    ours = table[table["statistic"] == "ours: best of seeds (the paper's statistic)"]
     assert len(ours) == len(METHODS)
     for column in ("Cheetah-Run", "Walker-W"):
         assert ours[column].str.fullmatch(r"-?\d+\.\d").all(), ours[column]

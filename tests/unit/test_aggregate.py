@@ -678,7 +678,7 @@ def test_energy_alignment_table_holds_each_runs_r_and_nrmse(runs_root, scores_ro
     assert got["value"] == pytest.approx(np.mean(expected))
 
 
-def test_differences_to_r2dreamer_with_bootstrap_and_welch_cis(tmp_path) -> None:
+def test_differences_to_r2dreamer_with_welch_cis_and_bootstrap_from_five_seeds(tmp_path) -> None:
     runs = tmp_path / "runs"
     for method in ("r2dreamer", "ph_dreamer"):
         for seed in range(3):
@@ -690,20 +690,19 @@ def test_differences_to_r2dreamer_with_bootstrap_and_welch_cis(tmp_path) -> None
     methods = ["r2dreamer", "ph_dreamer", "dreamerv3", "hrssm"]
     data = aggregate.differences(chosen, methods, ["cheetah_run"])
     assert data.rows == ["ph_dreamer", "dreamerv3", "hrssm"]
+    assert data.stats == ["welch"]  # 3 seeds: no bootstrap sub-row
     finals = {
         m: np.array([fixture.final_return(m, "cheetah_run", s) for s in range(3)])
         for m in ("ph_dreamer", "r2dreamer")
     }
     gap = finals["ph_dreamer"].mean() - finals["r2dreamer"].mean()
-    boot = data.cell("ph_dreamer", "bootstrap", "return")
-    assert boot["value"] == pytest.approx(gap) and boot["low"] < gap < boot["high"]
     welch = data.cell("ph_dreamer", "welch", "return")
     expected = stats.welch_difference_ci([finals["ph_dreamer"]], [finals["r2dreamer"]])
+    assert welch["value"] == pytest.approx(gap)
     assert (welch["low"], welch["high"]) == pytest.approx(expected)
-    assert welch["low"] < boot["low"] and boot["high"] < welch["high"]  # 3 seeds: t is wider
-    assert data.cell("ph_dreamer", "bootstrap", "tec_work")["value"] < 0  # 0.9 x R2's energy
+    assert data.cell("ph_dreamer", "welch", "tec_work")["value"] < 0  # 0.9 x R2's energy
     # MSJ in millions, as in the runs table.
-    msj = data.cell("ph_dreamer", "bootstrap", "msj")["value"]
+    msj = data.cell("ph_dreamer", "welch", "msj")["value"]
     last = {
         m: np.mean(
             [
@@ -715,22 +714,34 @@ def test_differences_to_r2dreamer_with_bootstrap_and_welch_cis(tmp_path) -> None
     }
     assert msj == pytest.approx((last["ph_dreamer"] - last["r2dreamer"]) / 1e6)
     text = tables.to_csv(data)
-    assert "MSJ (1e6)" in text
+    assert "MSJ (1e6)" in text and "bootstrap" not in text.split("\n", 2)[2]
     for method, count in (("dreamerv3", 1), ("hrssm", 2)):  # too few seeds: the count instead
-        for stat in ("bootstrap", "welch"):
-            few = data.cell(method, stat, "return")
-            assert few["n"] == count and np.isnan(few["low"]) and np.isnan(few["high"])
+        few = data.cell(method, "welch", "return")
+        assert few["n"] == count and np.isnan(few["low"]) and np.isnan(few["high"])
         assert f"(n={count})" in text
-    # Identical seeds on both sides: the interval collapses onto the difference.
-    point, low, high = aggregate.difference_ci([np.full(4, 3.0)], [np.full(5, 1.0)])
-    assert point == low == high == 2.0
-    # Three seeds: Table 1's caption says what its IQM and interval reduce to, and they do.
+    # Three seeds: Table 1 shows the mean's t interval and no IQM.
     returns = aggregate.table1_returns(chosen, ["r2dreamer", "dreamerv3"], ["cheetah_run"])
-    assert "trims none (it is the mean)" in tables.caption(returns)
+    assert "iqm" not in returns.stats and "IQM" in tables.caption(returns)
+    t = returns.cell("r2dreamer", "t", "cheetah_run")
+    assert (t["low"], t["high"]) == pytest.approx(stats.t_interval(finals["r2dreamer"]))
+    # Five seeds a side: the IQM and the (exact: 5^5 resamples) bootstrap appear.
+    for method in ("r2dreamer", "ph_dreamer"):
+        for seed in range(3, 5):
+            fixture._write_run(runs, method, "cheetah_run", seed, "smoke", complete=True)
+    chosen = report.collect(fixture.EXPERIMENT, None, None, None, runs, tmp_path / "scores")
+    five = aggregate.differences(chosen, ["r2dreamer", "ph_dreamer"], ["cheetah_run"])
+    assert five.stats == ["welch", "bootstrap"]
+    seeds5 = {
+        m: np.array([fixture.final_return(m, "cheetah_run", s) for s in range(5)])
+        for m in ("ph_dreamer", "r2dreamer")
+    }
+    boot = five.cell("ph_dreamer", "bootstrap", "return")
+    expected = stats.bootstrap_difference_ci([seeds5["ph_dreamer"]], [seeds5["r2dreamer"]])
+    assert (boot["low"], boot["high"]) == pytest.approx(expected)
+    returns = aggregate.table1_returns(chosen, ["r2dreamer", "ph_dreamer"], ["cheetah_run"])
     iqm = returns.cell("r2dreamer", "iqm", "cheetah_run")
-    assert iqm["value"] == pytest.approx(finals["r2dreamer"].mean())
-    assert (iqm["low"], iqm["high"]) == pytest.approx(
-        (finals["r2dreamer"].min(), finals["r2dreamer"].max())
+    assert "iqm" in returns.stats and iqm["value"] == pytest.approx(
+        stats.iqm(seeds5["r2dreamer"][:, None])
     )
 
 

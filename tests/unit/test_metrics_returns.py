@@ -26,7 +26,8 @@ EVAL = _eval(
 def test_final_return_is_mean_of_last_evaluation() -> None:
     final = returns.final_returns(EVAL).set_index("seed")
     assert final.loc[0, "final_return"] == 15.0 and final.loc[0, "episodes"] == 2
-    assert final.loc[0, "final_return_std"] == 5.0 and final.loc[0, "env_frames"] == 100
+    assert final.loc[0, "final_return_std"] == pytest.approx(np.sqrt(50.0))  # ddof 1
+    assert final.loc[0, "env_frames"] == 100
     assert final.loc[1, "final_return"] == 30.0 and final.loc[1, "env_frames"] == 50
 
 
@@ -46,7 +47,7 @@ def test_learning_curves_interpolate_without_extrapolating() -> None:
     np.testing.assert_allclose(seed1["return"], [4.0, 17.0, 30.0])
 
 
-def test_curve_bands_mean_and_bootstrap_extremes() -> None:
+def test_curve_bands_below_five_seeds_are_t_intervals() -> None:
     curves = pd.DataFrame(
         {
             "method": "a",
@@ -56,9 +57,28 @@ def test_curve_bands_mean_and_bootstrap_extremes() -> None:
             "return": [0.0, 0.0, 1.0, 1.0, 3.0],
         }
     )
-    bands = returns.curve_bands(curves, reps=2000).set_index("env_frames")
+    bands = returns.curve_bands(curves).set_index("env_frames")
     assert bands.loc[0.0, "mean"] == 0.5 and bands.loc[0.0, "n_seeds"] == 2
-    # Two seeds: resampled means are 0, 0.5 or 1, so the 95% band spans [0, 1].
-    assert (bands.loc[50.0, "low"], bands.loc[50.0, "high"]) == (0.0, 1.0)
-    # Only seed 1 reaches 100 frames: the band collapses onto it.
-    assert bands.loc[100.0, ["mean", "low", "high", "n_seeds"]].tolist() == [3.0, 3.0, 3.0, 1]
+    assert set(bands["band"]) == {"t"}
+    # Two seeds 0 and 1: mean 0.5, std sqrt(1/2), t(1 df, 97.5%) = 12.706: 0.5 +/- 6.353.
+    half = 12.706204736174707 * np.sqrt(0.5) / np.sqrt(2)
+    assert bands.loc[50.0, "low"] == pytest.approx(0.5 - half)
+    assert bands.loc[50.0, "high"] == pytest.approx(0.5 + half)
+    # Only seed 1 reaches 100 frames: no interval from one seed.
+    assert bands.loc[100.0, "mean"] == 3.0 and np.isnan(bands.loc[100.0, "low"])
+
+
+def test_curve_bands_from_five_seeds_are_the_exact_bootstrap() -> None:
+    curves = pd.DataFrame(
+        {
+            "method": "a",
+            "task": "t",
+            "seed": range(5),
+            "env_frames": 0.0,
+            "return": [0.0, 0.0, 0.0, 0.0, 1.0],
+        }
+    )
+    (band,) = returns.curve_bands(curves).itertuples()
+    # The resampled mean is k/5 with k ~ Binomial(5, 1/5): P(k = 0) = 0.328 > 2.5%, and
+    # P(k <= 2) = 0.942 < 97.5% <= P(k <= 3) = 0.993.
+    assert band.band == "bootstrap" and (band.low, band.high) == (0.0, pytest.approx(0.6))

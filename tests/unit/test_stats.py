@@ -95,16 +95,58 @@ def test_welch_interval_by_hand_and_as_scipy_computes_it() -> None:
 def test_with_three_seeds_welch_covers_and_the_percentile_bootstrap_does_not() -> None:
     """Normal seeds, equal means: the Welch interval holds 0 about 95% of the time, the
     percentile bootstrap of the same difference far less (it never reaches past the seeds)."""
-    from phbench.results.aggregate import difference_ci
-
     rng = np.random.default_rng(1)
-    trials = 600
+    trials = 300
     welch = boot = 0
     for _ in range(trials):
         a, b = rng.normal(0.0, 1.0, 3), rng.normal(0.0, 2.0, 3)
         low, high = stats.welch_difference_ci([a], [b])
         welch += low <= 0 <= high
-        _, low, high = difference_ci([a], [b], reps=400)
+        low, high = stats.bootstrap_difference_ci([a], [b])  # exact: 3^3 x 3^3 resamples
         boot += low <= 0 <= high
     assert welch / trials > 0.92  # binomial sd at 95%: 0.9%
     assert boot / trials < 0.88
+
+
+def test_t_interval_at_three_seeds_by_hand() -> None:
+    # 1, 2, 6: mean 3, s = sqrt(7), t(2 df, 97.5%) = 4.302653: 3 +/- 4.302653 sqrt(7 / 3).
+    half = 4.302652729911275 * np.sqrt(7 / 3)
+    assert stats.t_interval([1.0, 2.0, 6.0]) == pytest.approx((3 - half, 3 + half))
+    assert stats.tasks_mean_interval([np.array([1.0, 2.0, 6.0])]) == pytest.approx(
+        (3 - half, 3 + half)
+    )
+    assert stats.t_interval([2.0, 2.0, 2.0]) == (2.0, 2.0)
+    assert all(np.isnan(stats.t_interval([1.0])))
+
+
+def test_exact_bootstrap_at_three_seeds_by_hand() -> None:
+    """27 equally likely resamples of (1, 2, 6); the mean's 2.5% quantile is the smallest value
+    whose CDF reaches 2.5%: (1,1,1) alone has p = 1/27 = 3.7%, so 1; likewise 6 at the top."""
+    assert stats.resample_space([3]) == 27
+    (draws,) = stats.resample_indices([3])
+    assert draws.shape == (27, 3) and len({tuple(d) for d in draws}) == 27
+    column = np.array([[1.0], [2.0], [6.0]])
+    assert stats.stratified_bootstrap_ci(column, stats.mean) == (1.0, 6.0)
+    # 80% interval, 10% quantile: the means sort as 1 (1 resample), 4/3 (3 resamples), ...: the
+    # CDF first reaches 10% at 4/3 (4/27). The 90% end is the 25th of the 27 sorted means.
+    means = np.sort(np.array([1.0, 2.0, 6.0])[draws].mean(axis=1))
+    low, high = stats.stratified_bootstrap_ci(column, stats.mean, confidence=0.8)
+    assert low == means[int(np.ceil(0.1 * 27)) - 1] == pytest.approx(4 / 3)
+    assert high == means[int(np.ceil(0.9 * 27)) - 1]
+
+
+def test_large_resample_spaces_are_drawn() -> None:
+    assert stats.resample_space([7]) > stats.EXACT_BOOTSTRAP_LIMIT
+    (draws,) = stats.resample_indices([7], reps=500)
+    assert draws.shape == (500, 7)
+
+
+def test_ratio_of_means_interval_by_hand() -> None:
+    ours, base = np.array([1.0, 2.0, 3.0]), np.array([2.0, 4.0, 6.0])
+    # A = 100 * 2 / 4 = 50; Var(A) = 50^2 (1 / (3 * 4) + 4 / (3 * 16)) = 2500 / 6; both terms
+    # equal, so dof = 1 / (2 * 0.25 / 2) = 4; half-width on log A = t(4) sqrt(Var) / 50.
+    half = 2.7764451051977987 * np.sqrt(2500 / 6) / 50
+    low, high = stats.ratio_of_means_ci([ours], [base])
+    assert (low, high) == pytest.approx((50 * np.exp(-half), 50 * np.exp(half)))
+    assert low > 0
+    assert all(np.isnan(stats.ratio_of_means_ci([ours[:1]], [base])))

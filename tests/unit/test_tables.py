@@ -52,10 +52,12 @@ def test_table_matches_golden(rendered: dict, tmp_path: Path, name: str) -> None
 
 def test_missing_cells_are_marked_not_averaged(rendered: dict) -> None:
     table = _read(tables.to_csv(rendered["table1_returns"])).set_index(["id", "statistic"])
-    dreamer = table.loc[("dreamerv3", "ours: best of seeds")]
+    dreamer = table.loc[("dreamerv3", "ours: best of seeds (the paper's statistic)")]
     assert dreamer["Walker-W"] == "--" and dreamer["Avg"] == "--"
     # hrssm has only a run of another budget: every cell of ours is missing.
-    assert table.loc[("hrssm", "ours: best of seeds")]["Cheetah-Run"] == "--"
+    assert (
+        table.loc[("hrssm", "ours: best of seeds (the paper's statistic)")]["Cheetah-Run"] == "--"
+    )
     assert ("dreamerv3", "walker_walk") in rendered["table1_returns"].missing
     # The incomplete seed 1 of PH-Dreamer on walker_walk is left out: one seed, its return.
     cell = rendered["table1_returns"].cell("ph_dreamer", "best", "walker_walk")
@@ -67,9 +69,10 @@ def test_missing_cells_are_marked_not_averaged(rendered: dict) -> None:
 
 def test_fewer_than_three_seeds_print_the_count_not_an_interval(rendered: dict) -> None:
     table = _read(tables.to_csv(rendered["table1_returns"])).set_index(["id", "statistic"])
-    iqm = table.loc[("r2dreamer", "ours: IQM [95% CI]")]
-    assert iqm["Cheetah-Run"] == "405.0 (n=2)" and "[" not in "".join(iqm)
-    assert table.loc[("ph_dreamer", "ours: IQM [95% CI]")]["Walker-W"] == "650.0 (n=1)"
+    t = table.loc[("r2dreamer", "ours: mean [95% t CI]")]
+    assert t["Cheetah-Run"] == "405.0 (n=2)" and "[" not in "".join(t)
+    assert table.loc[("ph_dreamer", "ours: mean [95% t CI]")]["Walker-W"] == "650.0 (n=1)"
+    assert not any("IQM" in label for _, label in table.index)  # no cell has 5 seeds
     three = tables.format_cell(
         {"status": "ok", "value": 1.0, "std": float("nan"), "low": 0.5, "high": 1.5, "n": 3},
         1,

@@ -9,6 +9,8 @@ from __future__ import annotations
 import numpy as np
 import pandas as pd
 
+from phbench.metrics import stats
+
 RUN_KEYS = ["method", "task", "seed"]
 
 
@@ -23,7 +25,7 @@ def final_returns(eval_rows: pd.DataFrame) -> pd.DataFrame:
 
     Returns:
         One row per (method, task, seed) with env_frames, final_return, final_return_std
-        (ddof 0 over episodes) and episodes.
+        (sample std over episodes, ddof 1; NaN for one episode) and episodes.
     """
     last = eval_rows.groupby(RUN_KEYS)["env_frames"].transform("max")
     final = eval_rows[eval_rows["env_frames"] == last]
@@ -31,7 +33,7 @@ def final_returns(eval_rows: pd.DataFrame) -> pd.DataFrame:
     out = grouped.agg(
         env_frames=("env_frames", "max"),
         final_return=("return", "mean"),
-        final_return_std=("return", lambda x: float(np.std(x, ddof=0))),
+        final_return_std=("return", lambda x: float(np.std(x, ddof=1)) if len(x) > 1 else np.nan),
         episodes=("return", "size"),
     )
     return out.reset_index()
@@ -97,36 +99,45 @@ def learning_curves(eval_rows: pd.DataFrame, grid: np.ndarray) -> pd.DataFrame:
 
 
 def curve_bands(
-    curves: pd.DataFrame, reps: int = 2000, confidence: float = 0.95, random_state: int = 0
+    curves: pd.DataFrame,
+    reps: int = stats.BOOTSTRAP_REPS,
+    confidence: float = stats.CONFIDENCE,
+    random_state: int = 0,
 ) -> pd.DataFrame:
-    """Mean over seeds of learning curves with a percentile bootstrap CI over seeds.
+    """Mean over seeds of learning curves with a 95% band over seeds (docs/metrics.md §9-§10).
 
-    Seeds are resampled with replacement (one draw of seed indices per replicate, shared by all
-    grid points, so a band is the spread of whole curves); at a grid point a replicate averages
-    the resampled seeds that reach it.
+    Below `stats.MIN_BOOTSTRAP_SEEDS` seeds (in the curve's method and task) the band is the
+    Student-t interval of the mean of the seeds reaching each grid point (`band` = "t"); from that
+    many, a percentile bootstrap that resamples whole seeds (one draw of seed indices per
+    replicate, shared by all grid points; exact where the resample space is small; `band` =
+    "bootstrap"), a replicate averaging the resampled seeds that reach the point.
 
     Args:
         curves: Output of `learning_curves` (method, task, seed, env_frames, return).
-        reps: Bootstrap replicates.
+        reps: Bootstrap replicates where they are drawn.
         confidence: Coverage of the band.
         random_state: Seed of the numpy generator.
 
     Returns:
-        One row per (method, task, env_frames) with mean, low, high, n_seeds.
+        One row per (method, task, env_frames) with mean, low, high, n_seeds, band.
     """
-    rng = np.random.default_rng(random_state)
-    alpha = 100 * (1 - confidence) / 2
     pieces = []
     for (method, task), part in curves.groupby(["method", "task"], sort=False):
         table = part.pivot_table(index="seed", columns="env_frames", values="return")  # (S, G)
         values = table.to_numpy(dtype=np.float64)
-        draws = rng.integers(0, values.shape[0], size=(reps, values.shape[0]))
-        resampled = values[draws]  # (reps, S, G)
-        counts = np.isfinite(resampled).sum(axis=1)  # (reps, G)
-        sums = np.nansum(resampled, axis=1)
-        with np.errstate(invalid="ignore", divide="ignore"):
-            means = np.where(counts > 0, sums / counts, np.nan)
-        low, high = np.nanpercentile(means, [alpha, 100 - alpha], axis=0)
+        if values.shape[0] < stats.MIN_BOOTSTRAP_SEEDS:
+            kind = "t"
+            low, high = np.array([stats.t_interval(values[:, g]) for g in range(values.shape[1])]).T
+        else:
+            kind = "bootstrap"
+            (draws,) = stats.resample_indices([values.shape[0]], reps, random_state)
+            resampled = values[draws]  # (reps, S, G)
+            counts = np.isfinite(resampled).sum(axis=1)  # (reps, G)
+            sums = np.nansum(resampled, axis=1)
+            with np.errstate(invalid="ignore", divide="ignore"):
+                means = np.where(counts > 0, sums / counts, np.nan)
+            alpha = (1 - confidence) / 2
+            low, high = np.nanquantile(means, [alpha, 1 - alpha], axis=0, method="inverted_cdf")
         pieces.append(
             pd.DataFrame(
                 {
@@ -137,8 +148,9 @@ def curve_bands(
                     "low": low,
                     "high": high,
                     "n_seeds": np.isfinite(values).sum(axis=0),
+                    "band": kind,
                 }
             )
         )
-    columns = ["method", "task", "env_frames", "mean", "low", "high", "n_seeds"]
+    columns = ["method", "task", "env_frames", "mean", "low", "high", "n_seeds", "band"]
     return pd.concat(pieces, ignore_index=True) if pieces else pd.DataFrame(columns=columns)

@@ -8,13 +8,18 @@ independently within each task. Implemented here without the rliable package.
 A "score matrix" is ``(R, T)``: R runs (seeds) of each of T tasks. Where tasks have different
 numbers of runs, pass a sequence of T one-dimensional arrays instead; every function accepts both.
 
-`welch_difference_ci` is the parametric companion of a bootstrap over few seeds: with 3 seeds a
-percentile bootstrap cannot reach past the seeds' extremes and under-states the spread, a Welch
-t interval does neither.
+Which statistic when (docs/metrics.md §9): below `MIN_BOOTSTRAP_SEEDS` seeds a cell shows the
+mean, its sample std and a Student-t interval of the mean (`t_interval`, `tasks_mean_interval`),
+and differences a Welch t interval (`welch_difference_ci`): with 3 seeds the IQM trims nothing and
+a percentile bootstrap cannot reach past the seeds' extremes. From `MIN_BOOTSTRAP_SEEDS` seeds
+the IQM with a stratified bootstrap, as rliable recommends; the bootstrap is exact (every
+resample enumerated) when the resample space has at most `EXACT_BOOTSTRAP_LIMIT` members, else
+`BOOTSTRAP_REPS` Monte Carlo draws.
 """
 
 from __future__ import annotations
 
+import itertools
 from collections.abc import Callable, Sequence
 
 import numpy as np
@@ -22,7 +27,9 @@ from scipy import stats as scipy_stats
 
 ScoreMatrix = np.ndarray | Sequence[Sequence[float]]
 
-BOOTSTRAP_REPS = 2000
+BOOTSTRAP_REPS = 20_000  # Monte Carlo draws where the resample space is too large to enumerate
+EXACT_BOOTSTRAP_LIMIT = 200_000  # enumerate every resample up to this many
+MIN_BOOTSTRAP_SEEDS = 5  # fewer seeds: mean, std and t intervals instead of IQM and bootstrap
 CONFIDENCE = 0.95
 
 
@@ -98,10 +105,8 @@ def stratified_bootstrap_ci(
         (low, high).
     """
     columns = _columns(scores)
-    rng = np.random.default_rng(random_state)
-    # Indices for all replicates at once, per task: (reps, R_t). iqm and mean are evaluated on all
-    # replicates in one call; any other statistic once per replicate (same draws, same result).
-    draws = [rng.integers(0, column.size, size=(reps, column.size)) for column in columns]
+    draws = resample_indices([column.size for column in columns], reps, random_state)
+    reps = len(draws[0])
     resampled = [column[draw] for column, draw in zip(columns, draws, strict=True)]  # (reps, R_t)
     if statistic is iqm:
         replicates = scipy_stats.trim_mean(np.concatenate(resampled, axis=1), 0.25, axis=1)
@@ -109,9 +114,78 @@ def stratified_bootstrap_ci(
         replicates = np.mean([sample.mean(axis=1) for sample in resampled], axis=0)
     else:
         replicates = np.array([statistic([s[i] for s in resampled]) for i in range(reps)])
-    alpha = 100 * (1 - confidence) / 2
-    low, high = np.percentile(replicates, [alpha, 100 - alpha])
+    return percentile_interval(replicates, confidence)
+
+
+def resample_space(sizes: Sequence[int]) -> int:
+    """Ordered stratified resamples of groups of these sizes: prod_t n_t^n_t."""
+    total = 1
+    for n in sizes:
+        total *= int(n) ** int(n)
+    return total
+
+
+def resample_indices(
+    sizes: Sequence[int], reps: int = BOOTSTRAP_REPS, random_state: int = 0
+) -> list[np.ndarray]:
+    """Per group, (M, n_t) indices of M stratified resamples: every ordered resample once (each
+    equally likely: the exact bootstrap distribution) when there are at most
+    `EXACT_BOOTSTRAP_LIMIT`, else `reps` independent draws."""
+    if resample_space(sizes) <= EXACT_BOOTSTRAP_LIMIT:
+        per_group = [
+            np.array(list(itertools.product(range(n), repeat=n)), dtype=np.int64).reshape(-1, n)
+            for n in sizes
+        ]
+        grid = np.indices([len(g) for g in per_group]).reshape(len(per_group), -1)  # (T, M)
+        return [g[index] for g, index in zip(per_group, grid, strict=True)]
+    rng = np.random.default_rng(random_state)
+    return [rng.integers(0, n, size=(reps, n)) for n in sizes]
+
+
+def percentile_interval(
+    replicates: np.ndarray, confidence: float = CONFIDENCE
+) -> tuple[float, float]:
+    """The (1 -/+ confidence) / 2 quantiles of equally likely replicates (inverted empirical
+    CDF: for an enumerated distribution, its exact quantiles)."""
+    alpha = (1 - confidence) / 2
+    low, high = np.quantile(replicates, [alpha, 1 - alpha], method="inverted_cdf")
     return float(low), float(high)
+
+
+def bootstrap_difference_ci(
+    ours: Sequence[np.ndarray],
+    base: Sequence[np.ndarray],
+    reps: int = BOOTSTRAP_REPS,
+    confidence: float = CONFIDENCE,
+    random_state: int = 0,
+) -> tuple[float, float]:
+    """Percentile bootstrap interval of `mean_difference`: the seeds of each side and task
+    resampled independently (exactly where the resample space is small)."""
+    groups = [*_columns(ours), *_columns(base)]
+    draws = resample_indices([g.size for g in groups], reps, random_state)
+    tasks = len(groups) // 2
+    means = [g[d].mean(axis=1) for g, d in zip(groups, draws, strict=True)]
+    replicates = sum((means[t] - means[tasks + t]) / tasks for t in range(tasks))
+    return percentile_interval(np.asarray(replicates), confidence)
+
+
+def tasks_mean_interval(scores: ScoreMatrix, confidence: float = CONFIDENCE) -> tuple[float, float]:
+    """Student-t interval of `mean` (the mean over tasks of per-task means), the tasks' seeds
+    independent: Var = sum_t s_t^2 / (n_t T^2), Welch-Satterthwaite degrees of freedom. With one
+    task this is `t_interval`. (nan, nan) if a task has fewer than 2 runs."""
+    columns = _columns(scores)
+    if any(c.size < 2 for c in columns):
+        return float("nan"), float("nan")
+    tasks = len(columns)
+    point = mean(columns)
+    terms = np.array([c.var(ddof=1) / c.size / tasks**2 for c in columns])
+    variance = float(terms.sum())
+    if variance == 0.0:
+        return point, point
+    weights = terms / variance
+    dof = 1.0 / float(np.sum(weights**2 / np.array([c.size - 1 for c in columns])))
+    half = float(scipy_stats.t.ppf((1 + confidence) / 2, dof)) * np.sqrt(variance)
+    return point - half, point + half
 
 
 def mean_difference(ours: Sequence[np.ndarray], base: Sequence[np.ndarray]) -> float:
@@ -191,3 +265,34 @@ def t_interval(values: Sequence[float], confidence: float = CONFIDENCE) -> tuple
         float(scipy_stats.t.ppf((1 + confidence) / 2, x.size - 1)) * x.std(ddof=1) / np.sqrt(x.size)
     )
     return point - half, point + half
+
+
+def ratio_of_means_ci(
+    ours: Sequence[np.ndarray], base: Sequence[np.ndarray], confidence: float = CONFIDENCE
+) -> tuple[float, float]:
+    """Delta-method t interval of A = mean over tasks of 100 mean(ours_t) / mean(base_t) (Table
+    3's normalised TEC and MSJ), both sides' seeds independent, taken on log A so that it stays
+    positive: Var(A) = sum_t (100 r_t)^2 (s_o^2 / (n_o m_o^2) + s_b^2 / (n_b m_b^2)) / T^2 with
+    r_t the task's ratio, Var(log A) = Var(A) / A^2, Welch-Satterthwaite degrees of freedom over
+    the 2T terms; the interval is A exp(-/+ t sqrt(Var(log A))). (nan, nan) where a side of a
+    task has fewer than 2 seeds or a mean of 0."""
+    ours, base = _columns(ours), _columns(base)
+    groups = [*ours, *base]
+    if any(g.size < 2 for g in groups) or any(g.mean() == 0 for g in groups):
+        return float("nan"), float("nan")
+    tasks = len(ours)
+    ratios = [100 * o.mean() / b.mean() for o, b in zip(ours, base, strict=True)]
+    point = float(np.mean(ratios))
+    terms = np.array(
+        [
+            r**2 * g.var(ddof=1) / (g.size * g.mean() ** 2) / tasks**2
+            for r, g in zip([*ratios, *ratios], groups, strict=True)
+        ]
+    )
+    variance = float(terms.sum())
+    if variance == 0.0:
+        return point, point
+    weights = terms / variance
+    dof = 1.0 / float(np.sum(weights**2 / np.array([g.size - 1 for g in groups])))
+    half = float(scipy_stats.t.ppf((1 + confidence) / 2, dof)) * np.sqrt(variance) / point
+    return point * float(np.exp(-half)), point * float(np.exp(half))

@@ -149,11 +149,12 @@ def table1_returns(
     reference: dict[str, pd.DataFrame] | None = None,
     bootstrap_reps: int = stats.BOOTSTRAP_REPS,
 ) -> TableData:
-    """Table 1, upper half: final evaluation return (docs/metrics.md §1).
+    """Table 1, upper half: final evaluation return (docs/metrics.md §1, §9).
 
-    Sub-rows: best of seeds (the paper's statistic; Avg = mean over tasks), mean ± std over
-    seeds (ddof 1), IQM with 95% stratified-bootstrap CI over seeds (Avg: IQM over all runs x
-    tasks, stratified by task; with fewer than 3 seeds the seed count instead of a CI), and the
+    Sub-rows: mean ± std over seeds (ddof 1); the mean with its Student-t 95% interval (Avg: the
+    mean of the task means, Welch-Satterthwaite interval); from `stats.MIN_BOOTSTRAP_SEEDS`
+    seeds, the IQM with its stratified-bootstrap 95% interval (the sub-row is left out when no
+    cell has that many); best of seeds (the paper's statistic; Avg = mean over tasks); the
     paper's numbers.
     """
     finals = final_returns(selection, methods, tasks)
@@ -167,36 +168,33 @@ def table1_returns(
             values = _seed_values(finals, method, task)
             per_task.append(values)
             if not values.size:
-                cells += [cell(method, s, task) for s in ("best", "iqm")]
+                cells += [cell(method, s, task) for s in ("t", "best", "iqm")]
                 continue
-            row = summary.loc[(method, task)]
-            n = int(row["n_seeds"])
-            cells.append(cell(method, "best", task, float(row["best"]), n=n))
-            low, high = (
-                stats.stratified_bootstrap_ci(values[:, None], stats.iqm, reps=bootstrap_reps)
-                if n >= MIN_CI_SEEDS
-                else (np.nan, np.nan)
-            )
-            cells.append(
-                cell(method, "iqm", task, stats.iqm(values[:, None]), low=low, high=high, n=n)
-            )
+            n = values.size
+            cells.append(cell(method, "best", task, float(values.max()), n=n))
+            low, high = stats.t_interval(values) if n >= MIN_CI_SEEDS else (np.nan, np.nan)
+            cells.append(cell(method, "t", task, float(values.mean()), low=low, high=high, n=n))
+            cells.append(_iqm_cell(method, task, [values], bootstrap_reps))
         if "avg" in columns:
             fewest = min((v.size for v in per_task), default=0)
             cells.append(
                 _avg_cell(method, "best", [v.max() if v.size else np.nan for v in per_task])
             )
             if fewest == 0:
-                cells.append(cell(method, "iqm", "avg", status="missing"))
+                cells += [cell(method, s, "avg", status="missing") for s in ("t", "iqm")]
             else:
                 low, high = (
-                    stats.stratified_bootstrap_ci(per_task, stats.iqm, reps=bootstrap_reps)
+                    stats.tasks_mean_interval(per_task)
                     if fewest >= MIN_CI_SEEDS
                     else (np.nan, np.nan)
                 )
-                cells.append(
-                    cell(method, "iqm", "avg", stats.iqm(per_task), low=low, high=high, n=fewest)
-                )
+                point = stats.mean(per_task)
+                cells.append(cell(method, "t", "avg", point, low=low, high=high, n=fewest))
+                cells.append(_iqm_cell(method, "avg", per_task, bootstrap_reps))
     cells += _paper_cells((reference or {}).get("table1_returns"), methods, columns)
+    with_iqm = any(c["stat"] == "iqm" and c["status"] == "ok" for c in cells)
+    if not with_iqm:
+        cells = [c for c in cells if c["stat"] != "iqm"]
     return TableData(
         name="table1_returns",
         title="Final evaluation return (higher is better)",
@@ -208,34 +206,43 @@ def table1_returns(
         cells=cells,
         higher_is_better=dict.fromkeys(columns, True),
         decimals=dict.fromkeys(columns, 1),
-        stats=["best", "mean", "iqm", "paper"],
+        stats=["mean", "t", *(["iqm"] if with_iqm else []), "best", "paper"],
         stat_labels={
-            "best": "ours: best of seeds",
             "mean": "ours: mean ± std",
-            "iqm": "ours: IQM [95% CI]",
+            "t": "ours: mean [95% t CI]",
+            "iqm": f"ours: IQM [95% bootstrap CI] (from {stats.MIN_BOOTSTRAP_SEEDS} seeds)",
+            "best": "ours: best of seeds (the paper's statistic)",
             "paper": "paper: best of seeds",
         },
-        bold_stat="best",
-        ci_stats=("iqm",),
+        bold_stat="mean",
+        ci_stats=("t", "iqm"),
         notes=[
-            "Final return: mean over the episodes of a run's last evaluation. IQM interval: "
-            "95% stratified bootstrap over seeds; (n=k) in its place when a cell has fewer "
-            f"than {MIN_CI_SEEDS} seeds."
-            + _few_seeds_note([c for c in cells if c["stat"] == "iqm" and c["column"] != "avg"])
+            "Final return: mean over the episodes of a run's last evaluation. std: sample std "
+            "over seeds (ddof 1). t CI: Student-t interval of the mean over seeds (Avg: of the "
+            "mean over tasks, Welch-Satterthwaite degrees of freedom); (n=k) in its place when a "
+            f"cell has fewer than {MIN_CI_SEEDS} seeds."
+            + (
+                f" IQM and its stratified-bootstrap interval only for cells of at least "
+                f"{stats.MIN_BOOTSTRAP_SEEDS} seeds (docs/metrics.md §9)."
+                if with_iqm
+                else f" No cell has the {stats.MIN_BOOTSTRAP_SEEDS} seeds an IQM needs: with "
+                "fewer it trims nothing and a bootstrap cannot reach past the seeds' extremes."
+            )
+            + " Best of seeds is a maximum: it grows with the number of seeds."
         ],
     )
 
 
-def _few_seeds_note(iqm_cells: Sequence[dict[str, Any]]) -> str:
-    """What the IQM and its interval reduce to when a cell's seeds are too few to trim: the
-    25% trimmed mean cuts floor(n / 4) seeds from each end, none below 4."""
-    if any(MIN_CI_SEEDS <= c["n"] < 4 for c in iqm_cells if c["status"] == "ok"):
-        return (
-            " With 3 seeds the IQM trims none (it is the mean), and the percentile bootstrap "
-            "spans the seeds' range in practice (a resample of only the lowest seed has "
-            "p = 1/27 > 2.5%)."
-        )
-    return ""
+def _iqm_cell(
+    method: str, column: str, per_task: list[np.ndarray], bootstrap_reps: int
+) -> dict[str, Any]:
+    """IQM [stratified-bootstrap CI] of a cell with at least `stats.MIN_BOOTSTRAP_SEEDS` seeds
+    per task; a missing cell (the sub-row is dropped where none has them) below that."""
+    fewest = min(v.size for v in per_task)
+    if fewest < stats.MIN_BOOTSTRAP_SEEDS:
+        return cell(method, "iqm", column, n=fewest, status="missing")
+    low, high = stats.stratified_bootstrap_ci(per_task, stats.iqm, reps=bootstrap_reps)
+    return cell(method, "iqm", column, stats.iqm(per_task), low=low, high=high, n=fewest)
 
 
 def table1_imagined(
@@ -473,12 +480,28 @@ def _energy_cells(
     cells: list[dict[str, Any]] = []
     for metric in control.METRICS:
         scored = control.normalised_scores(per_task, tasks, metric).set_index("method")
+        base = [_energy_seeds(energy, control.REFERENCE_METHOD, t, metric) for t in tasks]
         for method in methods:
             if method in scored.index and np.isfinite(scored.loc[method, "aggregate"]):
                 n = int(seeds[method])
-                cells.append(cell(method, "ours", metric, scored.loc[method, "aggregate"], n=n))
+                low, high = np.nan, np.nan  # the normaliser itself is 100 by definition
+                if method != control.REFERENCE_METHOD and n >= MIN_CI_SEEDS:
+                    ours = [_energy_seeds(energy, method, t, metric) for t in tasks]
+                    low, high = stats.ratio_of_means_ci(ours, base)
+                aggregate = scored.loc[method, "aggregate"]
+                cells.append(cell(method, "ours", metric, aggregate, low=low, high=high, n=n))
                 change = scored.loc[method, "change_pct"]
-                cells.append(cell(method, "ours", f"{metric}_change", change, n=n))
+                cells.append(
+                    cell(
+                        method,
+                        "ours",
+                        f"{metric}_change",
+                        change,
+                        low=low - 100,
+                        high=high - 100,
+                        n=n,
+                    )
+                )
             else:
                 cells += [cell(method, "ours", c) for c in (metric, f"{metric}_change")]
     for method in methods:
@@ -512,6 +535,12 @@ def _energy_cells(
     return cells
 
 
+def _energy_seeds(energy: pd.DataFrame, method: str, task: str, metric: str) -> np.ndarray:
+    """(seeds,) values of `metric` of one method and task (`run_energy` rows)."""
+    rows = (energy["method"] == method) & (energy["task"] == task)
+    return energy.loc[rows, metric].to_numpy(dtype=np.float64)
+
+
 _ENERGY_COLUMNS = ["tec", "tec_change", "msj", "msj_change"]
 _SEEDS = "seeds"  # the fewest seeds of a task behind a row's Table 3 numbers
 _ENERGY_LABELS = {
@@ -532,7 +561,9 @@ def _energy_note(tasks: Sequence[str]) -> str:
         "TEC (alpha = beta = 1) and MSJ of the final evaluation, mean over seeds per task, "
         f"normalised by R2-Dreamer's mean over its seeds (= 100){over}: a ratio of seed means "
         f"whatever the row's seed count (the {seeds}), not a mean of per-seed ratios; 'vs R2' = "
-        "aggregate - 100. The paper's rows are its six-task averages, with an unknown "
+        "aggregate - 100; [95% CI]: delta-method t interval of the ratio of seed means "
+        "(Welch-Satterthwaite degrees of freedom; docs/metrics.md §9), none for R2-Dreamer, the "
+        "normaliser. The paper's rows are its six-task averages, with an unknown "
         "normaliser: compare the changes, not the absolute values; the paper's changes are "
         "derived from its reported numbers."
     )
@@ -561,6 +592,7 @@ def table3_energy(
         higher_is_better={"tec": False, "msj": False},
         decimals={**dict.fromkeys(_ENERGY_COLUMNS, 2), _SEEDS: 0},
         missing=_cells_without_runs(selection, methods, tasks),
+        ci_stats=("ours",),
         notes=[_energy_note(tasks)],
     )
 
@@ -585,13 +617,13 @@ def ablations(
     )
     finals = final_returns(selection, methods, tasks)
     for method in methods:
-        means, counts = [], []
-        for task in tasks:
-            values = finals[(finals["method"] == method) & (finals["task"] == task)]["final_return"]
-            means.append(float(values.mean()) if len(values) else np.nan)
-            counts.append(len(values))
-        average = _avg_cell(method, "ours", means, n=min(counts))
-        cells.append(average | {"column": "return"})
+        per_task = [_seed_values(finals, method, task) for task in tasks]
+        means = [float(v.mean()) if v.size else np.nan for v in per_task]
+        n = min(v.size for v in per_task)
+        average = _avg_cell(method, "ours", means, n=n) | {"column": "return"}
+        if average["status"] == "ok" and n >= MIN_CI_SEEDS:
+            average["low"], average["high"] = stats.tasks_mean_interval(per_task)
+        cells.append(average)
         # The paper reports no returns for the ablations, and only best-of-seeds for the others.
         cells.append(cell(method, "paper", "return", status="n/r"))
     columns = [*_ENERGY_COLUMNS, "return", _SEEDS]
@@ -607,10 +639,12 @@ def ablations(
         higher_is_better={"tec": False, "msj": False, "return": True},
         decimals={**dict.fromkeys(_ENERGY_COLUMNS, 2), "return": 1, _SEEDS: 0},
         missing=_cells_without_runs(selection, methods, tasks),
+        ci_stats=("ours",),
         notes=[
             _energy_note(tasks),
             "Return: mean over seeds of the final return"
-            + (", averaged over tasks." if len(tasks) > 1 else "."),
+            + (", averaged over tasks" if len(tasks) > 1 else "")
+            + ", with its t 95% interval.",
         ],
     )
 
@@ -686,31 +720,6 @@ def _run_quantities(selection: Selection, method: str, task: str) -> dict[str, n
     return {c: np.asarray(v, dtype=np.float64) for c, v in out.items()}
 
 
-def difference_ci(
-    ours: Sequence[np.ndarray],
-    base: Sequence[np.ndarray],
-    reps: int = stats.BOOTSTRAP_REPS,
-    confidence: float = stats.CONFIDENCE,
-    random_state: int = 0,
-) -> tuple[float, float, float]:
-    """Mean over tasks of (mean over seeds of `ours` - of `base`), and its percentile bootstrap
-    CI: each replicate resamples the seeds of each method and task independently.
-
-    Args:
-        ours, base: One array of per-seed values per task (same task order).
-    """
-    rng = np.random.default_rng(random_state)
-    point = stats.mean_difference(ours, base)
-    replicates = np.zeros(reps)
-    for a, b in zip(ours, base, strict=True):
-        draw_a = a[rng.integers(0, a.size, size=(reps, a.size))].mean(axis=1)
-        draw_b = b[rng.integers(0, b.size, size=(reps, b.size))].mean(axis=1)
-        replicates += (draw_a - draw_b) / len(ours)
-    alpha = 100 * (1 - confidence) / 2
-    low, high = np.percentile(replicates, [alpha, 100 - alpha])
-    return point, float(low), float(high)
-
-
 def differences(
     selection: Selection,
     methods: Sequence[str],
@@ -718,9 +727,10 @@ def differences(
     bootstrap_reps: int = stats.BOOTSTRAP_REPS,
 ) -> TableData:
     """Each method against R2-Dreamer: the difference in final return, TEC work, TEC heat and
-    MSJ (mean over seeds, then over tasks), with two 95% intervals over seeds: a percentile
-    bootstrap and a Welch t interval; with fewer than 3 seeds on either side the seed count
-    instead of either."""
+    MSJ (mean over seeds, then over tasks), with its Welch t 95% interval over seeds and, where
+    both sides have at least `stats.MIN_BOOTSTRAP_SEEDS` seeds, a percentile bootstrap interval
+    (`stats.bootstrap_difference_ci`; the sub-row is left out when no cell has one); below
+    `MIN_CI_SEEDS` seeds on either side the seed count instead."""
     base = control.REFERENCE_METHOD
     rows = [m for m in methods if m != base]
     cells: list[dict[str, Any]] = []
@@ -733,17 +743,21 @@ def differences(
             theirs = [reference[t][column] / unit for t in tasks]
             usable = all(a.size and np.isfinite(a).all() for a in ours + theirs)
             if not usable:
-                cells += [cell(method, stat, column) for stat in ("bootstrap", "welch")]
+                cells += [cell(method, stat, column) for stat in ("welch", "bootstrap")]
                 continue
             n = min(a.size for a in ours + theirs)
-            point, low, high = difference_ci(ours, theirs, bootstrap_reps)
-            if n >= MIN_CI_SEEDS:
-                welch_low, welch_high = stats.welch_difference_ci(ours, theirs)
+            point = stats.mean_difference(ours, theirs)
+            welch = stats.welch_difference_ci(ours, theirs) if n >= MIN_CI_SEEDS else (np.nan,) * 2
+            cells.append(cell(method, "welch", column, point, low=welch[0], high=welch[1], n=n))
+            if n >= stats.MIN_BOOTSTRAP_SEEDS:
+                low, high = stats.bootstrap_difference_ci(ours, theirs, bootstrap_reps)
+                cells.append(cell(method, "bootstrap", column, point, low=low, high=high, n=n))
             else:
-                low = high = welch_low = welch_high = np.nan
-            cells.append(cell(method, "bootstrap", column, point, low=low, high=high, n=n))
-            cells.append(cell(method, "welch", column, point, low=welch_low, high=welch_high, n=n))
+                cells.append(cell(method, "bootstrap", column, n=n, status="missing"))
     base_name = catalog.display_name(base)
+    bootstrapped = any(c["stat"] == "bootstrap" and c["status"] == "ok" for c in cells)
+    if not bootstrapped:
+        cells = [c for c in cells if c["stat"] != "bootstrap"]
     return TableData(
         name="differences",
         title=f"Difference to {base_name}: final return (higher is better), TEC work, TEC heat "
@@ -761,23 +775,31 @@ def differences(
         cells=cells,
         higher_is_better={},
         decimals=dict.fromkeys(_DIFFERENCE_COLUMNS, 1),
-        stats=["bootstrap", "welch"],
+        stats=["welch", *(["bootstrap"] if bootstrapped else [])],
         stat_labels={
-            "bootstrap": f"minus {base_name} [bootstrap CI]",
             "welch": f"minus {base_name} [Welch t CI]",
+            "bootstrap": f"minus {base_name} [bootstrap CI] (from {stats.MIN_BOOTSTRAP_SEEDS} "
+            "seeds)",
         },
         # Nothing is bold (no direction is given); the bold stat names whose cells count as
         # missing in the footnote.
-        bold_stat="bootstrap",
-        ci_stats=("bootstrap", "welch"),
+        bold_stat="welch",
+        ci_stats=("welch", "bootstrap"),
         notes=[
             "Per run: the final evaluation's mean over episodes; per method and task: the mean "
-            "over seeds; difference = method - R2-Dreamer, averaged over tasks. Bootstrap CI: "
-            "percentile, seeds of each method and task resampled independently; with 3 seeds it "
-            "cannot reach past the seeds' extremes and under-states the spread. Welch t CI: "
-            "the groups' sample variances, Welch-Satterthwaite degrees of freedom. A difference "
-            "beyond the seed spread is one whose two intervals both exclude 0. The paper reports "
-            "no such differences."
+            "over seeds; difference = method - R2-Dreamer, averaged over tasks. Welch t CI: "
+            "the groups' sample variances, Welch-Satterthwaite degrees of freedom. "
+            + (
+                "Bootstrap CI (cells of at least "
+                f"{stats.MIN_BOOTSTRAP_SEEDS} seeds a side): percentile, seeds of each method and "
+                "task resampled independently. "
+                if bootstrapped
+                else f"No bootstrap interval: no cell has {stats.MIN_BOOTSTRAP_SEEDS} seeds a "
+                "side, and with fewer a percentile bootstrap cannot reach past the seeds' "
+                "extremes. "
+            )
+            + "Each row is one of several comparisons: an interval excluding 0 is not corrected "
+            "for multiplicity. The paper reports no such differences."
         ],
     )
 

@@ -29,7 +29,6 @@ from phbench.results.baselines import POLICIES, returns_of
 from phbench.results.selection import ScoreRecord, Selection
 
 INSET_STEPS = 60  # Figure 3's zoom: agent steps where the true energy varies most
-CI_BOOTSTRAP = 2000
 PH_METHOD = "ph_dreamer"
 PHASE_MODELS = (control.REFERENCE_METHOD, PH_METHOD)
 TIME_CMAP = "viridis"
@@ -54,6 +53,15 @@ def save_figure(fig: Figure, out_dir: Path | str, name: str) -> list[Path]:
 # -- learning curves ----------------------------------------------------------------------------
 
 
+def _band_label(kinds: set[str]) -> str:
+    """What a learning-curve band is, from `returns.curve_bands`' kinds."""
+    labels = {
+        "t": "95% t CI of the mean (fewer than 5 seeds)",
+        "bootstrap": "95% bootstrap CI of the mean (seeds resampled)",
+    }
+    return "; ".join(labels[k] for k in sorted(kinds)) or labels["t"]
+
+
 def learning_curves_figure(
     eval_rows: pd.DataFrame,
     panels: Sequence[tuple[str, str, Sequence[str]]],
@@ -63,10 +71,11 @@ def learning_curves_figure(
     baselines: pd.DataFrame | None = None,
     stage2_frames: Mapping[str, float] | None = None,
 ) -> Figure:
-    """Evaluation return vs env frames: mean over seeds with a 95% bootstrap CI band.
+    """Evaluation return vs env frames: mean over seeds with a 95% band over seeds.
 
     Each run's curve is interpolated onto a common grid from 0 to the largest env frame reached
-    (`returns.learning_curves`); the band resamples whole seeds (`returns.curve_bands`). The
+    (`returns.learning_curves`); the band is a t interval below 5 seeds, else a bootstrap over
+    whole seeds (`returns.curve_bands`). The
     legend gives each method's seed count and says what the line and the band are. Gray
     horizontal lines: the mean returns of the random and zero-action policies on the panel's
     task; a dotted vertical line: where PH-Dreamer's stage 2 begins, in panels that show it.
@@ -82,7 +91,7 @@ def learning_curves_figure(
     """
     max_frames = int(eval_rows["env_frames"].max()) if len(eval_rows) else 0
     curves = returns.learning_curves(eval_rows, returns.frame_grid(max_frames, grid_points))
-    bands = returns.curve_bands(curves, reps=CI_BOOTSTRAP, random_state=seed)
+    bands = returns.curve_bands(curves, random_state=seed)
     columns = min(3, max(1, len(panels)))
     rows = -(-len(panels) // columns)
     fig = Figure(figsize=(max(4.6 * columns, 7.5), 3.6 * rows + 1.2), layout="constrained")
@@ -131,7 +140,7 @@ def learning_curves_figure(
             loc="outside lower center",
             ncols=min(len(handles), 3),
             fontsize=8,
-            title="line: mean over seeds; band: 95% bootstrap CI of the mean (seeds resampled)",
+            title="line: mean over seeds; band: " + _band_label(set(bands["band"])),
             title_fontsize=8,
         )
     fig.suptitle(title, fontsize=10)
