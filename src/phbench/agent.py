@@ -194,6 +194,9 @@ class WorldModelAgent(L.LightningModule, HostMirroredBuffers, abc.ABC):
         """KL dyn/rep with free bits, reward and continue likelihoods (docs/backbone.md §6)."""
         kl_dyn = categorical_kl(wm.post_logits.detach(), wm.prior_logits)  # (B, T)
         kl_rep = categorical_kl(wm.post_logits, wm.prior_logits.detach())
+        # The KL before free bits: `loss/dyn` is clipped at kl_free, so it cannot tell a posterior
+        # that carries less than kl_free nats beyond the prior (a collapsed one) from one at it.
+        self.log_train({"wm/kl_raw": kl_dyn.detach().mean()})
         reward_logits = self.reward_head(wm.feat)
         cont_logits = self.continue_head(wm.feat).squeeze(-1)
         return {

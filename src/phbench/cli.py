@@ -53,6 +53,7 @@ class RunStatus:
     eval_frames: int | None
     eval_return: float | None
     eval_episodes: int
+    warning: str | None = None  # e.g. a collapsed posterior (phbench.metrics.collapse)
 
 
 def _config(run_dir: Path) -> dict:
@@ -88,6 +89,20 @@ def _train_progress(run_dir: Path) -> tuple[int | None, int | None]:
     return (int(frames.iloc[-1]) if len(frames) else None), (
         int(updates) if updates is not None else None
     )
+
+
+def _collapse(run_dir: Path, config: dict) -> str | None:
+    """`collapse.collapse_line` of the run's train.csv (None without the raw KL column)."""
+    from phbench.metrics import collapse
+
+    path = run_dir / TRAIN_FILE
+    if not path.exists():
+        return None
+    try:
+        frame = pd.read_csv(path, usecols=lambda c: c == collapse.RAW_KL)
+    except (OSError, ValueError, pd.errors.ParserError, pd.errors.EmptyDataError):
+        return None
+    return collapse.collapse_line(frame, float(config.get("kl_free", 1.0)))
 
 
 def run_status(run_dir: Path) -> RunStatus:
@@ -133,6 +148,7 @@ def run_status(run_dir: Path) -> RunStatus:
         eval_frames=eval_frames,
         eval_return=eval_return,
         eval_episodes=episodes,
+        warning=_collapse(run_dir, config),
     )
 
 
@@ -176,6 +192,8 @@ def format_run(run: RunStatus) -> str:
         ("last eval", last),
         ("tables", tables_line(tables_dir(run.path, run.experiment, run.budget))),
     ]
+    if run.warning:
+        lines.insert(3, ("warning", run.warning))
     return "\n".join(f"{key:<10} {value}" for key, value in lines)
 
 
@@ -198,6 +216,7 @@ def format_experiment(root: Path, runs: list[RunStatus]) -> str:
         f"{n} {status}" for status, n in counts.items()
     )
     lines = [head + ")", rows.to_string(index=False)]
+    lines += [f"warning: {r.method}/{r.task}/seed{r.seed}: {r.warning}" for r in runs if r.warning]
     for experiment, budget in sorted({(r.experiment, r.budget) for r in runs}):
         folder = tables_dir(runs[0].path, experiment, budget)
         lines.append(f"tables ({experiment}, {budget}): {tables_line(folder)}")

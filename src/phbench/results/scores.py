@@ -328,13 +328,22 @@ def score_folder(scores_root: Path | str, score: Mapping[str, Any], experiment: 
 RUN_RECORDS = (records.MANIFEST_FILE, records.SUMMARY_FILE)  # copied beside the score
 TRAIN_TRACE_FILE = "train.csv.gz"
 TRAIN_TRACE_COLUMNS = ("step", "env_frames", "eval/return", "train/episode_return")
-TRAIN_TRACE_PREFIXES = ("train/ac/", "train/ph/", "train/constraints/")
+TRAIN_TRACE_PREFIXES = (
+    "train/ac/",
+    "train/ph/",
+    "train/constraints/",
+    "train/loss/",  # every loss, world model and method terms included
+    "train/wm/",  # the raw KL (phbench.metrics.collapse)
+    "train/opt/",
+)
 
 
 def train_trace_bytes(run_dir: Path | str) -> bytes:
-    """The behaviour columns of train.csv (the actor-critic's, PH-Dreamer's stage and
-    constraint terms, episode returns; no losses), gzipped deterministically: what
-    reproduce/stage2_traces.py reads. About 0.1-0.25 MB per cpu-budget run."""
+    """train.csv's behaviour and learning columns (the actor-critic's, PH-Dreamer's stage and
+    constraint terms, every loss, the raw KL, the optimiser's; episode returns), gzipped
+    deterministically: what reproduce/stage2_traces.py reads and what a committed run can be
+    diagnosed from. Score folders exported before the losses were kept hold the behaviour
+    columns only."""
     import gzip
 
     train = pd.read_csv(Path(run_dir) / "train.csv", low_memory=False)
