@@ -67,10 +67,23 @@ def _paper_cells(
         if reference is None
         else {(r.method, r.task): r for r in reference.itertuples(index=False)}
     )
+    tasks = [c for c in columns if c != "avg"]
+    paper_tasks = (
+        {r.task for r in reference.itertuples(index=False)} if reference is not None else set()
+    )
     cells = []
     for method in methods:
         for column in columns:
             hit = lookup.get((method, column))
+            if column == "avg" and set(tasks) != paper_tasks - {"avg"}:
+                # The paper's average is over its own tasks: over the table's tasks instead,
+                # from its per-task numbers, so the Avg column compares like with like.
+                values = [lookup.get((method, t)) for t in tasks]
+                if all(v is not None for v in values):
+                    cells.append(_avg_cell(method, "paper", [float(v.value) for v in values]))
+                else:
+                    cells.append(cell(method, "paper", column, status="n/r"))
+                continue
             if hit is None:
                 cells.append(cell(method, "paper", column, status="n/r"))
                 continue

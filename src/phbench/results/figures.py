@@ -440,10 +440,12 @@ def figures_from_selection(
     if alignment:
         fig = energy_alignment_figure(alignment, f"Energy alignment; {tag}")
         paths += save_figure(fig, out_dir, "energy_alignment")
-    energy = energy_and_returns(selection, methods, tasks)
-    if len(energy) >= 3:
-        fig = energy_vs_return_figure(energy, methods, f"Energy against return; {tag}")
-        paths += save_figure(fig, out_dir, "energy_vs_return")
+    for task in tasks:  # energies of different tasks are not comparable: one figure per task
+        energy = energy_and_returns(selection, methods, [task])
+        if len(energy) >= 3:
+            title = f"Energy against return, {catalog.task_label(task)}; {tag}"
+            fig = energy_vs_return_figure(energy, methods, title)
+            paths += save_figure(fig, out_dir, f"energy_vs_return_{task}")
     return paths
 
 
