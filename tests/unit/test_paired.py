@@ -199,3 +199,35 @@ def test_paired_eval_refuses_runs_of_different_tasks(tmp_path) -> None:
         )
     with pytest.raises(paired_eval.PairedEvalError, match="walker_walk.*cheetah_run"):
         paired_eval.check_same_task([tmp_path / "a", tmp_path / "b"])
+
+
+def test_the_paired_plan_forks_every_arm_from_each_parent_after_it(tmp_path) -> None:
+    """reproduce/paired.py: per parent, the parent, its gradient check and pair evaluation, then
+    six forks (frozen twice) each followed by its evaluation; every fork needs its parent and
+    carries its arm's overrides; a parent's jobs come before the next parent's."""
+    from phbench.results import catalog
+    from tests.scripts import load_script
+
+    script = load_script("paired")
+    experiment = catalog.experiment("stage2_paired")
+    layout = script.Layout(experiment, tmp_path / "runs", tmp_path / "scores")
+    queue = script.jobs(layout, [0, 1], episodes=20, threads=1)
+    names = [job.name for job in queue]
+    assert len(queue) == 2 * (3 + 2 * 6)
+    assert names.index("parent 1") > names.index("evaluate 0 r2_continue 0")
+    forks = [job for job in queue if job.name.startswith("fork 0 ")]
+    assert [j.name for j in forks] == [
+        "fork 0 frozen 0",
+        "fork 0 frozen 1",
+        "fork 0 paper 0",
+        "fork 0 strong 0",
+        "fork 0 action_l2 0",
+        "fork 0 r2_continue 0",
+    ]
+    assert all(job.needs == ["parent 0"] for job in forks)
+    l2 = next(j for j in forks if "action_l2" in j.name).command
+    assert "method.constraints.kind=action_l2" in l2 and "fork.frames=16000" in l2
+    assert "fork.seed=1" in forks[1].command
+    evaluation = next(j for j in queue if j.name == "evaluate 0 strong 0")
+    assert evaluation.needs == ["fork 0 strong 0"] and "--episodes" in evaluation.command
+    assert not any(job.done() for job in queue)  # nothing on disk yet
