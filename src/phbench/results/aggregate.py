@@ -912,6 +912,72 @@ def versus_baselines(
     )
 
 
+def study_summary(
+    selection: Selection,
+    methods: Sequence[str],
+    tasks: Sequence[str],
+    baseline_returns: pd.DataFrame,
+) -> TableData:
+    """One row per method, what a study's reader needs first: the final return with its t
+    interval, its difference to the random-action policy (Welch t), and TEC and MSJ normalised by
+    R2-Dreamer (delta-method intervals), each averaged over the tasks where there are several
+    (docs/metrics.md §9); the full tables hold the rest."""
+    finals = final_returns(selection, methods, tasks)
+    random = [baselines.returns_of(baseline_returns, t, "random") for t in tasks]
+    energy = {
+        (c["row"], c["column"]): c
+        for c in _energy_cells(selection, methods, tasks, None)
+        if c["stat"] == "ours" and c["column"] in ("tec", "msj")
+    }
+    cells: list[dict[str, Any]] = []
+    for method in methods:
+        per_task = [_seed_values(finals, method, t) for t in tasks]
+        n = min(v.size for v in per_task)
+        if n == 0:
+            cells.append(cell(method, "ours", "return"))
+        else:
+            low, high = stats.tasks_mean_interval(per_task) if n >= MIN_CI_SEEDS else (np.nan,) * 2
+            cells.append(
+                cell(method, "ours", "return", stats.mean(per_task), low=low, high=high, n=n)
+            )
+        versus = _baseline_difference(method, "random", "vs_random", per_task, random)
+        cells.append(versus | {"stat": "ours"})
+        for column in ("tec", "msj"):
+            cells.append(energy.get((method, column), cell(method, "ours", column)))
+    several = len(tasks) > 1
+    return TableData(
+        name="summary",
+        title="Each method in one row: final return, its difference to random actions, and TEC "
+        "and MSJ normalised by R2-Dreamer (= 100)" + (", averaged over tasks" if several else ""),
+        protocol=selection.protocol(methods),
+        rows=list(methods),
+        row_labels=_labels(methods),
+        columns=["return", "vs_random", "tec", "msj"],
+        column_labels={
+            "return": "Return [95% t CI]",
+            "vs_random": "minus random [95% Welch t CI]",
+            "tec": "TEC [95% CI]",
+            "msj": "MSJ [95% CI]",
+        },
+        cells=cells,
+        higher_is_better={},
+        decimals={"return": 1, "vs_random": 1, "tec": 1, "msj": 1},
+        stats=["ours"],
+        stat_labels={"ours": "ours"},
+        ci_stats=("ours",),
+        missing=_cells_without_runs(selection, methods, tasks),
+        notes=[
+            "Return: the final evaluation's mean over episodes, mean over seeds with its Student-t "
+            "interval. Minus random: the mean over seeds minus the random-action policy's mean "
+            "over its episodes, Welch t interval of seeds against episodes. TEC and MSJ: 100 x the "
+            "method's seed mean over R2-Dreamer's, delta-method t interval on the log ratio "
+            "(none for R2-Dreamer, the normaliser). Intervals are not corrected for the number "
+            "of rows compared. Full tables: table1_returns, versus_baselines, table3_energy, "
+            "differences, runs."
+        ],
+    )
+
+
 @dataclass(frozen=True)
 class _RunColumn:
     label: str

@@ -49,6 +49,9 @@ class Inputs:
 # Each table's builder, called as (selection, rows, tasks, inputs); the order is the order
 # they are written in.
 BUILDERS: dict[str, Callable[[Selection, tuple[str, ...], tuple[str, ...], Inputs], TableData]] = {
+    "summary": lambda chosen, rows, tasks, inputs: aggregate.study_summary(
+        chosen, rows, tasks, inputs.baselines
+    ),
     "table1_returns": lambda chosen, rows, tasks, inputs: aggregate.table1_returns(
         chosen, rows, tasks, inputs.reference
     ),
