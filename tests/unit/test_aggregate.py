@@ -991,3 +991,34 @@ def test_compute_table_sums_each_methods_training_hours_per_machine(tmp_path) ->
     threads = "Torch threads per run: 1 (2 runs), 2 (1 run), 10 (1 run), torch default (1 run)."
     assert threads in text
     assert "1 complete run(s) without a recorded training time are left out." in text
+
+
+def test_the_summary_row_holds_the_full_tables_numbers(tmp_path) -> None:
+    runs = tmp_path / "runs"
+    for method in ("r2dreamer", "ph_dreamer"):
+        for seed in range(3):
+            fixture._write_run(runs, method, "cheetah_run", seed, "smoke", complete=True)
+    chosen = report.collect(fixture.EXPERIMENT, None, None, None, runs, tmp_path / "scores")
+    methods, tasks = ["r2dreamer", "ph_dreamer"], ["cheetah_run"]
+    base = pd.DataFrame(
+        {
+            "task": "cheetah_run",
+            "policy": "random",
+            "episode": range(4),
+            "return": [1.0, 2.0, 3.0, 4.0],
+        }
+    )
+    summary = aggregate.study_summary(chosen, methods, tasks, base)
+    full = aggregate.table1_returns(chosen, methods, tasks)
+    energy = aggregate.table3_energy(chosen, methods, tasks)
+    versus = aggregate.versus_baselines(chosen, methods, tasks, base)
+    for method in methods:
+        ours, t = summary.cell(method, "ours", "return"), full.cell(method, "t", "cheetah_run")
+        assert [ours[k] for k in ("value", "low", "high")] == pytest.approx(
+            [t[k] for k in ("value", "low", "high")]
+        )
+        vs = versus.cell(method, "random", "cheetah_run")
+        assert summary.cell(method, "ours", "vs_random")["low"] == pytest.approx(vs["low"])
+        tec = summary.cell(method, "ours", "tec")
+        assert tec["value"] == pytest.approx(energy.cell(method, "ours", "tec")["value"])
+    assert np.isnan(summary.cell("r2dreamer", "ours", "tec")["low"])  # the normaliser
