@@ -417,8 +417,11 @@ def table2_phase_volume(
     ]
     if source == "own":
         notes.append(
-            "States along each run's own first final-evaluation episode (the shared probe "
-            "trajectories of reproduce/phase_trajectories.py were not built)."
+            "States along each run's own first final-evaluation episode: the shared probe "
+            "trajectories (reproduce/phase_trajectories.py: the same observations through every "
+            "model) need each run's checkpoint, which these runs' committed records do not keep. "
+            "An own episode's volume also depends on the behaviour (a walker lying still has a "
+            "small one), so these LPVs compare behaviours as much as latent spaces."
         )
     else:
         notes.append("States along the shared probe trajectories of the R2-Dreamer seed-0 policy.")
