@@ -11,8 +11,8 @@
 # cell is trained with `phbench-train experiment=cpu_study env.task=cheetah_run method=<m>
 # seed=<s>` and exported with `python reproduce/diagnose.py <its run folder>`. Its R2-Dreamer
 # seed 0 is the pilot's run (same config: `experiment_name` is a runtime key), committed under
-# cpu_study/ as a byte-for-byte copy of results/scores/cpu_pilot/cpu/r2dreamer/cheetah_run/seed0/
-# (what scores.export_run of the pilot's run folder writes there).
+# cpu_study/ as a copy of results/scores/cpu_pilot/cpu/r2dreamer/cheetah_run/seed0/ whose
+# summary and score name the folder they are filed under (reproduce/restate_summaries.py).
 #   make study                                # trains what is missing, then every table/figure
 #   phbench-train experiment=cpu_study method=ph_dreamer seed=0   # one cell
 defaults:
