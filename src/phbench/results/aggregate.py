@@ -1165,7 +1165,22 @@ _DIAGNOSTIC_COLUMNS = {
     "policy_samples": _RunColumn("Policy samples, fixed starts", 1),
     "spread_ratio": _RunColumn("Action effect: model / MuJoCo spread", 2),
     "rank_rho": _RunColumn("Action effect: rank rho", 2),
+    "kl_below_free": _RunColumn("Raw KL < free bits (% of updates)", 0),
 }
+
+
+def _collapse_cell(record, stat: str) -> dict[str, Any]:
+    """The share of a run's logged updates whose raw KL is below the free bits
+    (`metrics.collapse`), from its committed train.csv.gz; ``n/l`` where it lacks the column."""
+    from phbench.metrics import collapse
+
+    path = Path(record.folder) / scores.TRAIN_TRACE_FILE
+    train = pd.read_csv(path, usecols=lambda c: c == collapse.RAW_KL) if path.exists() else None
+    kl_free = float((record.score.get("config") or {}).get("kl_free", 1.0))
+    fraction = None if train is None else collapse.below_free_bits(train, kl_free)
+    if fraction is None:
+        return cell(record.method, stat, "kl_below_free", status="n/l")
+    return _number_cell(record.method, stat, "kl_below_free", 100 * fraction)
 
 
 def _diagnostic_cells(record, stat: str) -> list[dict[str, Any]]:
@@ -1173,9 +1188,10 @@ def _diagnostic_cells(record, stat: str) -> list[dict[str, Any]]:
     `phbench.diagnostics` measured from its final checkpoint; ``n/m`` where nothing was."""
     row, found = record.method, record.diagnostics
     out = [next(c for c in _run_cells(record, stat) if c["column"] == "final")]
+    out.append(_collapse_cell(record, stat))
     if found is None:
         return out + [
-            cell(row, stat, column, status="n/m") for column in list(_DIAGNOSTIC_COLUMNS)[1:]
+            cell(row, stat, column, status="n/m") for column in list(_DIAGNOSTIC_COLUMNS)[1:-1]
         ]
     for column, key in (
         ("policy_mean", "policy_mean_returns"),

@@ -28,6 +28,7 @@ MARKS = {
     "n/a": "n/a",
     "n/m": "n/m",
     "n/b": "n/b",
+    "n/l": "n/l",
     "nan": "nan",
 }
 _LEGEND = {
@@ -38,6 +39,7 @@ _LEGEND = {
     "n/b": "no baseline episodes for the task (for an average: for one of its tasks; "
     "reproduce/baseline_policies.py <task> --write measures them)",
     "nan": "undefined for the run (e.g. the Pearson r of a constant energy)",
+    "n/l": "not in the run's committed records (exported before the column was kept)",
 }
 _ALWAYS_IN_LEGEND = ("missing", "n/r")
 _LATEX_SPECIAL = {
