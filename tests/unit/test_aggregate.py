@@ -89,7 +89,8 @@ def test_compact_score_is_small_deterministic_and_keeps_the_numbers(runs_root, t
 
 def test_run_records_beside_a_score_are_exact_and_deterministic(runs_root, tmp_path) -> None:
     """manifest.json and summary.json are byte copies; train.csv.gz holds train.csv's
-    behaviour columns (no losses) with the same rows, and rewriting it changes no byte."""
+    behaviour and learning columns (the losses too) with the same rows, and rewriting it changes
+    no byte."""
     run = _run(runs_root, "ph_dreamer", "cheetah_run", 0)
     for name in ("a", "b"):
         (tmp_path / name).mkdir()
@@ -100,8 +101,8 @@ def test_run_records_beside_a_score_are_exact_and_deterministic(runs_root, tmp_p
         assert (tmp_path / "a" / name).read_bytes() == (run / name).read_bytes()
     trace = pd.read_csv(tmp_path / "a" / scores.TRAIN_TRACE_FILE)
     train = pd.read_csv(run / "train.csv")
-    assert not [c for c in trace.columns if c.startswith("train/loss/")]
-    assert {"env_frames", "train/ac/imag_reward"} <= set(trace.columns)
+    assert {"env_frames", "train/ac/imag_reward", "train/loss/dyn"} <= set(trace.columns)
+    np.testing.assert_allclose(trace["train/loss/dyn"], train["train/loss/dyn"], rtol=1e-5)
     np.testing.assert_allclose(trace["env_frames"], train["env_frames"])
     np.testing.assert_allclose(
         trace["train/ac/imag_reward"], train["train/ac/imag_reward"], rtol=1e-5
