@@ -327,30 +327,16 @@ def score_folder(scores_root: Path | str, score: Mapping[str, Any], experiment: 
 
 RUN_RECORDS = (records.MANIFEST_FILE, records.SUMMARY_FILE)  # copied beside the score
 TRAIN_TRACE_FILE = "train.csv.gz"
-TRAIN_TRACE_COLUMNS = ("step", "env_frames", "eval/return", "train/episode_return")
-TRAIN_TRACE_PREFIXES = (
-    "train/ac/",
-    "train/ph/",
-    "train/constraints/",
-    "train/loss/",  # every loss, world model and method terms included
-    "train/wm/",  # the raw KL (phbench.metrics.collapse)
-    "train/opt/",
-)
-
-
 def train_trace_bytes(run_dir: Path | str) -> bytes:
-    """train.csv's behaviour and learning columns (the actor-critic's, PH-Dreamer's stage and
-    constraint terms, every loss, the raw KL, the optimiser's; episode returns), gzipped
-    deterministically: what reproduce/stage2_traces.py reads and what a committed run can be
-    diagnosed from. Score folders exported before the losses were kept hold the behaviour
-    columns only."""
+    """Every column of train.csv (the actor-critic's, every loss, the raw KL, the optimiser's,
+    each method's own terms, episode returns), 6 significant digits, gzipped deterministically:
+    what reproduce/stage2_traces.py reads and what a committed run is diagnosed from (about
+    0.25 MB per 2,000 updates of a PH-Dreamer run). Score folders exported before every column
+    was kept hold the behaviour columns only (no losses)."""
     import gzip
 
     train = pd.read_csv(Path(run_dir) / "train.csv", low_memory=False)
-    keep = [
-        c for c in train.columns if c in TRAIN_TRACE_COLUMNS or c.startswith(TRAIN_TRACE_PREFIXES)
-    ]
-    text = train[keep].to_csv(index=False, float_format="%.6g")
+    text = train.to_csv(index=False, float_format="%.6g")
     buffer = io.BytesIO()
     with gzip.GzipFile(fileobj=buffer, mode="wb", mtime=0, filename="") as handle:
         handle.write(text.encode("utf-8"))
