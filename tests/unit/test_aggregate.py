@@ -658,6 +658,7 @@ def test_study_no_run_writes_every_table_and_figure_of_the_study(tmp_path) -> No
         "learning_curves.png",
         "phase_space_walker_stand.png",
         "energy_alignment.png",
+        "energy_vs_return_walker_stand.png",
     }
 
 
