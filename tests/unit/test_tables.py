@@ -90,7 +90,8 @@ def test_a_value_that_rounds_to_zero_prints_without_a_sign() -> None:
 def test_paper_numbers_in_paper_rows(rendered: dict) -> None:
     table = _read(tables.to_csv(rendered["table1_returns"])).set_index(["id", "statistic"])
     paper = table.loc[("ph_dreamer", "paper: best of seeds")]
-    assert (paper["Cheetah-Run"], paper["Walker-W"], paper["Avg"]) == ("798.6", "967.2", "789.2")
+    # Avg: the paper's numbers averaged over this table's two tasks, not its six-task 789.2.
+    assert (paper["Cheetah-Run"], paper["Walker-W"], paper["Avg"]) == ("798.6", "967.2", "882.9")
     imagined = _read(tables.to_csv(rendered["table1_imagined"])).set_index(["id", "statistic"])
     assert imagined.loc[("r2dreamer", "paper"), "Cheetah-Run"] == "594.8 ± 77.3"
     energy = _read(tables.to_csv(rendered["table3_energy"])).set_index(["id", "statistic"])
