@@ -149,6 +149,8 @@ def test_figures_written_as_png_and_pdf(chosen, tmp_path: Path) -> None:
     names = sorted(p.name for p in paths)
     stems = [
         "energy_alignment",
+        "energy_vs_return_cheetah_run",
+        "energy_vs_return_walker_walk",
         "learning_curves",
         "phase_space_cheetah_run",
         "phase_space_walker_walk",
