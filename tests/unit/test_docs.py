@@ -172,8 +172,8 @@ def test_nothing_cites_documents_outside_the_repository() -> None:
     assert not cited, "cites a document users do not have (cite docs/ instead): " + ", ".join(cited)
 
 
-# The study's tables the README shows (the returns, against the baselines, Table 3, every run).
-README_TABLES = ("table1_returns", "versus_baselines", "table3_energy", "runs")
+# The study's table the README shows (one row per method; it links the full tables).
+README_TABLES = ("summary",)
 
 
 def test_the_readmes_tables_are_the_committed_tables() -> None:
