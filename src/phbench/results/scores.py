@@ -327,6 +327,8 @@ def score_folder(scores_root: Path | str, score: Mapping[str, Any], experiment: 
 
 RUN_RECORDS = (records.MANIFEST_FILE, records.SUMMARY_FILE)  # copied beside the score
 TRAIN_TRACE_FILE = "train.csv.gz"
+
+
 def train_trace_bytes(run_dir: Path | str) -> bytes:
     """Every column of train.csv (the actor-critic's, every loss, the raw KL, the optimiser's,
     each method's own terms, episode returns), 6 significant digits, gzipped deterministically:
