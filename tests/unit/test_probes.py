@@ -80,7 +80,7 @@ def test_table2_prefers_shared_trajectories(tmp_path: Path) -> None:
     own = aggregate.table2_phase_volume(
         fixture.fixture_selection(root, tmp_path / "own"), tasks=fixture.TASKS
     )
-    assert any("not built" in note for note in own.notes)
+    assert any("own first final-evaluation episode" in note for note in own.notes)
     # The shared states of every compared run: an isotropic Gaussian with a known log volume.
     rng = np.random.default_rng(1)
     for method in ("r2dreamer", "ph_dreamer"):
