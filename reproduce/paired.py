@@ -35,12 +35,9 @@ from pathlib import Path
 
 from phbench.loop import KEPT_CHECKPOINT, kept_pair_dir
 from phbench.results import catalog, paired, records, scores
+from phbench.results.report import FIGURES_ROOT, RUNS_ROOT, SCORES_ROOT, TABLES_ROOT
 
 REPO = Path(__file__).resolve().parents[1]
-RUNS_ROOT = Path("results/runs")
-SCORES_ROOT = Path("results/scores")
-TABLES_ROOT = Path("results/tables")
-FIGURES_ROOT = Path("results/figures")
 
 
 @dataclass
@@ -245,11 +242,12 @@ def run_jobs(queue: list[Job], slots: int, logs: Path, report: Callable[[], None
                 print(f"paired.py: {job.name}: skipped, a job it needs failed", flush=True)
             elif all(need in finished for need in job.needs):
                 pending.remove(job)
-                log = open(logs / f"{job.name.replace(' ', '_')}.log", "ab")  # noqa: SIM115
-                running[job.name] = (
-                    job,
-                    subprocess.Popen(job.command, cwd=REPO, stdout=log, stderr=log, env=env),
-                )
+                with open(logs / f"{job.name.replace(' ', '_')}.log", "ab") as log:
+                    # The child holds its own copy of the descriptor; ours closes here.
+                    running[job.name] = (
+                        job,
+                        subprocess.Popen(job.command, cwd=REPO, stdout=log, stderr=log, env=env),
+                    )
                 print(f"paired.py: {job.name}: started", flush=True)
         time.sleep(2)
         for name, (job, proc) in list(running.items()):

@@ -322,26 +322,25 @@ class Resume(NamedTuple):
     counters: dict[str, Any]
 
 
-def checkpoint_to_resume_from(path: Path) -> Resume:
-    """A fork's start: the parent's kept checkpoint and its counters; exits naming a corrupt one."""
-    try:
-        return Resume(path, loop_counters(path))
-    except RecordError as error:
-        fail(f"corrupt kept checkpoint {error}; the parent's pair cannot be forked")
-
-
 def checkpoint_to_resume(run_dir: Path, resume: bool) -> Resume | None:
     """The run's last checkpoint if it should be resumed; exits naming it if it is corrupt."""
     path = run_dir / CHECKPOINT_FILE
     if not (resume and path.exists()):
         return None
+    return resume_from(
+        path,
+        "it was left untouched - move it away, or pass resume=false to start this run over "
+        "(the old records then go to discarded/)",
+    )
+
+
+def resume_from(path: Path, advice: str) -> Resume:
+    """`path` and its loop counters; exits naming the file and `advice` if it is corrupt (a
+    run's own last checkpoint, or the parent's kept pair a fork starts from)."""
     try:
         return Resume(path, loop_counters(path))
     except RecordError as error:
-        sys.exit(
-            f"phbench-train: corrupt checkpoint {error}; it was left untouched - move it away, "
-            "or pass resume=false to start this run over (the old records then go to discarded/)"
-        )
+        sys.exit(f"phbench-train: corrupt checkpoint {error}; {advice}")
 
 
 def check_same_run(run_dir: Path, config: dict) -> None:
@@ -422,7 +421,7 @@ def train_locked(cfg: DictConfig, run_dir: Path) -> Path:
         print(f"phbench-train: starting over from {start}; the earlier records are in {moved}")
     if fork_start:
         checkpoint = forks.start_checkpoint(cfg)
-        resumed = checkpoint_to_resume_from(checkpoint)
+        resumed = resume_from(checkpoint, "the parent's kept pair cannot be forked")
     write_manifest(
         run_dir,
         config,

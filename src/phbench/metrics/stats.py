@@ -179,13 +179,23 @@ def tasks_mean_interval(scores: ScoreMatrix, confidence: float = CONFIDENCE) -> 
     tasks = len(columns)
     point = mean(columns)
     terms = np.array([c.var(ddof=1) / c.size / tasks**2 for c in columns])
-    variance = float(terms.sum())
-    if variance == 0.0:
-        return point, point
-    weights = terms / variance
-    dof = 1.0 / float(np.sum(weights**2 / np.array([c.size - 1 for c in columns])))
-    half = float(scipy_stats.t.ppf((1 + confidence) / 2, dof)) * np.sqrt(variance)
+    half = _welch_half_width(terms, [c.size for c in columns], confidence)
     return point - half, point + half
+
+
+def _welch_half_width(
+    terms: np.ndarray, sizes: Sequence[int], confidence: float = CONFIDENCE
+) -> float:
+    """Half-width of a t interval whose variance is the sum of independent `terms` c_i, each
+    from a sample of `sizes[i]` values: t at the Welch-Satterthwaite degrees of freedom
+    Var^2 / sum_i c_i^2 / (n_i - 1) (the c_i taken as fractions of Var: no underflow) times
+    sqrt(Var); 0 when every term is 0."""
+    variance = float(np.sum(terms))
+    if variance == 0.0:
+        return 0.0
+    weights = np.asarray(terms) / variance
+    dof = 1.0 / float(np.sum(weights**2 / (np.asarray(sizes, dtype=np.float64) - 1)))
+    return float(scipy_stats.t.ppf((1 + confidence) / 2, dof)) * np.sqrt(variance)
 
 
 def mean_difference(ours: Sequence[np.ndarray], base: Sequence[np.ndarray]) -> float:
@@ -220,13 +230,7 @@ def welch_difference_ci(
     tasks = len(ours)
     point = mean_difference(ours, base)
     terms = np.array([a.var(ddof=1) / a.size / tasks**2 for a in samples])  # the c_i
-    variance = float(terms.sum())
-    if variance == 0.0:
-        return point, point
-    # dof = Var^2 / sum c_i^2 / (n_i - 1), with the c_i as fractions of Var (no underflow).
-    weights = terms / variance
-    dof = 1.0 / float(np.sum(weights**2 / np.array([a.size - 1 for a in samples])))
-    half = float(scipy_stats.t.ppf((1 + confidence) / 2, dof)) * np.sqrt(variance)
+    half = _welch_half_width(terms, [a.size for a in samples], confidence)
     return point - half, point + half
 
 
@@ -254,17 +258,14 @@ def summarize(
 
 
 def t_interval(values: Sequence[float], confidence: float = CONFIDENCE) -> tuple[float, float]:
-    """Student-t interval of the mean of `values` (n - 1 degrees of freedom, sample std ddof 1);
-    (mean, mean) for a constant sample, (nan, nan) for fewer than 2 finite values."""
+    """Student-t interval of the mean of `values`' finite entries (n - 1 degrees of freedom,
+    sample std ddof 1: `tasks_mean_interval` of one task); (mean, mean) for a constant sample,
+    (nan, nan) for fewer than 2 finite values."""
     x = np.asarray(values, dtype=np.float64)
     x = x[np.isfinite(x)]
     if x.size < 2:
         return float("nan"), float("nan")
-    point = float(x.mean())
-    half = (
-        float(scipy_stats.t.ppf((1 + confidence) / 2, x.size - 1)) * x.std(ddof=1) / np.sqrt(x.size)
-    )
-    return point - half, point + half
+    return tasks_mean_interval([x], confidence)
 
 
 def ratio_of_means_ci(
@@ -289,10 +290,5 @@ def ratio_of_means_ci(
             for r, g in zip([*ratios, *ratios], groups, strict=True)
         ]
     )
-    variance = float(terms.sum())
-    if variance == 0.0:
-        return point, point
-    weights = terms / variance
-    dof = 1.0 / float(np.sum(weights**2 / np.array([g.size - 1 for g in groups])))
-    half = float(scipy_stats.t.ppf((1 + confidence) / 2, dof)) * np.sqrt(variance) / point
+    half = _welch_half_width(terms, [g.size for g in groups], confidence) / point  # on log A
     return point * float(np.exp(-half)), point * float(np.exp(half))

@@ -21,7 +21,7 @@ import numpy as np
 import pandas as pd
 
 from phbench.metrics import action_gradient
-from phbench.results import paired, records
+from phbench.results import figures, paired, records
 
 MEASURE_LABELS = {"return": "return difference", "tec": "log TEC ratio", "msj": "log MSJ ratio"}
 
@@ -113,16 +113,15 @@ def gradient_markdown(table: pd.DataFrame) -> str:
 
 
 def figure(means: pd.DataFrame, reference: str, x: str, path: Path, xlabel: str) -> list[Path]:
-    """TEC (y) against `x`, one point per parent and arm, each joined to its parent's reference."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    """TEC (y) against `x`, one point per parent and arm, each joined to its parent's reference;
+    written as `path`.png and .pdf (`figures.save_figure`)."""
     import seaborn as sns
+    from matplotlib.figure import Figure
 
     arms = sorted(means["arm"].unique(), key=lambda a: (a != reference, a))
     colours = dict(zip(arms, sns.color_palette("colorblind", len(arms)), strict=False))
-    fig, ax = plt.subplots(figsize=(5.5, 4.0))
+    fig = Figure(figsize=(5.5, 4.0), layout="constrained")
+    ax = fig.subplots()
     for _, group in means.groupby("parent_seed"):
         ref = group[group["arm"] == reference]
         for _, row in group.iterrows():
@@ -140,19 +139,7 @@ def figure(means: pd.DataFrame, reference: str, x: str, path: Path, xlabel: str)
     ax.set_ylabel("TEC (work + heat), mean over paired episodes")
     ax.legend(fontsize=8, frameon=False)
     ax.set_title("stage-2 arms per parent (budget=cpu; not the paper's protocol)", fontsize=9)
-    fig.tight_layout()
-    written = []
-    for suffix in (".png", ".pdf"):
-        target = path.with_suffix(suffix)
-        target.parent.mkdir(parents=True, exist_ok=True)
-        fig.savefig(
-            target,
-            dpi=150,
-            metadata={"CreationDate": None} if suffix == ".pdf" else {"Software": None},
-        )
-        written.append(target)
-    plt.close(fig)
-    return written
+    return figures.save_figure(fig, path.parent, path.name)
 
 
 def write(
