@@ -393,6 +393,18 @@ class WorldModelAgent(L.LightningModule, HostMirroredBuffers, abc.ABC):
         return self.host("env_frames")
 
     fork_start = False  # phbench-train sets it when this agent starts a fork from a checkpoint
+    # A fork's stream seed (phbench.fork.stream_seed), for generators a method seeds itself;
+    # None in a run from frame 0.
+    fork_stream: int | None = None
+
+    def local_generator_seed(self) -> int:
+        """The seed of a generator a method draws from at this update without touching the
+        global one: the env-frame clock, mixed with a fork's stream seed in a fork (so two
+        forks of one pair draw apart, and a run from frame 0 draws as it always has)."""
+        if self.fork_stream is None:
+            return self.frames_seen
+        state = np.random.SeedSequence([int(self.fork_stream), self.frames_seen])
+        return int(state.generate_state(1, dtype=np.uint64)[0] >> 1)  # below 2**63
 
     def on_load_checkpoint(self, checkpoint: dict[str, Any]) -> None:
         if self.fork_start:

@@ -180,6 +180,7 @@ SCHEMA: dict[str, Rule] = {
     "fork.arm": text(**METHOD),
     "fork.parent_config_sha256": text(**METHOD),
     "fork.parent_commit": text(**METHOD),
+    "fork.pair_sha256": text(**METHOD),
     # replay and the update schedule
     "train.batch_size": POSITIVE,
     "train.batch_length": POSITIVE,

@@ -183,13 +183,18 @@ def fork_config(command: ForkCommand) -> tuple[DictConfig, Path]:
             raise ForkError(f"{key}: the parent's config has no such key")
         OmegaConf.update(cfg, key, _parse_value(value), merge=False, force_add=True)
     arm = command.arm or default_arm(command.overrides)
-    cfg.fork = fork_node(parent, command.frames, command.seed, arm, _parent_manifest(parent))
+    manifest = _parent_manifest(parent)
+    pair = pair_digest(kept_pair_dir(parent, command.frames) / KEPT_CHECKPOINT)
+    cfg.fork = fork_node(parent, command.frames, command.seed, arm, manifest, pair)
     run_dir = command.run_dir or fork_run_dir(cfg)
     return cfg, run_dir
 
 
-def fork_node(parent: Path, frames: int, seed: int, arm: str, manifest: dict[str, Any]) -> dict:
-    """The `fork` node of a fork's config: what it was forked from."""
+def fork_node(
+    parent: Path, frames: int, seed: int, arm: str, manifest: dict[str, Any], pair: str
+) -> dict:
+    """The `fork` node of a fork's config: what it was forked from (`pair`: `pair_digest` of
+    the kept checkpoint, so a parent retrained elsewhere cannot pass for the same one)."""
     return {
         "parent": str(parent),
         "frames": int(frames),
@@ -197,7 +202,17 @@ def fork_node(parent: Path, frames: int, seed: int, arm: str, manifest: dict[str
         "arm": arm,
         "parent_config_sha256": manifest.get("config_sha256", "unknown"),
         "parent_commit": manifest.get("git", {}).get("commit", "unknown"),
+        "pair_sha256": pair,
     }
+
+
+def pair_digest(checkpoint: Path) -> str:
+    """16 hex digits of a kept checkpoint file's sha256: which parent state a run starts from."""
+    digest = hashlib.sha256()
+    with open(checkpoint, "rb") as handle:
+        for block in iter(lambda: handle.read(1 << 20), b""):
+            digest.update(block)
+    return digest.hexdigest()[:16]
 
 
 def fork_run_dir(cfg: DictConfig, root: Path = RUNS_ROOT) -> Path:

@@ -6,6 +6,10 @@ start state, checked by the `start_state` digest each row carries) with torch's 
 of acting with the policy mean). A difference between two runs' episode e is then a difference of
 their policies, not of their luck: common random numbers (docs/metrics.md §14).
 
+Every row also names the kept checkpoint pair its policy descends from (`pair`: the digest of
+the evaluated pair itself, or of the pair a fork started from), so evaluations of one parent's
+arms can be checked to share one parent state.
+
 Per episode: return, the TEC terms and MSJ (phbench.metrics.energy, as in eval.csv), the mean
 |a| over steps and action dims, the mean |a_t - a_{t-1}| over consecutive steps, and the fraction
 of agent steps with the body upright (`UPRIGHT`, read from MuJoCo after each step; NaN for a
@@ -24,8 +28,10 @@ import pandas as pd
 import torch
 
 from phbench.envs import VectorEnv
+from phbench.fork import pair_digest
 from phbench.metrics.energy import EpisodePhysics
 from phbench.probes import LoadedRun, load_run, probe_env, run_config
+from phbench.results.records import CHECKPOINT_FILE
 
 # Outside every run's train/eval seeds (train.env_seed: seed * 10_000 + ...) and the probes'.
 PAIRED_ENV_SEED = 2_000_000_000
@@ -36,6 +42,7 @@ COLUMNS = (
     "episode",
     "env_seed",
     "start_state",
+    "pair",
     "return",
     "length",
     "tec_work",
@@ -94,8 +101,17 @@ def is_upright(env: VectorEnv, rule: UprightRule | None) -> float:
     return float(height >= rule.min_height and zz >= rule.min_zz)
 
 
+def origin_pair(loaded: LoadedRun, checkpoint: Path) -> str:
+    """The digest of the kept pair a policy descends from: a fork's start (recorded when it was
+    forked), otherwise the evaluated checkpoint itself."""
+    fork = loaded.cfg.get("fork")
+    if fork:
+        return str(fork.get("pair_sha256", "unknown"))
+    return pair_digest(checkpoint)
+
+
 @torch.no_grad()
-def episode(loaded: LoadedRun, index: int) -> dict[str, float | int | str]:
+def episode(loaded: LoadedRun, index: int, pair: str) -> dict[str, float | int | str]:
     """Episode `index` of the paired protocol for one loaded policy (policy mean)."""
     env_seed = PAIRED_ENV_SEED + index
     env = probe_env(loaded.cfg, seed=env_seed)
@@ -122,6 +138,7 @@ def episode(loaded: LoadedRun, index: int) -> dict[str, float | int | str]:
         "episode": index,
         "env_seed": env_seed,
         "start_state": start,
+        "pair": pair,
         "return": total,
         "length": len(acts),
         **physics.result(),
@@ -138,5 +155,6 @@ def evaluate(
     each, columns `COLUMNS`."""
     loaded = load_run(run_dir, checkpoint=checkpoint)
     loaded.env.close()  # each episode builds its own env (one seed per episode)
-    rows = [episode(loaded, e) for e in range(episodes)]
+    pair = origin_pair(loaded, Path(checkpoint or Path(run_dir) / CHECKPOINT_FILE))
+    rows = [episode(loaded, e, pair) for e in range(episodes)]
     return pd.DataFrame(rows, columns=list(COLUMNS))

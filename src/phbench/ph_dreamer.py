@@ -264,7 +264,7 @@ class PHDreamer(WorldModelAgent):
         `constraints.samples` of them; the action is the policy mean `pi(sg(feat))`, scaled as
         in the RSSM, with the energy model held constant, so the constraint gradient reaches
         the actor only. Draws no numbers from the global generator (the subsample and the
-        logged sample's noise come from a generator seeded by the env-frame clock), so the
+        logged sample's noise come from `local_generator_seed`'s generator), so the
         constraints change nothing else that the update computes.
         """
         stage = 2 if self.in_stage2() else 1
@@ -280,7 +280,7 @@ class PHDreamer(WorldModelAgent):
         feat, history = wm.feat.detach()[valid], history[valid]  # (M, F), (M, k, d_q)
         if len(feat) == 0:
             return {}
-        generator = torch.Generator(feat.device).manual_seed(self.frames_seen)
+        generator = torch.Generator(feat.device).manual_seed(self.local_generator_seed())
         limit = int(self.constraint_cfg["samples"])
         if len(feat) > limit:
             keep = torch.randperm(len(feat), device=feat.device, generator=generator)[:limit]

@@ -452,6 +452,8 @@ def train_locked(cfg: DictConfig, run_dir: Path) -> Path:
         loop = OnlineLoop(
             train_env, eval_env, replay, settings, run_dir, run_info, progress=sys.stderr.isatty()
         )
+        if "fork" in cfg:
+            agent.fork_stream = train_stream_seed(cfg)
         if fork_start:
             loop.start_fork(checkpoint.parent, train_stream_seed(cfg))
             agent.fork_start = True

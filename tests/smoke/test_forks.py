@@ -18,6 +18,7 @@ import pytest
 import torch
 
 from phbench import fork as forks
+from phbench.fork import pair_digest
 from phbench.loop import KEPT_CHECKPOINT, KEPT_REPLAY, kept_pair_dir
 from phbench.results import records
 from tests.helpers import REPO
@@ -163,6 +164,7 @@ def test_a_fork_starts_from_the_parents_pair(parent, tmp_path) -> None:
     parent_manifest = json.loads((parent / records.MANIFEST_FILE).read_text())
     assert config["fork"]["parent_config_sha256"] == parent_manifest["config_sha256"]
     assert config["fork"]["frames"] == STAGE2 and config["fork"]["seed"] == 0
+    assert config["fork"]["pair_sha256"] == pair_digest(kept / KEPT_CHECKPOINT)
 
 
 @pytest.fixture(scope="module")

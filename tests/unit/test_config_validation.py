@@ -198,7 +198,9 @@ def shipped() -> dict[tuple[str, str, str], dict]:
 
     fork = copy.deepcopy(configs[("cpu", "experiment=stage2_paired", "")])
     fork["keep_checkpoints"] = [18_000]
-    fork["fork"] = fork_node(Path("parent"), 16_000, 1, "frozen", {"config_sha256": "0" * 64})
+    fork["fork"] = fork_node(
+        Path("parent"), 16_000, 1, "frozen", {"config_sha256": "0" * 64}, "0" * 16
+    )
     configs[("cpu", "fork", "")] = fork
     # each budget as composed with its own model, checked against the substitution above
     for budget, base in budgets.items():

@@ -81,6 +81,7 @@ def frame(arm: str, fork_seed: int, parent_seed: int, returns, tec) -> pd.DataFr
             "fork_seed": fork_seed,
             "episode": range(n),
             "start_state": [f"s{e}" for e in range(n)],
+            "pair": f"pair-of-parent-{parent_seed}",
             "return": returns,
             "tec_work": tec,
             "tec_heat": 0.0,
@@ -150,6 +151,34 @@ def test_runs_from_different_start_states_are_refused() -> None:
         paired.check_pairing(paired.episode_measures(pd.concat([a, b])))
 
 
+def test_runs_descending_from_another_parent_state_are_refused() -> None:
+    """A parent trained again (another kept pair) cannot be paired with forks of the first."""
+    a = frame("frozen", 0, 0, [1.0, 2.0], [1.0, 1.0])
+    b = frame("strong", 0, 0, [1.0, 2.0], [1.0, 1.0]).assign(pair="retrained")
+    other_parent = frame("strong", 0, 1, [1.0, 2.0], [1.0, 1.0])
+    paired.check_pairing(paired.episode_measures(pd.concat([a, other_parent])))
+    with pytest.raises(ValueError, match="different parent states.*retrained"):
+        paired.check_pairing(paired.episode_measures(pd.concat([a, b])))
+
+
+def test_a_forks_own_generators_draw_from_its_stream() -> None:
+    """A run from frame 0 seeds its local generators with the frame clock (as the committed runs
+    did); two forks of one pair at the same frame draw apart, one fork's rerun draws the same."""
+    from types import SimpleNamespace
+
+    from phbench.agent import WorldModelAgent
+
+    def seed(stream, frames):
+        return WorldModelAgent.local_generator_seed(
+            SimpleNamespace(fork_stream=stream, frames_seen=frames)
+        )
+
+    assert seed(None, 16_004) == 16_004
+    assert seed(11, 16_004) == seed(11, 16_004)
+    assert len({seed(11, 16_004), seed(12, 16_004), seed(11, 16_008)}) == 3
+    assert all(0 <= seed(s, 16_004) < 2**63 for s in range(50))
+
+
 def test_paired_episodes_share_start_states_and_noise(walker_info) -> None:
     """Two different policies: episode e starts from the same physics state and draws the same
     noise in both; the same policy twice gives the same rows."""
@@ -178,7 +207,7 @@ def test_paired_episodes_share_start_states_and_noise(walker_info) -> None:
     for seed in (0, 1, 0):
         noise.append([])
         run = loaded(seed)
-        results.append(pd.DataFrame([paired_eval.episode(run, e) for e in range(2)]))
+        results.append(pd.DataFrame([paired_eval.episode(run, e, "p") for e in range(2)]))
     first, other, again = results
     assert list(first["start_state"]) == list(other["start_state"])
     assert first["start_state"].nunique() == 2  # two episodes, two start states

@@ -51,6 +51,7 @@ def episode_measures(rows: pd.DataFrame) -> pd.DataFrame:
             "fork_seed": rows["fork_seed"],
             "episode": rows["episode"],
             "start_state": rows["start_state"],
+            "pair": rows["pair"],
             "return": rows["return"],
             "tec": np.log(tec),
             "msj": np.log(rows["msj"]),
@@ -63,8 +64,16 @@ def episode_measures(rows: pd.DataFrame) -> pd.DataFrame:
 
 
 def check_pairing(episodes: pd.DataFrame) -> None:
-    """Every run of one parent must have the same episodes from the same start states."""
+    """Every run of one parent must descend from one kept pair and have the same episodes from
+    the same start states."""
     for parent, group in episodes.groupby("parent_seed"):
+        pairs = sorted(group["pair"].astype(str).unique())
+        if len(pairs) > 1:
+            raise ValueError(
+                f"parent seed {parent}: runs descend from different parent states "
+                f"(kept pairs {', '.join(pairs)}); a parent trained again needs its forks and "
+                "evaluations redone"
+            )
         starts = group.groupby(["arm", "fork_seed"])["start_state"].apply(tuple)
         if starts.nunique() > 1:
             raise ValueError(
