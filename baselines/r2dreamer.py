@@ -13,7 +13,7 @@ from phbench.nets.layers import init_backbone_
 from phbench.objectives import barlow_twins_loss
 
 # None of its own: objective and values are the reference code's. The shared backbone's
-# departures (phbench.train.BACKBONE_DEVIATIONS) apply: docs/methods/r2dreamer.md.
+# departures (phbench.deviations.BACKBONE_DEVIATIONS) apply: docs/methods/r2dreamer.md.
 DEVIATIONS: tuple[str, ...] = ()
 
 

@@ -18,7 +18,7 @@ precision: "32"                   # 32 | bf16-mixed (CPU or GPU) | 16-mixed (CUD
 cpu_bf16: auto                    # auto | native | emulated: bf16-mixed's CPU matmuls and convolutions (phbench.cpu_bf16)
 compile_norms: false              # fuse the encoder's channel norms with torch.compile (same math, faster)
 compile: false                    # compile each update's losses and gradients (phbench.compiled; CUDA graphs on CUDA)
-torch_threads: null               # CPU intra-op threads; null = torch's default (all cores)
+torch_threads: 1                  # CPU intra-op threads; null = torch's default (all cores): docs/protocol.md §1
 resume: true                      # rerunning the same command resumes from checkpoints/last.ckpt
 keep_checkpoints: []              # env-frame counts whose checkpoint pair is kept (checkpoints/kept/frames-<N>/; methods add their stage starts)
 stop_after_frames: null           # end the process at the first update boundary at or past this many env frames (resumable; schedules unchanged)

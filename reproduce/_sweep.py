@@ -29,13 +29,13 @@ from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
+from phbench import paths
 from phbench.results import catalog, records, report
 from phbench.results.records import RecordError
 from phbench.results.selection import Selection, SelectionError
 from phbench.results.tabledata import TableData
 
 REPO = Path(__file__).resolve().parents[1]
-CONFIG_DIR = REPO / "configs"
 LAUNCHERS = ("basic", "submitit_local", "submitit_slurm", "slurm")
 # A smoke table proves the pipeline; one seed per cell keeps `make table1` within minutes.
 DEFAULT_SEEDS = {"smoke": "0"}
@@ -94,7 +94,7 @@ def _ids(text: str) -> tuple[str, ...]:
     return tuple(part.strip() for part in text.split(",") if part.strip())
 
 
-def method_configs(config_dir: Path = CONFIG_DIR) -> set[str]:
+def method_configs(config_dir: Path = paths.CONFIG_DIR) -> set[str]:
     """Method ids that have a configs/method/<id>.yaml."""
     return {path.stem for path in (config_dir / "method").glob("*.yaml")}
 
@@ -147,7 +147,7 @@ class Plan:
 
 def make_plan(
     args: argparse.Namespace,
-    config_dir: Path = CONFIG_DIR,
+    config_dir: Path = paths.CONFIG_DIR,
     default_methods: Sequence[str] | None = None,
 ) -> Plan:
     """The experiment's grid with --methods/--tasks/--seeds and the grid overrides applied.
@@ -308,7 +308,7 @@ def _overridden(args: argparse.Namespace, key: str) -> bool:
 def write_tables(args: argparse.Namespace, plan: Plan, built: Sequence[TableData]) -> list[Path]:
     """Write each table's CSV, LaTeX and Markdown and report its missing cells."""
     budget = built[0].budget if built else plan.budget
-    out = args.out or report.out_dir(report.TABLES_ROOT, plan.experiment_name, budget)
+    out = args.out or report.out_dir(paths.TABLES_ROOT, plan.experiment_name, budget)
     for data in built:
         if plan.missing_methods:
             data.notes.append(
@@ -317,15 +317,15 @@ def write_tables(args: argparse.Namespace, plan: Plan, built: Sequence[TableData
                 + "."
             )
     try:
-        paths = report.write_tables(built, out, force=args.force)
+        written = report.write_tables(built, out, force=args.force)
     except report.EmptierTable as error:
         fail(error)
     for data in built:
         missing = ", ".join(f"{r}/{c}" for r, c in data.missing) or "none"
         print(f"{data.name}: {data.protocol.text()}; missing cells: {missing}")
-    for path in paths:
+    for path in written:
         print(f"wrote {path}")
-    return paths
+    return written
 
 
 def main(

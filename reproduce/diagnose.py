@@ -19,8 +19,8 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from phbench import diagnostics
-from phbench.results import records, report, scores
+from phbench import diagnostics, paths
+from phbench.results import records, scores
 
 
 def parser() -> argparse.ArgumentParser:
@@ -34,7 +34,7 @@ def parser() -> argparse.ArgumentParser:
         default=diagnostics.EPISODES,
         help="episodes per way of acting (mean, samples)",
     )
-    p.add_argument("--scores-dir", type=Path, default=report.SCORES_ROOT)
+    p.add_argument("--scores-dir", type=Path, default=paths.SCORES_ROOT)
     p.add_argument(
         "--experiment", help="folder below --scores-dir (default: the run's experiment name)"
     )

@@ -8,16 +8,17 @@ from __future__ import annotations
 
 import _sweep
 
+from phbench import paths
 from phbench.results import report
 
 
 def build(chosen, args, plan: _sweep.Plan) -> list:
-    out = args.out or report.out_dir(report.FIGURES_ROOT, plan.experiment_name, chosen.budget)
+    out = args.out or report.out_dir(paths.FIGURES_ROOT, plan.experiment_name, chosen.budget)
     methods = plan.methods if args.methods else None
-    paths = report.write_figures(chosen, out, plan.tasks, methods)
-    for path in paths:
+    written = report.write_figures(chosen, out, plan.tasks, methods)
+    for path in written:
         print(f"wrote {path}")
-    return paths
+    return written
 
 
 def main(argv: list[str] | None = None) -> list:

@@ -46,7 +46,7 @@ def fail(message: str) -> None:
 
 
 def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
-    from phbench.train import config_choices
+    from phbench.paths import config_choices
 
     methods = config_choices("method")
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
@@ -119,8 +119,9 @@ def time_updates(args, method: str, mode: str, env) -> dict[str, float]:
 
     from phbench.agent import NonFiniteLossError
     from phbench.batch import random_batch
+    from phbench.build import build_agent
     from phbench.compiled import compile_update
-    from phbench.train import CONFIG_DIR, build_agent
+    from phbench.paths import CONFIG_DIR
 
     with initialize_config_dir(config_dir=str(CONFIG_DIR), version_base="1.3"):
         cfg = compose("train", overrides=[f"method={method}", f"model={args.model}"])

@@ -34,8 +34,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from phbench.loop import KEPT_CHECKPOINT, kept_pair_dir
+from phbench.paths import FIGURES_ROOT, RUNS_ROOT, SCORES_ROOT, TABLES_ROOT
 from phbench.results import catalog, paired, records, scores
-from phbench.results.report import FIGURES_ROOT, RUNS_ROOT, SCORES_ROOT, TABLES_ROOT
 
 REPO = Path(__file__).resolve().parents[1]
 

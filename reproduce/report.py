@@ -17,6 +17,7 @@ import argparse
 import sys
 from pathlib import Path
 
+from phbench import paths
 from phbench.results import catalog, records, report, scores
 from phbench.results.selection import SelectionError
 
@@ -26,10 +27,10 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--experiment", default=None, help="experiment config or runs folder name")
     p.add_argument("--budget", default=None, help="default: the one the scores hold")
     p.add_argument("--seeds", default=None, help="e.g. 0,1 or 'range(0,3)': only these are loaded")
-    p.add_argument("--runs-root", type=Path, default=report.RUNS_ROOT)
-    p.add_argument("--scores-dir", type=Path, default=report.SCORES_ROOT)
-    p.add_argument("--tables-dir", type=Path, default=report.TABLES_ROOT)
-    p.add_argument("--figures-dir", type=Path, default=report.FIGURES_ROOT)
+    p.add_argument("--runs-root", type=Path, default=paths.RUNS_ROOT)
+    p.add_argument("--scores-dir", type=Path, default=paths.SCORES_ROOT)
+    p.add_argument("--tables-dir", type=Path, default=paths.TABLES_ROOT)
+    p.add_argument("--figures-dir", type=Path, default=paths.FIGURES_ROOT)
     p.add_argument("--reference", type=Path, default=report.REFERENCE_DIR)
     p.add_argument("--force", action="store_true", help="replace tables holding more numbers")
     return p

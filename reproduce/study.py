@@ -43,6 +43,7 @@ import sys
 import time
 from pathlib import Path
 
+from phbench import paths
 from phbench.results import catalog, progress, records, report, scores
 from phbench.results.selection import SelectionError
 
@@ -102,10 +103,10 @@ def parser() -> argparse.ArgumentParser:
         action="store_true",
         help="do not measure complete runs' checkpoints (reproduce/diagnose.py)",
     )
-    p.add_argument("--runs-root", type=Path, default=report.RUNS_ROOT)
-    p.add_argument("--scores-dir", type=Path, default=report.SCORES_ROOT)
-    p.add_argument("--tables-dir", type=Path, default=report.TABLES_ROOT)
-    p.add_argument("--figures-dir", type=Path, default=report.FIGURES_ROOT)
+    p.add_argument("--runs-root", type=Path, default=paths.RUNS_ROOT)
+    p.add_argument("--scores-dir", type=Path, default=paths.SCORES_ROOT)
+    p.add_argument("--tables-dir", type=Path, default=paths.TABLES_ROOT)
+    p.add_argument("--figures-dir", type=Path, default=paths.FIGURES_ROOT)
     p.add_argument("overrides", nargs="*", help="extra Hydra overrides for every job")
     return p
 
@@ -170,13 +171,13 @@ def estimates(
 
 
 def this_machine(args: argparse.Namespace) -> str:
-    """The machine this study's runs train on (`phbench.train.machine`), on the device the last
+    """The machine this study's runs train on (`phbench.build.machine`), on the device the last
     ``device=`` override names (default ``auto``: the GPU where CUDA is available), whose own
     rates the estimates prefer."""
-    from phbench import train as phbench_train  # Lightning and Hydra: only when estimating
+    from phbench import build  # torch and Lightning: only when estimating
 
     devices = [o.partition("=")[2] for o in args.overrides if o.startswith("device=")]
-    return phbench_train.machine(phbench_train.resolve_device(devices[-1] if devices else "auto"))
+    return build.machine(build.resolve_device(devices[-1] if devices else "auto"))
 
 
 def next_job(queue: list, seconds_left: float | None, needs: dict) -> tuple | None:

@@ -16,8 +16,9 @@ from hydra import compose, initialize_config_dir
 from omegaconf import DictConfig
 
 from phbench.batch import Batch, random_batch  # noqa: F401 - re-exported for the tests
+from phbench.build import build_agent, instantiate_agent
 from phbench.envs.vector import _SPEC_KEYS
-from phbench.train import CONFIG_DIR, build_agent, config_choices, instantiate_agent
+from phbench.paths import CONFIG_DIR, config_choices
 
 REPO = Path(__file__).resolve().parents[1]
 METHODS = config_choices("method")

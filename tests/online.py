@@ -1,7 +1,8 @@
 """A short real online run in the test process, with every interaction recorded.
 
-`recorded_run` wires the real pieces as phbench-train does (VectorEnv on DMC pixels, the
-method's agent, Replay, OnlineLoop, ReplayStream, a Lightning Trainer) and records, in the
+`recorded_run` builds the real pieces with phbench-train's functions (`phbench.build`: VectorEnv
+on DMC pixels, stepped in this process, the method's agent, OnlineLoop, ReplayStream, a Lightning
+Trainer, with a recording Replay) and records, in the
 order they happen: each env reset/step with the action it was given, each replay add, sample
 and latent write-back, and each update's batch and output. The recorders call the real methods
 and only copy what passes through them, so what the tests check is what the run computed.
@@ -17,11 +18,10 @@ import lightning as L
 import numpy as np
 import torch
 
-from phbench.data.datamodule import ReplayDataModule, ReplayStream
+from phbench import build
+from phbench.data.datamodule import ReplayDataModule
 from phbench.data.replay import Replay
-from phbench.envs import VectorEnv
-from phbench.loop import LoopSettings, OnlineLoop
-from phbench.train import build_agent, env_seed
+from phbench.loop import OnlineLoop
 from tests.helpers import compose_config
 
 # 120 env frames in episodes of 40 (20 agent steps, then a reset step), windows of 8+1 steps,
@@ -129,62 +129,23 @@ def _record_agent(agent, loop: OnlineLoop, recorder: Recorder) -> None:
     agent.training_step, agent.act = recorded_training_step, recorded_act
 
 
-def in_process_envs(cfg) -> tuple[VectorEnv, VectorEnv]:
-    """phbench-train's envs (same tasks, seeds and settings), all stepped in this process: with
-    several envs the results are those of the worker processes (test_envs checks parallel ==
-    serial) without their start-up cost."""
-    kwargs = dict(
-        image_size=cfg.env.image_size,
-        action_repeat=cfg.env.action_repeat,
-        time_limit=cfg.env.time_limit,
-        camera=cfg.env.camera,
-    )
-    envs = []
-    for split, count in (("train", cfg.train.env_num), ("eval", cfg.train.eval_env_num)):
-        seeds = [env_seed(cfg.seed, i, split) for i in range(count)]
-        envs.append(VectorEnv(cfg.env.task, seeds, parallel=False, **kwargs))
-    return envs[0], envs[1]
-
-
 def recorded_run(run_dir: Path, *overrides: str, method: str = "r2dreamer") -> dict[str, Any]:
     """Train `method` (model=tiny) for the SMALL_RUN budget plus `overrides`; return the
     recorder, the loop, the agent and the replay after the run."""
     cfg = compose_config(f"method={method}", *SMALL_RUN, *overrides)
     L.seed_everything(cfg.seed, verbose=False)
     recorder = Recorder()
-    train_env, eval_env = in_process_envs(cfg)
+    train_env, eval_env = build.build_envs(cfg, in_process=True)
     try:
         _record_env(train_env, recorder)
         _record_eval_env(eval_env, recorder)
-        agent = build_agent(cfg, train_env)
+        agent = build.build_agent(cfg, train_env)
         replay = RecordingReplay(train_env.num_envs, cfg.train.replay_capacity, seed=cfg.seed)
         replay.recorder = recorder
-        settings = LoopSettings.from_config(cfg)
-        run_info = dict(method=method, task=cfg.env.task, seed=cfg.seed, budget="smoke")
-        loop = OnlineLoop(
-            train_env, eval_env, replay, settings, run_dir, run_info | {"experiment": "t"}, False
-        )
+        loop = build.build_loop(cfg, agent, (train_env, eval_env), replay, run_dir)
         _record_agent(agent, loop, recorder)
-        stream = ReplayStream(
-            replay,
-            cfg.train.batch_size,
-            cfg.train.batch_length,
-            cfg.model.rssm.classes,
-            before_sample=loop.ensure_ready,
-        )
-        trainer = L.Trainer(
-            accelerator="cpu",
-            devices=1,
-            max_epochs=-1,
-            max_steps=-1,
-            logger=False,
-            callbacks=[loop],
-            enable_checkpointing=False,
-            enable_progress_bar=False,
-            enable_model_summary=False,
-            num_sanity_val_steps=0,
-            default_root_dir=str(run_dir),
-        )
+        stream = build.build_stream(cfg, replay, loop)
+        trainer = build.build_trainer(cfg, loop, run_dir)
         with torch.random.fork_rng():
             trainer.fit(agent, datamodule=ReplayDataModule(stream))
     finally:

@@ -20,6 +20,7 @@ from pathlib import Path
 
 import pandas as pd
 
+from phbench.paths import RUNS_ROOT
 from phbench.results import lock
 from phbench.results.records import (
     CHECKPOINT_FILE,
@@ -32,8 +33,6 @@ from phbench.results.records import (
     read_eval,
     read_summary,
 )
-
-RUNS_ROOT = Path("results/runs")
 
 
 @dataclass

@@ -19,7 +19,7 @@ from typing import Any
 from omegaconf import DictConfig, OmegaConf
 
 MISSING = "???"
-# env seeds are seed * 10_000 + 5_000 + worker (train.env_seed) and must fit numpy's uint32.
+# env seeds are seed * 10_000 + 5_000 + worker (build.env_seed) and must fit numpy's uint32.
 MAX_SEED = (2**32 - 10_000) // 10_000
 
 

@@ -31,6 +31,7 @@ from omegaconf import DictConfig, OmegaConf
 
 from phbench.config_schema import MAX_SEED
 from phbench.loop import KEPT_CHECKPOINT, KEPT_DIR, kept_pair_dir
+from phbench.paths import RUNS_ROOT
 from phbench.results.records import (
     HYDRA_CONFIG,
     MANIFEST_FILE,
@@ -48,7 +49,6 @@ FORKABLE_KEYS = (
     "budget.eval_episodes",
     "budget.checkpoint_every_frames",
 )
-RUNS_ROOT = Path("results/runs")
 
 
 class ForkError(ValueError):

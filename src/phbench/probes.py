@@ -43,7 +43,7 @@ TRAJECTORIES_DIR = "probe_trajectories"
 SOURCE_METHOD = "r2dreamer"  # docs/metrics.md §3: the final R2-Dreamer seed-0 policy drives them
 SOURCE_SEED = 0
 EPISODES = 10
-# Outside every run's train/eval env seeds (train.env_seed: run_seed * 10_000 + ...), so the
+# Outside every run's train/eval env seeds (build.env_seed: run_seed * 10_000 + ...), so the
 # probe episodes are starts no run was trained or evaluated on.
 PROBE_ENV_SEED = 1_000_000_007
 PHASE_KEYS = ("deter_phys", "ph_x")
@@ -82,9 +82,9 @@ def probe_env(cfg: DictConfig, seed: int = PROBE_ENV_SEED) -> VectorEnv:
 def load_run(
     run_dir: Path | str, device: str = "cpu", checkpoint: Path | str | None = None
 ) -> LoadedRun:
-    """Rebuild a run's agent (phbench.train.build_agent) and load its checkpoints/last.ckpt, or
+    """Rebuild a run's agent (phbench.build.build_agent) and load its checkpoints/last.ckpt, or
     `checkpoint` (e.g. a kept pair's state.ckpt)."""
-    from phbench.train import build_agent  # Hydra entry module: imported only when needed
+    from phbench.build import build_agent  # torch and Lightning: imported only when needed
 
     run_dir = Path(run_dir)
     cfg = run_config(run_dir)

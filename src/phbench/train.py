@@ -9,36 +9,33 @@ update boundary and exits with status 143 (phbench.loop).
 
 from __future__ import annotations
 
-import importlib
-import importlib.util
 import os
 import sys
 from pathlib import Path
-from typing import Any, Literal, NamedTuple, NoReturn
+from typing import Any, NamedTuple, NoReturn
 
 os.environ.setdefault("MUJOCO_GL", "egl")  # before anything imports mujoco's GL backends
 
 import hydra
-import lightning as L
-import torch
 from hydra.core.hydra_config import HydraConfig
-from hydra.utils import instantiate
 from lightning.pytorch.utilities.exceptions import SIGTERMException
 from omegaconf import DictConfig, OmegaConf, open_dict
 
-from phbench import cpu_bf16
 from phbench import fork as forks
 from phbench.agent import NonFiniteLossError
-from phbench.compiled import compile_update
+from phbench.build import (
+    build_run,
+    configure_process,
+    cpu_bf16_kernels,
+    missing_logger_package,
+    train_stream_seed,
+)
 from phbench.config_schema import config_problems, problem_line
 from phbench.console import quiet_third_party_output
-from phbench.data.datamodule import ReplayDataModule, ReplayStream
-from phbench.data.replay import Replay
-from phbench.envs import VectorEnv
+from phbench.deviations import run_deviations
 from phbench.envs.dmc import resolve_task
-from phbench.loggers import TrainCSVLogger, wandb_logger
-from phbench.loop import CheckpointError, FrameLimitReached, LoopSettings, OnlineLoop
-from phbench.nets.layers import compile_channel_norms
+from phbench.loop import CheckpointError, FrameLimitReached
+from phbench.paths import CONFIG_DIR, config_choices
 from phbench.results.lock import RunLocked, describe_holder
 from phbench.results.lock import acquire as lock_run_dir
 from phbench.results.records import (
@@ -55,44 +52,6 @@ from phbench.results.records import (
 )
 from phbench.results.scores import write_in_run
 from phbench.runtime import retain_freed_memory
-
-CONFIG_DIR = Path(__file__).resolve().parents[2] / "configs"
-
-
-def env_seed(run_seed: int, worker: int, split: Literal["train", "eval"]) -> int:
-    """Reproducible per-worker env seeds; eval seeds never coincide with train seeds."""
-    return run_seed * 10_000 + (5_000 if split == "eval" else 0) + worker
-
-
-# Departures of the shared backbone from the reference code and the paper's text, common to
-# every method; each method module adds its own in `DEVIATIONS`.
-BACKBONE_DEVIATIONS: tuple[str, ...] = (
-    "evaluation envs are seeded apart from the training envs (the reference seeds both with "
-    "seed + worker): docs/backbone.md §14",
-    "one more evaluation after the last update, at exactly the budget: docs/backbone.md §14",
-    "replay latents are stored as float16 deter and the class index of each stochastic group: "
-    "docs/backbone.md §14",
-    "imagination weights w_tau include j = 0 (the R2 code), where the paper writes "
-    "prod_{1..t}: docs/backbone.md §14",
-)
-
-
-def run_deviations(cfg: DictConfig) -> list[str]:
-    """What a run of `cfg` does differently from the papers and reference code, one line each
-    with the document that explains it: the backbone's, the method module's `DEVIATIONS`
-    (module of `method._target_`), and a line for any budget other than the paper's."""
-    module = importlib.import_module(cfg.method._target_.rpartition(".")[0])
-    lines = [*BACKBONE_DEVIATIONS, *getattr(module, "DEVIATIONS", ())]
-    if cfg.budget.name != "paper":
-        lines.append(
-            f"budget={cfg.budget.name} is not the paper's protocol (frames, model size, train "
-            "ratio and, at cpu, learning rate and warm-up): docs/protocol.md §1"
-        )
-    return lines
-
-
-def config_choices(group: str) -> list[str]:
-    return sorted(p.stem for p in (CONFIG_DIR / group).glob("*.yaml"))
 
 
 def fail(message: str, code: int = 2) -> NoReturn:
@@ -165,14 +124,6 @@ def refuse_bad_config(cfg: DictConfig, run_dir: Path) -> None:
     fail(problem_line(problems) if problems else conflict)
 
 
-def cpu_bf16_kernels(cfg: DictConfig) -> str | None:
-    """'native' | 'emulated': the kernels of a CPU bf16-mixed run (`phbench.cpu_bf16`); None for
-    any other run."""
-    if cfg.precision != "bf16-mixed" or device_of(cfg) != "cpu":
-        return None
-    return cpu_bf16.resolve(cfg.cpu_bf16)
-
-
 def emulated_bf16_conflict(cfg: DictConfig) -> str | None:
     """compile=true cannot keep emulated bf16 kernels' rounding (`phbench.cpu_bf16`): Inductor
     fuses the bf16 round trips away. None when the combination does not arise."""
@@ -185,133 +136,9 @@ def emulated_bf16_conflict(cfg: DictConfig) -> str | None:
     )
 
 
-def device_of(cfg: DictConfig) -> str:
-    return resolve_device(cfg.device)
-
-
-def resolve_device(device: str) -> str:
-    """The `device` key's value as the device a run uses: "auto" is CUDA where available."""
-    if device == "auto":
-        return "cuda" if torch.cuda.is_available() else "cpu"
-    return device
-
-
-def train_stream_seed(cfg: DictConfig) -> int:
-    """The seed of a run's torch, replay-sampling and training-env streams: the run's seed, or
-    a fork's own (`phbench.fork.stream_seed`)."""
-    if "fork" not in cfg:
-        return int(cfg.seed)
-    return forks.stream_seed(cfg.seed, cfg.fork.frames, cfg.fork.seed)
-
-
-def build_envs(cfg: DictConfig) -> tuple[VectorEnv, VectorEnv]:
-    """Training envs seeded from `train_stream_seed`, evaluation envs from the run's seed (a
-    fork evaluates from its parent's start states)."""
-    train_seed = train_stream_seed(cfg)
-    env_kwargs = dict(
-        image_size=cfg.env.image_size,
-        action_repeat=cfg.env.action_repeat,
-        time_limit=cfg.env.time_limit,
-        camera=cfg.env.camera,
-    )
-    train = VectorEnv(
-        cfg.env.task,
-        [env_seed(train_seed, i, "train") for i in range(cfg.train.env_num)],
-        parallel=cfg.train.env_num > 1,
-        **env_kwargs,
-    )
-    evaluation = VectorEnv(
-        cfg.env.task,
-        [env_seed(cfg.seed, i, "eval") for i in range(cfg.train.eval_env_num)],
-        parallel=cfg.train.eval_env_num > 1,
-        **env_kwargs,
-    )
-    return train, evaluation
-
-
-def trainer_precision(cfg: DictConfig, device: str) -> str:
-    """fp16 AMP exists only on CUDA; a CPU run of such a config uses fp32 and says so."""
-    if cfg.precision == "16-mixed" and device != "cuda":
-        print("phbench-train: precision=16-mixed needs CUDA; using 32 on this CPU")
-        return "32"
-    return str(cfg.precision)
-
-
-def machine(device: str) -> str:
-    """The machine a run on `device` ("cpu" or "cuda") trains on: the GPU's name, or "cpu
-    (<model>)"; what `records.machine_of` reads back from a manifest's device line."""
-    if device == "cuda":
-        return torch.cuda.get_device_name()
-    return f"cpu ({cpu_bf16.cpu_model() or 'unknown model'})"
-
-
-def describe_device(device: str, bf16_kernels: str | None) -> str:
-    """The manifest's device line: the `machine` and, on CPU under bf16-mixed, whether the
-    matmuls and convolutions ran on bf16 kernels or on fp32 ones (`phbench.cpu_bf16`)."""
-    text = machine(device)
-    return text if bf16_kernels is None else f"{text}, {bf16_kernels} bf16 kernels"
-
-
-def env_spec(env: VectorEnv) -> dict:
-    """What a method may need to know about the task besides pixels (e.g. PH-Dreamer's dt)."""
-    return dict(
-        task=env.task,
-        nq=env.nq,
-        nv=env.nv,
-        nu=env.nu,
-        act_dim=env.act_dim,
-        control_dt=env.control_dt,
-        agent_dt=env.agent_dt,
-        action_repeat=env.action_repeat,
-    )
-
-
-def instantiate_agent(
-    cfg: DictConfig,
-    obs_shape: tuple[int, int, int],
-    act_dim: int,
-    env_spec: dict | None = None,
-    budget_frames: int | None = None,
-) -> L.LightningModule:
-    """The method's LightningModule (its config node's `_target_`) for the given spaces."""
-    scales = OmegaConf.to_container(cfg.loss_scales) | OmegaConf.to_container(
-        cfg.method.loss_scales
-    )
-    return instantiate(
-        cfg.method,
-        obs_shape=obs_shape,
-        act_dim=act_dim,
-        model=cfg.model,
-        optim=cfg.optim,
-        loss_scales=scales,
-        kl_free=cfg.kl_free,
-        env_spec=env_spec,
-        budget_frames=cfg.budget.env_frames if budget_frames is None else budget_frames,
-        _recursive_=False,
-    )
-
-
-def build_agent(cfg: DictConfig, env: VectorEnv) -> L.LightningModule:
-    """The method's agent for `env`'s observation/action spaces and physics spec."""
-    return instantiate_agent(cfg, env.obs_shape, env.act_dim, env_spec(env))
-
-
-def loggers(cfg: DictConfig, run_dir: Path, train_csv: TrainCSVLogger) -> list:
-    """train.csv always (it feeds the records); TensorBoard event files (`<run dir>/tensorboard`)
-    or W&B run files (`<run dir>/wandb`) in addition if asked."""
-    if cfg.logger.kind == "tensorboard":
-        from lightning.pytorch.loggers import TensorBoardLogger
-
-        return [train_csv, TensorBoardLogger(str(run_dir), name="tensorboard", version="")]
-    if cfg.logger.kind == "wandb":
-        return [train_csv, wandb_logger(run_dir, cfg.logger.project, cfg.logger.mode, cfg.run_name)]
-    return [train_csv]
-
-
 def require_logger_package(cfg: DictConfig) -> None:
     """Exit 2, before anything is written, if the logger's optional package is missing."""
-    kind = cfg.logger.kind
-    if kind in ("tensorboard", "wandb") and importlib.util.find_spec(kind) is None:
+    if (kind := missing_logger_package(cfg)) is not None:
         fail(f"logger={kind} needs the {kind} package: pip install -e '.[{kind}]'")
 
 
@@ -402,18 +229,8 @@ def train_locked(cfg: DictConfig, run_dir: Path) -> Path:
         )
         return run_dir
     write_run_config(run_dir, config)  # not for a complete run: it keeps the config it ran with
-    if cfg.torch_threads:
-        torch.set_num_threads(cfg.torch_threads)
     retain_freed_memory()  # no page faults on every update's large tensors (phbench.runtime)
-    L.seed_everything(train_stream_seed(cfg), workers=True, verbose=False)
-    torch.use_deterministic_algorithms(cfg.deterministic, warn_only=True)
-    device = device_of(cfg)
-    if device == "cuda":  # TF32 tensor cores for fp32 matmuls and convolutions, as the reference
-        torch.backends.cuda.matmul.allow_tf32 = True
-        torch.backends.cudnn.allow_tf32 = True
-    bf16_kernels = cpu_bf16_kernels(cfg)
-    if bf16_kernels is not None:
-        cpu_bf16.configure(bf16_kernels)
+    device_line = configure_process(cfg)
     checkpoint = resumed.checkpoint if resumed else None
     fork_start = checkpoint is None and "fork" in cfg  # a fork's first start: the parent's pair
     if checkpoint is None and (moved := set_aside_attempt(run_dir)) is not None:
@@ -422,70 +239,19 @@ def train_locked(cfg: DictConfig, run_dir: Path) -> Path:
     if fork_start:
         checkpoint = forks.start_checkpoint(cfg)
         resumed = resume_from(checkpoint, "the parent's kept pair cannot be forked")
-    write_manifest(
-        run_dir,
-        config,
-        cfg.budget.name,
-        describe_device(device, bf16_kernels),
-        run_deviations(cfg),
-    )
-    train_env, eval_env = build_envs(cfg)
+    write_manifest(run_dir, config, cfg.budget.name, device_line, run_deviations(cfg))
+    parts = build_run(cfg, run_dir, progress=sys.stderr.isatty())
+    loop, trainer = parts.loop, parts.trainer
     try:
-        agent = build_agent(cfg, train_env)
-        agent.check_finite_every_update = device == "cpu"  # a free check there (agent.py)
-        if cfg.compile_norms:
-            compile_channel_norms(agent)
-        if cfg.compile:
-            compile_update(agent, device)
-        replay = Replay(train_env.num_envs, cfg.train.replay_capacity, seed=cfg.seed)
-        settings = LoopSettings.from_config(cfg)
-        settings.keep_frames = tuple(sorted({*settings.keep_frames, *agent.stage_start_frames()}))
-        run_info = dict(
-            method=cfg.method.name,
-            task=cfg.env.task,
-            seed=cfg.seed,
-            budget=cfg.budget.name,
-            experiment=cfg.experiment_name,
-        )
-        if "fork" in cfg:
-            run_info["fork"] = forks.identity(cfg)
-        loop = OnlineLoop(
-            train_env, eval_env, replay, settings, run_dir, run_info, progress=sys.stderr.isatty()
-        )
-        if "fork" in cfg:
-            agent.fork_stream = train_stream_seed(cfg)
         if fork_start:
             loop.start_fork(checkpoint.parent, train_stream_seed(cfg))
-            agent.fork_start = True
-        stream = ReplayStream(
-            replay,
-            cfg.train.batch_size,
-            cfg.train.batch_length,
-            cfg.model.rssm.classes,
-            before_sample=loop.ensure_ready,
-        )
-        logger = TrainCSVLogger(run_dir)
+            parts.agent.fork_start = True
         if resumed is not None:
-            logger.truncate_after(resumed.counters["env_frames"])
-        trainer = L.Trainer(
-            accelerator="gpu" if device == "cuda" else "cpu",
-            devices=1,
-            max_epochs=-1,
-            max_steps=-1,
-            logger=loggers(cfg, run_dir, logger),
-            callbacks=[loop],
-            enable_checkpointing=False,
-            enable_progress_bar=False,
-            enable_model_summary=False,
-            log_every_n_steps=1,  # unused: the agent's rows go to the loggers directly
-            num_sanity_val_steps=0,
-            default_root_dir=str(run_dir),
-            precision=trainer_precision(cfg, device),
-        )
+            parts.train_csv.truncate_after(resumed.counters["env_frames"])
         try:
             trainer.fit(
-                agent,
-                datamodule=ReplayDataModule(stream, pin_memory=device == "cuda"),
+                parts.agent,
+                datamodule=parts.datamodule(),
                 ckpt_path=checkpoint,
                 weights_only=False,  # our own checkpoint: callbacks' and optimizer's state too
             )
@@ -513,8 +279,7 @@ def train_locked(cfg: DictConfig, run_dir: Path) -> Path:
                     code=STOPPED_EXIT,
                 )
     finally:
-        train_env.close()
-        eval_env.close()
+        parts.close()
     if is_complete(run_dir):  # compact scores for the tables, once train.csv has its last rows
         try:
             write_in_run(run_dir)

@@ -37,7 +37,7 @@ OVERRIDES = [
 # disk, i.e. between the replay write and the checkpoint write of that save.
 KILL_AFTER_SAVE = """
 import os, signal, sys
-from phbench import train
+from phbench import build, train
 from phbench.data.replay import Replay
 
 KILL_AT = int(sys.argv[1])
@@ -51,7 +51,7 @@ class KilledAfterSave(Replay):
         if KilledAfterSave.saves == KILL_AT:
             os.kill(os.getpid(), signal.SIGKILL)
 
-train.Replay = KilledAfterSave
+build.Replay = KilledAfterSave
 sys.argv = ["phbench-train", *sys.argv[2:]]
 train.main()
 """

@@ -42,7 +42,7 @@ OVERRIDES = [
 # (the save into a kept pair's temporary folder), before its checkpoint.
 KILL_IN_KEPT_SAVE = """
 import os, signal, sys
-from phbench import train
+from phbench import build, train
 from phbench.data.replay import Replay
 
 class KilledInKeep(Replay):
@@ -51,7 +51,7 @@ class KilledInKeep(Replay):
         if ".tmp" in str(path.parent.name):
             os.kill(os.getpid(), signal.SIGKILL)
 
-train.Replay = KilledInKeep
+build.Replay = KilledInKeep
 sys.argv = ["phbench-train", *sys.argv[1:]]
 train.main()
 """

@@ -183,7 +183,7 @@ def test_manifest_lists_the_method_deviations(method: str, smoke_runs) -> None:
     module's `DEVIATIONS`, then the budget's line, the shared ones pointing at docs/."""
     import importlib
 
-    from phbench.train import BACKBONE_DEVIATIONS
+    from phbench.deviations import BACKBONE_DEVIATIONS
 
     manifest = json.loads((smoke_runs[method] / "manifest.json").read_text())
     module = importlib.import_module(method_class(method).rpartition(".")[0])

@@ -16,8 +16,8 @@ import os
 import pytest
 import torch
 
+from phbench.build import instantiate_agent
 from phbench.compiled import compile_update
-from phbench.train import instantiate_agent
 from tests.helpers import compose_config, sequence_batch, without_trainer
 
 

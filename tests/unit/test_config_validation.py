@@ -14,7 +14,7 @@ from hydra import compose, initialize_config_dir
 from omegaconf import OmegaConf
 
 from phbench.config_schema import SCHEMA, config_problems, declared_key, flatten
-from phbench.train import CONFIG_DIR, config_choices
+from phbench.paths import CONFIG_DIR, config_choices
 from tests.helpers import REPO
 
 BUDGETS = config_choices("budget")

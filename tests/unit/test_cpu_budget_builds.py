@@ -13,8 +13,8 @@ import numpy as np
 import pytest
 import torch
 
+from phbench.build import build_agent
 from phbench.nets.layers import compile_channel_norms
-from phbench.train import build_agent
 from tests.helpers import METHODS, compose_config, fit_on_batch, random_batch
 
 

@@ -130,7 +130,7 @@ def test_the_worked_example_of_a_new_method_trains(tmp_path: Path, monkeypatch) 
     import torch
     from omegaconf import open_dict
 
-    from phbench.train import instantiate_agent
+    from phbench.build import instantiate_agent
     from tests.helpers import sequence_batch, without_trainer
 
     text = (DOCS / "architecture.md").read_text(encoding="utf-8")

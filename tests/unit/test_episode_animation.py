@@ -77,7 +77,7 @@ def test_tensorboard_shows_the_same_gif(tmp_path: Path) -> None:
 def test_wandb_offline_writes_its_run_files(tmp_path: Path) -> None:
     if importlib.util.find_spec("wandb") is None:
         pytest.skip("wandb is not installed (optional extra: pip install -e '.[wandb]')")
-    from phbench.train import loggers
+    from phbench.build import loggers
     from tests.helpers import compose_config
 
     cfg = compose_config("logger=wandb", "budget=smoke")

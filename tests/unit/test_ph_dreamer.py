@@ -7,7 +7,7 @@ import pytest
 import torch
 
 from phbench.batch import Batch
-from phbench.train import instantiate_agent
+from phbench.build import instantiate_agent
 from tests.helpers import compose_config
 
 B, T, A, NQ = 2, 10, 6, 9

@@ -215,19 +215,19 @@ def test_a_cell_reads_its_machine_from_the_folder_its_state_comes_from(tmp_path)
 
 @pytest.mark.parametrize("kernels", [None, "native", "emulated"])
 def test_the_machine_a_manifest_names_is_the_machine_a_run_trains_on(monkeypatch, kernels) -> None:
-    from phbench import cpu_bf16, train
+    from phbench import build, cpu_bf16
 
     monkeypatch.setattr(cpu_bf16, "cpu_model", lambda: "Vendor CPU, 2 sockets")
-    line = train.describe_device("cpu", kernels)
-    assert records.machine_of(line) == train.machine("cpu") == "cpu (Vendor CPU, 2 sockets)"
+    line = build.describe_device("cpu", kernels)
+    assert records.machine_of(line) == build.machine("cpu") == "cpu (Vendor CPU, 2 sockets)"
 
 
 def test_study_estimates_for_the_device_its_overrides_name(monkeypatch) -> None:
-    from phbench import train
+    from phbench import build
 
     study = load_script("study")
-    monkeypatch.setattr(train, "machine", lambda device: f"machine of {device}")
+    monkeypatch.setattr(build, "machine", lambda device: f"machine of {device}")
     args = study.parser().parse_args(["device=cuda", "seed=3", "device=cpu"])
     assert study.this_machine(args) == "machine of cpu"
-    monkeypatch.setattr(train.torch.cuda, "is_available", lambda: True)
+    monkeypatch.setattr(build.torch.cuda, "is_available", lambda: True)
     assert study.this_machine(study.parser().parse_args([])) == "machine of cuda"

@@ -19,10 +19,10 @@ import pandas as pd
 
 from phbench.metrics import control, imagination, phase_volume, returns, stats
 from phbench.results import baselines, catalog, records, scores
+from phbench.results.catalog import PH_METHOD
 from phbench.results.selection import Selection
 from phbench.results.tabledata import MIN_CI_SEEDS, TableData, cell
 
-PH_METHOD = "ph_dreamer"
 REFERENCE_FILES = {
     "table1_returns": "table1_returns.csv",
     "table1_imagined": "table1_imagined.csv",

@@ -19,7 +19,9 @@ from typing import Any
 
 import yaml
 
-CONFIG_DIR = Path(__file__).resolve().parents[3] / "configs"
+from phbench.paths import CONFIG_DIR
+
+PH_METHOD = "ph_dreamer"  # the paper's method; its variants are the ablations
 PAPER_EXPERIMENT = "table1"  # its grid is the paper's Table 1: row order and the six tasks
 TASK_LABELS = {
     "cheetah_run": "Cheetah-Run",

@@ -26,10 +26,10 @@ from matplotlib.figure import Figure
 from phbench.metrics import control, returns
 from phbench.results import catalog, records, scores
 from phbench.results.baselines import POLICIES, returns_of
+from phbench.results.catalog import PH_METHOD
 from phbench.results.selection import ScoreRecord, Selection
 
 INSET_STEPS = 60  # Figure 3's zoom: agent steps where the true energy varies most
-PH_METHOD = "ph_dreamer"
 PHASE_MODELS = (control.REFERENCE_METHOD, PH_METHOD)
 TIME_CMAP = "viridis"
 # Dash patterns of the baseline policies' horizontal lines, in baselines.POLICIES' order (cycled

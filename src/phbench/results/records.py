@@ -451,7 +451,7 @@ _BF16_KERNELS_NOTE = re.compile(r", (native|emulated) bf16 kernels$")
 
 
 def machine_of(device: str) -> str | None:
-    """The machine a manifest's device line names (`phbench.train.describe_device`), without its
+    """The machine a manifest's device line names (`phbench.build.describe_device`), without its
     bf16-kernel note: "cpu (AMD EPYC)" of "cpu (AMD EPYC), emulated bf16 kernels", a GPU's name
     as it is; None for the bare "cpu" of manifests written before the processor was named."""
     name = _BF16_KERNELS_NOTE.sub("", device)

@@ -23,14 +23,11 @@ from pathlib import Path
 
 import pandas as pd
 
+from phbench.paths import FIGURES_ROOT, RUNS_ROOT, SCORES_ROOT, TABLES_ROOT
 from phbench.results import aggregate, baselines, catalog, figures, scores, selection, tables
 from phbench.results.selection import Selection
 from phbench.results.tabledata import TableData
 
-RUNS_ROOT = Path("results/runs")
-SCORES_ROOT = Path("results/scores")
-TABLES_ROOT = Path("results/tables")
-FIGURES_ROOT = Path("results/figures")
 REFERENCE_DIR = Path("results/reference")
 BASELINES_DIR = baselines.BASELINES_DIR
 
