@@ -25,6 +25,7 @@ import torch.nn.functional as F
 from torch import Tensor, nn
 
 from phbench.agent import Batch, WorldModelAgent, WorldModelPass
+from phbench.config_schema import EMA_RATE, integer, number
 from phbench.nets.layers import ema_update_
 from phbench.nets.rssm import State
 
@@ -79,6 +80,19 @@ def sinkhorn(scores: Tensor, eps: float, iters: int) -> Tensor:
         log_q = log_q - torch.logsumexp(log_q, 0, keepdim=True) - math.log(K)  # prototypes
         log_q = log_q - torch.logsumexp(log_q, 1, keepdim=True) - math.log(n)  # samples
     return torch.exp(log_q + math.log(n))
+
+
+CONFIG_RULES = {  # its keys under `method.` (phbench.config_schema)
+    "num_prototypes": integer(1),
+    "proto_dim": integer(1),
+    "temperature": number(above=0.0),
+    "sinkhorn_eps": number(above=0.0),
+    "sinkhorn_iters": integer(1),
+    "ema_fraction": EMA_RATE,
+    "freeze_prototypes_updates": integer(0),
+    "warm_up": integer(0),
+    "shift_pad": integer(0),
+}
 
 
 class DreamerPro(WorldModelAgent):

@@ -27,6 +27,7 @@ import torch.nn.functional as F
 from torch import Tensor, nn
 
 from phbench.agent import Batch, WorldModelAgent, WorldModelPass
+from phbench.config_schema import EMA_RATE, integer, number
 from phbench.nets.layers import ema_update_, init_backbone_
 from phbench.nets.rssm import State
 
@@ -96,6 +97,16 @@ def simsr_loss(
     distance = cosine_distance(feat, target_feat.detach())  # (N, N)
     target = simsr_target(next_prior, next_target_prior, reward, discount)
     return F.huber_loss(distance, target, delta=1.0)
+
+
+CONFIG_RULES = {  # its keys under `method.` (phbench.config_schema)
+    "mask_ratio": number(0.0, below=1.0),
+    "patch_size": integer(1),
+    "mask_block": integer(1),
+    "cont_dim": integer(1),
+    "ema_fraction": EMA_RATE,
+    "simsr_discount": number(0.0, below=1.0),
+}
 
 
 class HRSSM(WorldModelAgent):

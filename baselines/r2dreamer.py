@@ -9,12 +9,14 @@ from __future__ import annotations
 from torch import Tensor, nn
 
 from phbench.agent import Batch, WorldModelAgent, WorldModelPass
+from phbench.config_schema import number
 from phbench.nets.layers import init_backbone_
 from phbench.objectives import barlow_twins_loss
 
 # None of its own: objective and values are the reference code's. The shared backbone's
 # departures (phbench.deviations.BACKBONE_DEVIATIONS) apply: docs/methods/r2dreamer.md.
 DEVIATIONS: tuple[str, ...] = ()
+CONFIG_RULES = {"barlow_lambda": number(0.0)}  # its keys under `method.` (phbench.config_schema)
 
 
 class R2Dreamer(WorldModelAgent):

@@ -1,16 +1,21 @@
 """What a composed phbench-train config may hold: every checked key with its range or choices.
 
-`SCHEMA` maps dotted keys (``*`` stands for any one key or list index) to a `Rule`; a key that
-holds a number or a flag is checked by being declared here (`tests/unit/test_config_validation`
-fails on an undeclared one). `CROSS_RULES` relate keys to each other. `config_problems` returns
-one message per problem, each naming the key, the value given and what is valid, so that
-phbench-train can refuse a bad config before a run folder, an env or a model exists.
+`SCHEMA` maps the dotted keys every config shares (``*`` stands for any one key or list index) to
+a `Rule`; each method module declares the rules of its own hyperparameters beside its
+`DEVIATIONS`, as `CONFIG_RULES` keyed relative to ``method.`` (`method_rules`). A key that holds
+a number or a flag is checked by being declared in one of the two
+(`tests/unit/test_config_validation` fails on an undeclared one). `CROSS_RULES` relate keys to
+each other. `config_problems` returns one message per problem, each naming the key, the value
+given and what is valid, so that phbench-train can refuse a bad config before a run folder, an
+env or a model exists.
 
-Nothing here imports torch or dm_control except the task check, which needs the suite's names.
+Nothing here imports torch or dm_control at import time; `method_rules` imports the method's
+module (and with it torch), the task check dm_control's suite names.
 """
 
 from __future__ import annotations
 
+import importlib
 import math
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass
@@ -153,7 +158,7 @@ POSITIVE = integer(1)
 COUNT = integer(0)
 SCALE = number(0.0)  # a loss weight: 0 switches the term off
 EMA_RATE = number(above=0.0, high=1.0)
-METHOD = dict(required=False)  # keys of some methods (or loggers) only
+OPTIONAL = dict(required=False)  # keys only some configs hold (a logger's, a fork's)
 
 SCHEMA: dict[str, Rule] = {
     # run
@@ -170,17 +175,17 @@ SCHEMA: dict[str, Rule] = {
     "keep_checkpoints.*": integer(1),
     "stop_after_frames": integer(1, nullable=True),
     # the paired experiment's plan (reproduce/paired.py; only in its runs' configs)
-    "paired.frames": integer(1, **METHOD),
-    "paired.eval_episodes": integer(1, **METHOD),
-    "paired.arms.*.fork_seeds.*": integer(0, MAX_SEED - 1, **METHOD),
+    "paired.frames": integer(1, **OPTIONAL),
+    "paired.eval_episodes": integer(1, **OPTIONAL),
+    "paired.arms.*.fork_seeds.*": integer(0, MAX_SEED - 1, **OPTIONAL),
     # a fork's origin (phbench.fork; only in forks' configs)
-    "fork.parent": text(**METHOD),
-    "fork.frames": integer(1, **METHOD),
-    "fork.seed": integer(0, MAX_SEED - 1, **METHOD),
-    "fork.arm": text(**METHOD),
-    "fork.parent_config_sha256": text(**METHOD),
-    "fork.parent_commit": text(**METHOD),
-    "fork.pair_sha256": text(**METHOD),
+    "fork.parent": text(**OPTIONAL),
+    "fork.frames": integer(1, **OPTIONAL),
+    "fork.seed": integer(0, MAX_SEED - 1, **OPTIONAL),
+    "fork.arm": text(**OPTIONAL),
+    "fork.parent_config_sha256": text(**OPTIONAL),
+    "fork.parent_commit": text(**OPTIONAL),
+    "fork.pair_sha256": text(**OPTIONAL),
     # replay and the update schedule
     "train.batch_size": POSITIVE,
     "train.batch_length": POSITIVE,
@@ -232,48 +237,11 @@ SCHEMA: dict[str, Rule] = {
     # logger
     "logger.kind": one_of("csv", "tensorboard", "wandb"),
     "logger.log_every": POSITIVE,
-    "logger.mode": one_of("offline", "online", **METHOD),
-    "logger.project": text(**METHOD),
-    # method (each key only where the method has it)
+    "logger.mode": one_of("offline", "online", **OPTIONAL),
+    "logger.project": text(**OPTIONAL),
+    # method: the shared keys; each method module declares its own (`CONFIG_RULES`)
     "method.name": text(),
     "method.loss_scales.*": SCALE,
-    "method.barlow_lambda": number(0.0, **METHOD),
-    "method.implicit": flag(**METHOD),
-    "method.explicit": flag(**METHOD),
-    "method.stage2_fraction": number(0.0, 1.0, **METHOD),
-    "method.ph.state_dim": integer(2, **METHOD),
-    "method.ph.hidden": integer(1, **METHOD),
-    "method.ph.lambda_max": number(0.0, **METHOD),
-    "method.ph.anneal_fraction": number(0.0, 1.0, **METHOD),
-    "method.ph.grad_into_rssm": flag(**METHOD),
-    "method.energy.history": integer(1, **METHOD),
-    "method.energy.hidden": integer(1, **METHOD),
-    "method.energy.tcn_channels": integer(1, **METHOD),
-    "method.energy.action_hidden": integer(1, **METHOD),
-    "method.energy.decay": number(0.0, below=1.0, **METHOD),
-    "method.constraints.kind": one_of("energy", "action_l2", **METHOD),
-    "method.constraints.samples": integer(1, **METHOD),
-    "method.constraints.calibration_updates": integer(0, **METHOD),
-    "method.constraints.calibration_fraction": number(0.0, 1.0, **METHOD),
-    "method.constraints.dual_lr": number(0.0, **METHOD),
-    "method.constraints.margin": number(0.0, **METHOD),
-    "method.constraints.lambda_cap": number(0.0, **METHOD),
-    "method.constraints.log_sample_action": flag(**METHOD),
-    "method.freeze_world_model": flag(**METHOD),
-    "method.num_prototypes": integer(1, **METHOD),
-    "method.proto_dim": integer(1, **METHOD),
-    "method.temperature": number(above=0.0, **METHOD),
-    "method.sinkhorn_eps": number(above=0.0, **METHOD),
-    "method.sinkhorn_iters": integer(1, **METHOD),
-    "method.ema_fraction": number(above=0.0, high=1.0, **METHOD),
-    "method.freeze_prototypes_updates": integer(0, **METHOD),
-    "method.warm_up": integer(0, **METHOD),
-    "method.shift_pad": integer(0, **METHOD),
-    "method.mask_ratio": number(0.0, below=1.0, **METHOD),
-    "method.patch_size": integer(1, **METHOD),
-    "method.mask_block": integer(1, **METHOD),
-    "method.cont_dim": integer(1, **METHOD),
-    "method.simsr_discount": number(0.0, below=1.0, **METHOD),
 }
 
 
@@ -341,13 +309,29 @@ def flatten(config: Mapping[str, Any], prefix: str = "") -> dict[str, Any]:
     return flat
 
 
-def declared_key(key: str) -> str | None:
-    """The SCHEMA entry of a dotted key: the key itself, else a pattern whose ``*`` parts
+def method_rules(target: str | None) -> dict[str, Rule]:
+    """The rules the module of a method's `_target_` declares for its own keys (its
+    `CONFIG_RULES`, keyed relative to ``method.``), as dotted keys; {} for none."""
+    if not target or "." not in str(target):
+        return {}
+    module = importlib.import_module(str(target).rpartition(".")[0])
+    return {f"method.{key}": rule for key, rule in getattr(module, "CONFIG_RULES", {}).items()}
+
+
+def schema_of(config: Mapping[str, Any]) -> dict[str, Rule]:
+    """Every rule that applies to a config: the shared `SCHEMA` and its method's rules."""
+    method = config.get("method")
+    target = method.get("_target_") if isinstance(method, Mapping) else None
+    return SCHEMA | method_rules(target)
+
+
+def declared_key(key: str, schema: Mapping[str, Rule] = SCHEMA) -> str | None:
+    """The `schema` entry of a dotted key: the key itself, else a pattern whose ``*`` parts
     match (``optim.betas.*`` for ``optim.betas.1``); None for an undeclared key."""
-    if key in SCHEMA:
+    if key in schema:
         return key
     parts = key.split(".")
-    for pattern in SCHEMA:
+    for pattern in schema:
         pattern_parts = pattern.split(".")
         if len(pattern_parts) == len(parts) and all(
             p in ("*", k) for p, k in zip(pattern_parts, parts, strict=True)
@@ -356,10 +340,10 @@ def declared_key(key: str) -> str | None:
     return None
 
 
-def rule_for(key: str) -> Rule | None:
+def rule_for(key: str, schema: Mapping[str, Rule] = SCHEMA) -> Rule | None:
     """The rule of a dotted key (`declared_key`), or None."""
-    pattern = declared_key(key)
-    return None if pattern is None else SCHEMA[pattern]
+    pattern = declared_key(key, schema)
+    return None if pattern is None else schema[pattern]
 
 
 def _shown(value: Any) -> str:
@@ -376,12 +360,16 @@ def config_problems(config: DictConfig | Mapping[str, Any]) -> list[str]:
     if isinstance(config, DictConfig):
         config = OmegaConf.to_container(config, resolve=True, throw_on_missing=False)
     flat = flatten(config)
+    try:
+        schema = schema_of(config)
+    except ImportError as error:
+        return [f"method._target_={config['method'].get('_target_')} cannot be imported ({error})"]
     problems = []
-    for key, rule in SCHEMA.items():
+    for key, rule in schema.items():
         if "*" not in key and rule.required and key not in flat:
             problems.append(f"{key} is not set ({rule.valid()})")
     for key, value in flat.items():
-        rule = rule_for(key)
+        rule = rule_for(key, schema)
         if rule is None:
             continue
         if value == MISSING:

@@ -36,6 +36,7 @@ import torch
 from omegaconf import DictConfig
 from torch import Tensor, nn
 
+from phbench import config_schema as rules
 from phbench.agent import Batch, WorldModelAgent, WorldModelPass
 from phbench.behavior import Imagination
 from phbench.nets.layers import init_backbone_
@@ -74,6 +75,32 @@ DEVIATIONS: tuple[str, ...] = tuple(
         ("stage 2 keeps the replay value loss (critic only), as the R2 code base does", "§4"),
     )
 )
+
+CONFIG_RULES = {  # its keys under `method.` (phbench.config_schema)
+    "barlow_lambda": rules.number(0.0),
+    "implicit": rules.flag(),
+    "explicit": rules.flag(),
+    "stage2_fraction": rules.number(0.0, 1.0),
+    "freeze_world_model": rules.flag(),
+    "ph.state_dim": rules.integer(2),
+    "ph.hidden": rules.integer(1),
+    "ph.lambda_max": rules.number(0.0),
+    "ph.anneal_fraction": rules.number(0.0, 1.0),
+    "ph.grad_into_rssm": rules.flag(),
+    "energy.history": rules.integer(1),
+    "energy.hidden": rules.integer(1),
+    "energy.tcn_channels": rules.integer(1),
+    "energy.action_hidden": rules.integer(1),
+    "energy.decay": rules.number(0.0, below=1.0),
+    "constraints.kind": rules.one_of(*CONSTRAINT_NAMES),  # energy | action_l2
+    "constraints.samples": rules.integer(1),
+    "constraints.calibration_updates": rules.integer(0),
+    "constraints.calibration_fraction": rules.number(0.0, 1.0),
+    "constraints.dual_lr": rules.number(0.0),
+    "constraints.margin": rules.number(0.0),
+    "constraints.lambda_cap": rules.number(0.0),
+    "constraints.log_sample_action": rules.flag(),
+}
 
 
 @contextmanager

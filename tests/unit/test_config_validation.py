@@ -13,7 +13,14 @@ import pytest
 from hydra import compose, initialize_config_dir
 from omegaconf import OmegaConf
 
-from phbench.config_schema import SCHEMA, config_problems, declared_key, flatten
+from phbench.config_schema import (
+    SCHEMA,
+    config_problems,
+    declared_key,
+    flatten,
+    method_rules,
+    schema_of,
+)
 from phbench.paths import CONFIG_DIR, config_choices
 from tests.helpers import REPO
 
@@ -139,21 +146,28 @@ def out_of_range(rule):
 
 
 def test_every_declared_key_refuses_a_value_outside_its_rule(shipped) -> None:
-    """For each entry of SCHEMA, in a shipped config that has such a key, a value just outside
-    the declared range or choices is refused by one message that starts with that key; and
-    every entry is some shipped config's key (no rule for a key nobody has)."""
-    tested = set()
+    """For each entry of SCHEMA and of every method module's CONFIG_RULES, in a shipped config
+    that has such a key, a value just outside the declared range or choices is refused by one
+    message that starts with that key; and every entry is some shipped config's key (no rule for
+    a key nobody has)."""
+    tested = set()  # (whose rule: "shared" or the method's _target_, pattern)
     for config in shipped.values():
+        schema, target = schema_of(config), config["method"]["_target_"]
         for key in flatten(config):
-            pattern = declared_key(key)
-            if pattern is None or pattern in tested:
+            pattern = declared_key(key, schema)
+            owner = "shared" if pattern in SCHEMA else target
+            if pattern is None or (owner, pattern) in tested:
                 continue
-            tested.add(pattern)
+            tested.add((owner, pattern))
             bad = copy.deepcopy(config)
-            _set(bad, key, out_of_range(SCHEMA[pattern]))
+            _set(bad, key, out_of_range(schema[pattern]))
             problems = config_problems(bad)
             assert len(problems) == 1 and problems[0].startswith(f"{key}="), (key, problems)
-    assert tested == set(SCHEMA)
+    targets = {config["method"]["_target_"] for config in shipped.values()}
+    declared = {("shared", p) for p in SCHEMA} | {
+        (target, p) for target in targets for p in method_rules(target)
+    }
+    assert tested == declared
 
 
 def _set(config: dict, key: str, value) -> None:
@@ -214,14 +228,17 @@ def test_every_shipped_config_passes(shipped) -> None:
 
 
 def test_every_number_and_flag_in_the_shipped_configs_is_declared(shipped) -> None:
-    """A new numeric or boolean key gets checked by being declared in config_schema.SCHEMA."""
+    """A new numeric or boolean key gets checked by being declared: a shared one in
+    config_schema.SCHEMA, a method's own in its module's CONFIG_RULES."""
     undeclared = {
         key
         for config in shipped.values()
         for key, value in flatten(config).items()
-        if isinstance(value, bool | int | float) and declared_key(key) is None
+        if isinstance(value, bool | int | float) and declared_key(key, schema_of(config)) is None
     }
-    assert undeclared == set(), f"declare these keys in phbench.config_schema.SCHEMA: {undeclared}"
+    assert undeclared == set(), (
+        f"declare these keys in config_schema.SCHEMA or the method's CONFIG_RULES: {undeclared}"
+    )
 
 
 # -- through the command line (each start imports torch and Lightning: seconds) ----------------

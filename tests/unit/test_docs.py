@@ -131,6 +131,7 @@ def test_the_worked_example_of_a_new_method_trains(tmp_path: Path, monkeypatch) 
     from omegaconf import open_dict
 
     from phbench.build import instantiate_agent
+    from phbench.config_schema import config_problems
     from tests.helpers import sequence_batch, without_trainer
 
     text = (DOCS / "architecture.md").read_text(encoding="utf-8")
@@ -143,6 +144,12 @@ def test_the_worked_example_of_a_new_method_trains(tmp_path: Path, monkeypatch) 
     cfg = compose_config("method=r2dreamer", "model=tiny")
     with open_dict(cfg):
         cfg.method = node
+    assert config_problems(cfg) == []  # its own key is declared by its CONFIG_RULES
+    with open_dict(cfg):
+        cfg.method.projector_bias = "yes"
+    assert config_problems(cfg) == ["method.projector_bias=yes (valid: true or false)"]
+    with open_dict(cfg):
+        cfg.method.projector_bias = False
     torch.manual_seed(0)
     agent = without_trainer(instantiate_agent(cfg, (3, 64, 64), 6, budget_frames=0))
     before = agent.projector.weight.detach().clone()
