@@ -30,10 +30,11 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from phbench import paths
-from phbench.results import catalog, records, report
-from phbench.results.records import RecordError
+from phbench.results import catalog, report
 from phbench.results.selection import Selection, SelectionError
 from phbench.results.tabledata import TableData
+from phbench.rundir import records
+from phbench.rundir.records import RecordError
 
 REPO = Path(__file__).resolve().parents[1]
 LAUNCHERS = ("basic", "submitit_local", "submitit_slurm", "slurm")

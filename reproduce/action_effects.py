@@ -17,7 +17,7 @@ from pathlib import Path
 
 from phbench import diagnostics
 from phbench.metrics.action_effects import summarize
-from phbench.results import records
+from phbench.rundir import records
 
 
 def measure(run_dir: Path, horizon: int, starts: list[int]) -> dict[str, float]:

@@ -18,7 +18,7 @@ import torch
 from phbench.loop import KEPT_CHECKPOINT, kept_pair_dir
 from phbench.metrics import action_gradient
 from phbench.probes import load_run
-from phbench.results import records
+from phbench.rundir import records
 
 
 def parser() -> argparse.ArgumentParser:

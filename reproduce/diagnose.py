@@ -20,7 +20,7 @@ import argparse
 from pathlib import Path
 
 from phbench import diagnostics, paths
-from phbench.results import records, scores
+from phbench.rundir import records, scores
 
 
 def parser() -> argparse.ArgumentParser:

@@ -27,7 +27,7 @@ import pandas as pd
 
 from phbench.metrics.action_effects import summarize as summarize_action_effects
 from phbench.metrics.alignment import alignment_metrics
-from phbench.results import records
+from phbench.rundir import records
 
 REPO = Path(__file__).resolve().parents[1]
 

@@ -35,7 +35,8 @@ from pathlib import Path
 
 from phbench.loop import KEPT_CHECKPOINT, kept_pair_dir
 from phbench.paths import FIGURES_ROOT, RUNS_ROOT, SCORES_ROOT, TABLES_ROOT
-from phbench.results import catalog, paired, records, scores
+from phbench.results import catalog, paired
+from phbench.rundir import records, scores
 
 REPO = Path(__file__).resolve().parents[1]
 

@@ -20,7 +20,7 @@ import torch
 
 from phbench import paired_eval
 from phbench.loop import KEPT_CHECKPOINT, kept_pair_dir
-from phbench.results import records
+from phbench.rundir import records
 
 
 def parser() -> argparse.ArgumentParser:

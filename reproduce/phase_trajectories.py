@@ -17,7 +17,7 @@ from collections.abc import Sequence
 from pathlib import Path
 
 from phbench import probes
-from phbench.results import records
+from phbench.rundir import records
 
 
 def parser() -> argparse.ArgumentParser:

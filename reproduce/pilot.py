@@ -21,7 +21,8 @@ from pathlib import Path
 
 import study
 
-from phbench.results import baselines, catalog, pilot, records, report, selection
+from phbench.results import baselines, catalog, pilot, report, selection
+from phbench.rundir import records
 
 EXPERIMENT = "cpu_pilot"
 

@@ -13,7 +13,8 @@ import argparse
 import sys
 from pathlib import Path
 
-from phbench.results import readme, records
+from phbench.results import readme
+from phbench.rundir import records
 
 REPO = Path(__file__).resolve().parents[1]
 

@@ -18,8 +18,9 @@ import sys
 from pathlib import Path
 
 from phbench import paths
-from phbench.results import catalog, records, report, scores
+from phbench.results import catalog, report
 from phbench.results.selection import SelectionError
+from phbench.rundir import records, scores
 
 
 def parser() -> argparse.ArgumentParser:

@@ -24,7 +24,7 @@ from pathlib import Path
 
 import numpy as np
 
-from phbench.results import records, scores
+from phbench.rundir import records, scores
 
 
 def restated(folder: Path) -> dict[str, bytes]:

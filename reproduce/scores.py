@@ -4,7 +4,7 @@ python reproduce/scores.py results/runs/cpu_study        # every complete run of
 python reproduce/scores.py results/runs/cpu_study/r2dreamer/walker_stand/seed0
 
 A run folder is written to ``<scores-dir>/<experiment>/<budget>/<method>/<task>/seed<k>/``
-(score.json, evaluations.csv, probes.npz: see phbench.results.scores; with manifest.json,
+(score.json, evaluations.csv, probes.npz: see phbench.rundir.scores; with manifest.json,
 summary.json and train.csv.gz, the run's behaviour columns); incomplete runs are skipped. Runs
 that completed before compact scores existed convert the same way.
 """
@@ -15,7 +15,7 @@ import argparse
 import sys
 from pathlib import Path
 
-from phbench.results import records, scores
+from phbench.rundir import records, scores
 
 
 def main(argv: list[str] | None = None) -> list[Path]:

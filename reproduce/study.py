@@ -44,8 +44,9 @@ import time
 from pathlib import Path
 
 from phbench import paths
-from phbench.results import catalog, progress, records, report, scores
+from phbench.results import catalog, progress, report
 from phbench.results.selection import SelectionError
+from phbench.rundir import records, scores
 
 POLL_S = 5.0  # seconds between looks at the jobs
 # What --fit allows for a diagnosis (reproduce/diagnose.py): about 6 min of one core at

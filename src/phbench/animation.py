@@ -14,7 +14,7 @@ from pathlib import Path
 import numpy as np
 
 from phbench.loggers import show_animation
-from phbench.results.records import EVAL_ANIMATION_FILE, atomic_write_bytes
+from phbench.rundir.records import EVAL_ANIMATION_FILE, atomic_write_bytes
 
 # Browsers show GIF delays under 20 ms as 100 ms; GIF stores delays in 10 ms units.
 MIN_FRAME_MS = 20

@@ -21,8 +21,8 @@ from pathlib import Path
 import pandas as pd
 
 from phbench.paths import RUNS_ROOT
-from phbench.results import lock
-from phbench.results.records import (
+from phbench.rundir import lock
+from phbench.rundir.records import (
     CHECKPOINT_FILE,
     EVAL_FILE,
     HYDRA_CONFIG,

@@ -35,7 +35,7 @@ import torch
 
 from phbench.metrics.action_effects import action_effects, summarize
 from phbench.probes import LoadedRun, collect_trajectories, load_run, probe_env
-from phbench.results import records
+from phbench.rundir import records
 
 EPISODES = 10  # per way of acting: enough to see a bimodal policy, ~3 min per way at 64x64
 STARTS = (10, 30, 50, 70)  # agent steps of the action-effect episode where actions are tried

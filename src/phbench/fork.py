@@ -32,7 +32,7 @@ from omegaconf import DictConfig, OmegaConf
 from phbench.config_schema import MAX_SEED
 from phbench.loop import KEPT_CHECKPOINT, KEPT_DIR, kept_pair_dir
 from phbench.paths import RUNS_ROOT
-from phbench.results.records import (
+from phbench.rundir.records import (
     HYDRA_CONFIG,
     MANIFEST_FILE,
     RUNTIME_KEYS,

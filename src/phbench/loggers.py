@@ -20,7 +20,7 @@ from lightning.pytorch.loggers import Logger, TensorBoardLogger, WandbLogger
 from lightning.pytorch.utilities import rank_zero_only
 from torch import Tensor
 
-from phbench.results.records import atomic_write_text
+from phbench.rundir.records import atomic_write_text
 
 
 class MetricMeans:

@@ -49,7 +49,7 @@ from phbench.animation import write_episode_animation
 from phbench.data.replay import Replay
 from phbench.envs import VectorEnv
 from phbench.metrics.energy import EpisodePhysics
-from phbench.results.records import CHECKPOINT_FILE, LOOP_STATE_KEY, EvalLog, write_summary
+from phbench.rundir.records import CHECKPOINT_FILE, LOOP_STATE_KEY, EvalLog, write_summary
 
 REPLAY_FILE = "replay.npz"  # the snapshot of checkpoints written before they named one
 

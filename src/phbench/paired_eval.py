@@ -31,7 +31,7 @@ from phbench.envs import VectorEnv
 from phbench.fork import pair_digest
 from phbench.metrics.energy import EpisodePhysics
 from phbench.probes import LoadedRun, load_run, probe_env, run_config
-from phbench.results.records import CHECKPOINT_FILE
+from phbench.rundir.records import CHECKPOINT_FILE
 
 # Outside every run's train/eval seeds (build.env_seed: seed * 10_000 + ...) and the probes'.
 PAIRED_ENV_SEED = 2_000_000_000

@@ -37,7 +37,7 @@ import torch
 from omegaconf import DictConfig, OmegaConf
 
 from phbench.envs import VectorEnv
-from phbench.results.records import CHECKPOINT_FILE, PHASE_PROBES_FILE, is_complete, run_folder
+from phbench.rundir.records import CHECKPOINT_FILE, PHASE_PROBES_FILE, is_complete, run_folder
 
 TRAJECTORIES_DIR = "probe_trajectories"
 SOURCE_METHOD = "r2dreamer"  # docs/metrics.md §3: the final R2-Dreamer seed-0 policy drives them

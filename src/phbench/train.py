@@ -36,9 +36,9 @@ from phbench.deviations import run_deviations
 from phbench.envs.dmc import resolve_task
 from phbench.loop import CheckpointError, FrameLimitReached
 from phbench.paths import CONFIG_DIR, config_choices
-from phbench.results.lock import RunLocked, describe_holder
-from phbench.results.lock import acquire as lock_run_dir
-from phbench.results.records import (
+from phbench.rundir.lock import RunLocked, describe_holder
+from phbench.rundir.lock import acquire as lock_run_dir
+from phbench.rundir.records import (
     CHECKPOINT_FILE,
     STOPPED_EXIT,
     RecordError,
@@ -50,7 +50,7 @@ from phbench.results.records import (
     write_manifest,
     write_run_config,
 )
-from phbench.results.scores import write_in_run
+from phbench.rundir.scores import write_in_run
 from phbench.runtime import retain_freed_memory
 
 
@@ -190,7 +190,7 @@ def check_same_run(run_dir: Path, config: dict) -> None:
 def train(cfg: DictConfig, run_dir: Path | None = None) -> Path:
     """Train and evaluate one run; return its run dir (Hydra's, unless given: a fork's). The
     config is checked first, and the run dir is locked for this process while it trains
-    (`phbench.results.lock`)."""
+    (`phbench.rundir.lock`)."""
     quiet_third_party_output()
     if run_dir is None:
         run_dir = Path(HydraConfig.get().runtime.output_dir)

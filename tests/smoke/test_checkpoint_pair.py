@@ -15,7 +15,7 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from phbench.results import records
+from phbench.rundir import records
 from tests.helpers import REPO
 
 pytestmark = pytest.mark.slow

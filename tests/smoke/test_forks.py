@@ -20,7 +20,7 @@ import torch
 from phbench import fork as forks
 from phbench.fork import pair_digest
 from phbench.loop import KEPT_CHECKPOINT, KEPT_REPLAY, kept_pair_dir
-from phbench.results import records
+from phbench.rundir import records
 from tests.helpers import REPO
 
 pytestmark = pytest.mark.slow

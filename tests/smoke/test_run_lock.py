@@ -1,4 +1,4 @@
-"""One process per run folder (phbench.results.lock): a second trainer is refused while the
+"""One process per run folder (phbench.rundir.lock): a second trainer is refused while the
 first lives; the lock of a process killed with SIGKILL is taken over."""
 
 from __future__ import annotations
@@ -15,14 +15,14 @@ from pathlib import Path
 import pandas as pd
 import pytest
 
-from phbench.results import lock
-from phbench.results.lock import LOCK_FILE, RunLocked, acquire
+from phbench.rundir import lock
+from phbench.rundir.lock import LOCK_FILE, RunLocked, acquire
 from tests.helpers import REPO
 from tests.smoke.test_train_cli import train_command
 
 HOLD = (
     "import sys, time\n"
-    "from phbench.results.lock import acquire\n"
+    "from phbench.rundir.lock import acquire\n"
     "lock = acquire(sys.argv[1])\n"
     "print('locked', flush=True)\n"
     "time.sleep(600)\n"

@@ -17,7 +17,7 @@ import pandas as pd
 import pytest
 
 from phbench.metrics.energy import mean_squared_jerk, tec_terms
-from phbench.results.records import EVAL_COLUMNS, loop_counters
+from phbench.rundir.records import EVAL_COLUMNS, loop_counters
 from tests.helpers import METHODS, REPO, compose_config
 
 pytestmark = pytest.mark.slow
@@ -364,7 +364,7 @@ def test_diagnose_measures_a_complete_run_and_puts_it_beside_its_score(
     import shutil
 
     from phbench.metrics.action_effects import summarize
-    from phbench.results import records
+    from phbench.rundir import records
 
     run = tmp_path / "run"
     shutil.copytree(smoke_runs["ph_dreamer"], run)  # the fixture's runs stay as trained

@@ -13,7 +13,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from phbench.results import aggregate, catalog, records, scores, selection, tables
+from phbench.results import aggregate, catalog, selection, tables
+from phbench.rundir import records, scores
 from tests.fixtures import runs as fixture
 from tests.scripts import load_script
 

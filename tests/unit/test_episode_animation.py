@@ -13,7 +13,7 @@ from PIL import Image
 
 from phbench.animation import frame_ms, write_episode_animation
 from phbench.loggers import TrainCSVLogger
-from phbench.results.records import EVAL_ANIMATION_FILE
+from phbench.rundir.records import EVAL_ANIMATION_FILE
 
 
 def frames_of(count: int, size: int = 16) -> np.ndarray:

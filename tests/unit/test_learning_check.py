@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from phbench.metrics.alignment import alignment_metrics
-from phbench.results import records
+from phbench.rundir import records
 from tests.fixtures import runs as fixture
 from tests.scripts import load_script
 

@@ -9,7 +9,8 @@ from pathlib import Path
 import pytest
 import torch
 
-from phbench.results import catalog, lock, progress, records, scores
+from phbench.results import catalog, progress
+from phbench.rundir import lock, records, scores
 from tests.scripts import load_script
 
 # Real method ids (the variants build on ph_dreamer), two tasks, three seeds, budget cpu.

@@ -6,8 +6,8 @@ from pathlib import Path
 
 import pytest
 
-from phbench.results import records
-from phbench.results.records import EVAL_COLUMNS, EvalLog, RecordError
+from phbench.rundir import records
+from phbench.rundir.records import EVAL_COLUMNS, EvalLog, RecordError
 
 
 def _row(env_frames: int, episode: int, ret: float = 1.5) -> dict:

@@ -107,7 +107,7 @@ def test_report_of_an_unknown_target_fails_in_one_line(runs_root: Path) -> None:
 def test_report_names_the_process_training_a_run(runs_root: Path) -> None:
     """A run whose run.lock a live process holds reads as running, with that process; once
     the lock is released it reads as incomplete again."""
-    from phbench.results.lock import acquire
+    from phbench.rundir.lock import acquire
 
     run = runs_root / EXPERIMENT / "ph_dreamer" / "walker_walk" / "seed1"  # the incomplete one
     with acquire(run):

@@ -7,7 +7,8 @@ from pathlib import Path
 import pandas as pd
 import pytest
 
-from phbench.results import catalog, records, report, tables
+from phbench.results import catalog, report, tables
+from phbench.rundir import records
 from tests.fixtures import runs as fixture
 from tests.scripts import load_script
 

@@ -18,10 +18,11 @@ import numpy as np
 import pandas as pd
 
 from phbench.metrics import control, imagination, phase_volume, returns, stats
-from phbench.results import baselines, catalog, records, scores
+from phbench.results import baselines, catalog
 from phbench.results.catalog import PH_METHOD
 from phbench.results.selection import Selection
 from phbench.results.tabledata import MIN_CI_SEEDS, TableData, cell
+from phbench.rundir import records, scores
 
 REFERENCE_FILES = {
     "table1_returns": "table1_returns.csv",

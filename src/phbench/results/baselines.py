@@ -14,7 +14,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from phbench.results.records import atomic_write_text
+from phbench.rundir.records import atomic_write_text
 
 BASELINES_DIR = Path("results/baselines")
 COLUMNS = ("task", "policy", "episode", "return")

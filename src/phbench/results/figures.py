@@ -24,10 +24,11 @@ from matplotlib.colors import Normalize
 from matplotlib.figure import Figure
 
 from phbench.metrics import control, returns
-from phbench.results import catalog, records, scores
+from phbench.results import catalog
 from phbench.results.baselines import POLICIES, returns_of
 from phbench.results.catalog import PH_METHOD
 from phbench.results.selection import ScoreRecord, Selection
+from phbench.rundir import records, scores
 
 INSET_STEPS = 60  # Figure 3's zoom: agent steps where the true energy varies most
 PHASE_MODELS = (control.REFERENCE_METHOD, PH_METHOD)

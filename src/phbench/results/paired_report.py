@@ -21,7 +21,8 @@ import numpy as np
 import pandas as pd
 
 from phbench.metrics import action_gradient
-from phbench.results import figures, paired, records
+from phbench.results import figures, paired
+from phbench.rundir import records
 
 MEASURE_LABELS = {"return": "return difference", "tec": "log TEC ratio", "msj": "log MSJ ratio"}
 

@@ -30,7 +30,8 @@ from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
-from phbench.results import catalog, lock, records, scores
+from phbench.results import catalog
+from phbench.rundir import lock, records, scores
 
 STATES = ("scored", "complete", "started", "checkpoint unreadable", "not started")
 

@@ -24,9 +24,10 @@ from pathlib import Path
 import pandas as pd
 
 from phbench.paths import FIGURES_ROOT, RUNS_ROOT, SCORES_ROOT, TABLES_ROOT
-from phbench.results import aggregate, baselines, catalog, figures, scores, selection, tables
+from phbench.results import aggregate, baselines, catalog, figures, selection, tables
 from phbench.results.selection import Selection
 from phbench.results.tabledata import TableData
+from phbench.rundir import scores
 
 REFERENCE_DIR = Path("results/reference")
 BASELINES_DIR = baselines.BASELINES_DIR

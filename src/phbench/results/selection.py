@@ -1,7 +1,7 @@
 """Which compact scores a table or figure is built from, and what protocol they ran.
 
 `load` reads ``<scores root>/<experiment>/<budget>/<method>/<task>/seed<k>/`` (written by
-`phbench.results.scores`) and applies the selection the command asked for:
+`phbench.rundir.scores`) and applies the selection the command asked for:
 
 - the budget: the one given, or with none given the one the scores hold (refused, naming them,
   when there are several);
@@ -26,7 +26,7 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
-from phbench.results import records, scores
+from phbench.rundir import records, scores
 
 PAPER_PROTOCOL = {"budget_env_frames": 500_000, "model": "size12m", "train_ratio": 512}
 PAPER_SEEDS = 5  # seeds per cell of the paper experiments (docs/protocol.md §3)

@@ -18,8 +18,9 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from phbench.results import catalog, records
+from phbench.results import catalog
 from phbench.results.tabledata import MIN_CI_SEEDS, TableData
+from phbench.rundir import records
 
 # Status of a cell that holds no number -> its mark, and the legend of each mark.
 MARKS = {

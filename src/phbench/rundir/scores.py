@@ -46,8 +46,8 @@ import numpy as np
 import pandas as pd
 
 from phbench.metrics import alignment, imagination, phase_volume, returns
-from phbench.results import records
-from phbench.results.records import EVAL_COLUMNS, RecordError
+from phbench.rundir import records
+from phbench.rundir.records import EVAL_COLUMNS, RecordError
 
 FORMAT = 1
 SCORE_FILE = "score.json"

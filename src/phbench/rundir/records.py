@@ -11,7 +11,7 @@ A run folder is ``results/runs/<experiment>/<method>/<task>/seed<k>/`` with::
     phase_probes.npz     states along the experiment's shared probe trajectories, added after
                          training by phbench.probes (path only; Table 2 prefers it)
     action_effects.csv   counterfactual action probe, added after training (path only)
-    scores/              the run's compact scores, written at completion (phbench.results.scores)
+    scores/              the run's compact scores, written at completion (phbench.rundir.scores)
     summary.json         written last (`write_summary`); its presence marks the run complete
     discarded/<time>/    an earlier attempt's records, moved aside by a start from frame 0
                          (`set_aside_attempt`)
