@@ -48,9 +48,8 @@ lint: install
 # <budget>/, and build results/tables|figures/<experiment_name>/<budget>/ from those scores.
 # LAUNCHER=basic|submitit_local|submitit_slurm|slurm; ARGS: more script options or Hydra
 # overrides, e.g. ARGS="--seeds 0,1" or ARGS="hydra.launcher.partition=gpu".
-# THREADS: torch intra-op threads per training job. One smoke run on two busy cores took 2.4 min
-# wall / 1.0 CPU-min with 1 thread against 33.6 min / 8.5 CPU-min with torch's default (2);
-# raise it on a large idle CPU host.
+# THREADS: torch intra-op threads per training job (docs/protocol.md §1); raise it on a large
+# idle CPU host.
 LAUNCHER ?= basic
 ARGS ?=
 THREADS ?= 1

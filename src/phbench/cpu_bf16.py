@@ -4,11 +4,7 @@ Under `torch.autocast("cpu", dtype=torch.bfloat16)` (Lightning's `bf16-mixed`), 
 convolutions take bf16 operands and return bf16. Where oneDNN has bf16 kernels for the CPU
 (AVX512 and newer x86, Arm with BF16), they multiply the bf16 operands and accumulate in fp32.
 Where it has none (an AVX2-only x86 core), torch falls back to generic kernels that are both slow
-and less exact. Measured on a 2-core AMD EPYC (AVX2, one thread): one R2-Dreamer update at the
-cpu model, 16x16, took 11.8 s in bf16 against 0.89 s in fp32, 80% of it in
-`_slow_conv2d_forward/backward`; and the weight gradient of one 4x4 stride-2 convolution over
-256 64x64 images was 25x further from an fp64 reference (computed on the same bf16 operands)
-than fp32 accumulation's.
+and less exact (docs/protocol.md §1 gives the measurements).
 
 `install()` replaces autocast's CPU kernel of the linear, matmul and convolution ops
 (`LOWER_PRECISION_OPS`) by one that rounds the floating inputs to bf16, runs the fp32 kernel, and

@@ -24,11 +24,8 @@ once `reproduce/diagnose.py` has measured it (`phbench.diagnostics`). Both extra
 own records, so a run that completed before this module existed converts the same way.
 
 Every file is written deterministically (sorted JSON, fixed zip timestamps), so re-exporting
-unchanged runs leaves the committed bytes unchanged. Sizes at budget=cpu (h^phys of 64 units, x
-of 32, 500-step walker episodes), measured on short cpu-model runs: score.json 2.3 KB (R2-Dreamer)
-to 3.3 KB (PH-Dreamer), evaluations.csv 0.3-2 KB, probes.npz 68 KB (R2-Dreamer) to 104 KB
-(PH-Dreamer) from a run's own final-evaluation episode; about 126 KB to 193 KB once shared probe
-trajectories (1000 states kept) exist. reproduce/scores.py prints each folder's size.
+unchanged runs leaves the committed bytes unchanged; `reproduce/scores.py` prints each folder's
+size (docs/metrics.md gives them at budget=cpu).
 """
 
 from __future__ import annotations
