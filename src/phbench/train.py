@@ -19,23 +19,20 @@ os.environ.setdefault("MUJOCO_GL", "egl")  # before anything imports mujoco's GL
 import hydra
 from hydra.core.hydra_config import HydraConfig
 from lightning.pytorch.utilities.exceptions import SIGTERMException
-from omegaconf import DictConfig, OmegaConf, open_dict
+from omegaconf import DictConfig, OmegaConf
 
 from phbench import fork as forks
+from phbench import validate
 from phbench.agent import NonFiniteLossError
 from phbench.build import (
     build_run,
     configure_process,
-    cpu_bf16_kernels,
-    missing_logger_package,
     train_stream_seed,
 )
-from phbench.config_schema import config_problems, problem_line
 from phbench.console import quiet_third_party_output
 from phbench.deviations import run_deviations
-from phbench.envs.dmc import resolve_task
 from phbench.loop import CheckpointError, FrameLimitReached
-from phbench.paths import CONFIG_DIR, config_choices
+from phbench.paths import CONFIG_DIR
 from phbench.rundir.lock import RunLocked, describe_holder
 from phbench.rundir.lock import acquire as lock_run_dir
 from phbench.rundir.records import (
@@ -60,56 +57,10 @@ def fail(message: str, code: int = 2) -> NoReturn:
     sys.exit(code)
 
 
-def check_command_line(args: list[str]) -> None:
-    """Fail fast, in one line, on an unknown method, budget, model or task."""
-    for arg in args:
-        key, _, value = arg.partition("=")
-        key = key.lstrip("+~")
-        if key in ("method", "budget", "model", "env", "experiment", "logger") and value:
-            choices = config_choices(key)
-            for item in value.split(","):  # multirun lists
-                if item not in choices and not item.startswith(("glob(", "range(")):
-                    fail(f"unknown {key} '{item}'; valid choices: {', '.join(choices)}")
-        if key == "env.task" and value:
-            for item in value.split(","):
-                try:
-                    resolve_task(item)
-                except ValueError as error:
-                    fail(str(error))
-
-
-def check_config_before_start(args: list[str]) -> None:
-    """Compose a single run's config as Hydra will and refuse a bad one (`config_schema`)
-    before Hydra creates the run dir. Multiruns (sweep overrides, `-m`, an experiment in
-    MULTIRUN mode) and command lines Hydra itself rejects are left to Hydra and to the check of
-    each job in `train`."""
-    from hydra import compose, initialize_config_dir
-    from hydra.core.override_parser.overrides_parser import OverridesParser
-    from hydra.types import RunMode
-
-    if any(arg.startswith("-") for arg in args):
-        return
-    try:
-        if any(o.is_sweep_override() for o in OverridesParser.create().parse_overrides(args)):
-            return
-        with initialize_config_dir(config_dir=str(CONFIG_DIR), version_base="1.3"):
-            cfg = compose("train", overrides=args, return_hydra_config=True)
-    except Exception:  # noqa: BLE001 - Hydra reports a malformed command line in its own words
-        return
-    if OmegaConf.select(cfg, "hydra.mode") == RunMode.MULTIRUN:
-        return
-    with open_dict(cfg):
-        cfg.pop("hydra")
-    if problems := config_problems(cfg):
-        fail(problem_line(problems))
-
-
 def refuse_bad_config(cfg: DictConfig, run_dir: Path) -> None:
-    """Exit 2 naming every bad value (`config_schema`). Hydra has made the run dir of a
+    """Exit 2 naming every bad value (`validate.run_problem`). Hydra has made the run dir of a
     multirun job by now: it is removed again if it holds nothing but Hydra's job log."""
-    problems = config_problems(cfg)
-    conflict = None if problems else emulated_bf16_conflict(cfg)
-    if not problems and conflict is None:
+    if (problem := validate.run_problem(cfg)) is None:
         return
     hydra_cfg = HydraConfig.get()
     job_log = f"{hydra_cfg.job.name}.log"
@@ -121,25 +72,7 @@ def refuse_bad_config(cfg: DictConfig, run_dir: Path) -> None:
         while sweep_dir in folder.parents and not any(folder.iterdir()):
             folder.rmdir()
             folder = folder.parent
-    fail(problem_line(problems) if problems else conflict)
-
-
-def emulated_bf16_conflict(cfg: DictConfig) -> str | None:
-    """compile=true cannot keep emulated bf16 kernels' rounding (`phbench.cpu_bf16`): Inductor
-    fuses the bf16 round trips away. None when the combination does not arise."""
-    if not (cfg.compile and cpu_bf16_kernels(cfg) == "emulated"):
-        return None
-    return (
-        "compile=true with emulated CPU bf16 kernels (cpu_bf16): Inductor would fuse away their "
-        "bf16 rounding; use compile=false, precision=32, or cpu_bf16=native on a CPU whose "
-        "oneDNN has bf16 kernels"
-    )
-
-
-def require_logger_package(cfg: DictConfig) -> None:
-    """Exit 2, before anything is written, if the logger's optional package is missing."""
-    if (kind := missing_logger_package(cfg)) is not None:
-        fail(f"logger={kind} needs the {kind} package: pip install -e '.[{kind}]'")
+    fail(problem)
 
 
 class Resume(NamedTuple):
@@ -195,11 +128,10 @@ def train(cfg: DictConfig, run_dir: Path | None = None) -> Path:
     if run_dir is None:
         run_dir = Path(HydraConfig.get().runtime.output_dir)
         refuse_bad_config(cfg, run_dir)
-    elif problems := config_problems(cfg):
-        fail(problem_line(problems))
-    elif (conflict := emulated_bf16_conflict(cfg)) is not None:
-        fail(conflict)
-    require_logger_package(cfg)
+    elif (problem := validate.run_problem(cfg)) is not None:
+        fail(problem)
+    if (problem := validate.logger_problem(cfg)) is not None:
+        fail(problem)
     try:
         lock = lock_run_dir(run_dir)
     except RunLocked as error:
@@ -310,8 +242,9 @@ def main() -> None:
     if forks.is_fork_command(sys.argv[1:]):
         fork_main(sys.argv[1:])
         return
-    check_command_line(sys.argv[1:])
-    check_config_before_start(sys.argv[1:])
+    args = sys.argv[1:]
+    if problem := validate.command_line_problem(args) or validate.composed_problem(args):
+        fail(problem)
     hydra_main()
 
 

@@ -208,7 +208,7 @@ def test_auto_emulates_exactly_where_onednn_has_no_bf16_kernels(tmp_path) -> Non
 
 
 def test_the_train_command_refuses_compile_with_emulated_kernels() -> None:
-    from phbench.train import emulated_bf16_conflict
+    from phbench.validate import emulated_bf16_conflict
     from tests.helpers import compose_config
 
     base = ("precision=bf16-mixed", "device=cpu", "compile=true")
