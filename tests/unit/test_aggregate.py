@@ -23,18 +23,9 @@ import pytest
 from scipy import stats as scipy_stats
 
 from phbench.metrics import imagination, phase_volume, stats
-from phbench.results import (
-    aggregate,
-    catalog,
-    figures,
-    progress,
-    records,
-    report,
-    scores,
-    selection,
-    tables,
-)
+from phbench.results import aggregate, catalog, figures, progress, report, selection, tables
 from phbench.results.selection import SelectionError
+from phbench.rundir import records, scores
 from tests.fixtures import runs as fixture
 from tests.scripts import load_script
 
