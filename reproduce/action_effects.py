@@ -17,7 +17,7 @@ from pathlib import Path
 
 from phbench import diagnostics
 from phbench.metrics.action_effects import summarize
-from phbench.rundir import records
+from phbench.rundir import reading
 
 
 def measure(run_dir: Path, horizon: int, starts: list[int]) -> dict[str, float]:
@@ -35,7 +35,7 @@ def main() -> None:
     args = parser.parse_args()
     folders = args.runs
     if args.all:
-        folders = [p for root in args.runs for p in records.find_runs(root)]
+        folders = [p for root in args.runs for p in reading.find_runs(root)]
     folders = [p for p in folders if (p / "checkpoints" / "last.ckpt").exists()]
     if not folders:
         raise SystemExit(f"no run folder with checkpoints/last.ckpt in {args.runs}")

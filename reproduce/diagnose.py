@@ -20,7 +20,7 @@ import argparse
 from pathlib import Path
 
 from phbench import diagnostics, paths
-from phbench.rundir import records, scores
+from phbench.rundir import reading, records, scores
 
 
 def parser() -> argparse.ArgumentParser:
@@ -44,7 +44,7 @@ def parser() -> argparse.ArgumentParser:
 def folders(args: argparse.Namespace) -> list[Path]:
     """The run folders to measure; SystemExit naming the first that cannot be."""
     if args.all:
-        found = [run for root in args.runs for run in records.find_runs(root)]
+        found = [run for root in args.runs for run in reading.find_runs(root)]
         found = [
             run
             for run in found
@@ -56,7 +56,7 @@ def folders(args: argparse.Namespace) -> list[Path]:
     for run in args.runs:
         if not records.is_complete(run):
             raise SystemExit(f"diagnose.py: {run}: not a complete run folder (no summary.json)")
-        measured = not args.force and records.read_diagnostics(run) is not None
+        measured = not args.force and reading.read_diagnostics(run) is not None
         if not measured and not (run / records.CHECKPOINT_FILE).exists():
             raise SystemExit(f"diagnose.py: {run}: no {records.CHECKPOINT_FILE} to measure")
     return list(args.runs)
@@ -81,7 +81,7 @@ def main(argv: list[str] | None = None) -> None:
     if args.episodes < 2:
         raise SystemExit(f"diagnose.py: --episodes {args.episodes}: need at least 2 for a spread")
     for run in folders(args):
-        found = None if args.force else records.read_diagnostics(run)
+        found = None if args.force else reading.read_diagnostics(run)
         if found is None:
             found = diagnostics.diagnose(run, episodes=args.episodes)
         folder = scores.export_run(run, args.scores_dir, args.experiment)

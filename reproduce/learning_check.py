@@ -27,12 +27,12 @@ import pandas as pd
 
 from phbench.metrics.action_effects import summarize as summarize_action_effects
 from phbench.metrics.alignment import alignment_metrics
-from phbench.rundir import records
+from phbench.rundir import reading, records
 
 REPO = Path(__file__).resolve().parents[1]
 
 
-def run_identity(run: records.RunRecord) -> tuple[str, str, int]:
+def run_identity(run: reading.RunRecord) -> tuple[str, str, int]:
     """(method, task, seed) of a run, from its eval rows or else its summary."""
     if len(run.eval):
         first = run.eval.iloc[0]
@@ -42,7 +42,7 @@ def run_identity(run: records.RunRecord) -> tuple[str, str, int]:
     raise records.RecordError(run.path, "empty eval.csv and no summary: cannot tell which run")
 
 
-def run_budget(run: records.RunRecord) -> str:
+def run_budget(run: reading.RunRecord) -> str:
     """Budget name of a run: its summary's, else its manifest's; "unknown" without either."""
     for source in (run.summary, run.manifest):
         if source and source.get("budget"):
@@ -50,7 +50,7 @@ def run_budget(run: records.RunRecord) -> str:
     return "unknown"
 
 
-def eval_curve(run: records.RunRecord) -> pd.DataFrame:
+def eval_curve(run: reading.RunRecord) -> pd.DataFrame:
     """Per evaluation (env_frames): mean/std of the returns and mean TEC/MSJ over its episodes."""
     grouped = run.eval.groupby("env_frames")
     curve = grouped.agg(
@@ -66,7 +66,7 @@ def eval_curve(run: records.RunRecord) -> pd.DataFrame:
     return curve.assign(method=method, task=task, seed=seed, status=status)
 
 
-def energy_alignment(run: records.RunRecord) -> dict[str, float]:
+def energy_alignment(run: reading.RunRecord) -> dict[str, float]:
     """r/NRMSE of the final evaluation's energy probe, or {} if the method records none."""
     if run.probes is None:
         return {}
@@ -76,13 +76,13 @@ def energy_alignment(run: records.RunRecord) -> dict[str, float]:
         return alignment_metrics(probes)
 
 
-def action_effect_summary(run: records.RunRecord) -> dict[str, float]:
+def action_effect_summary(run: reading.RunRecord) -> dict[str, float]:
     """The run's action_effects.csv summarised, or {} if it was not measured."""
     path = run.path / records.ACTION_EFFECTS_FILE
     return summarize_action_effects(pd.read_csv(path)) if path.exists() else {}
 
 
-def summary_table(runs: list[records.RunRecord], baselines: dict[str, np.ndarray]) -> str:
+def summary_table(runs: list[reading.RunRecord], baselines: dict[str, np.ndarray]) -> str:
     """Markdown: one row per run, then one per baseline policy (name -> episode returns)."""
     lines = [
         "| method | status | env frames | updates | final return (mean +- std) | TEC work | "
@@ -124,7 +124,7 @@ def main() -> None:
     parser.add_argument("--scores", type=Path, default=REPO / "results/scores")
     args = parser.parse_args()
 
-    runs = [records.read_run(path) for path in records.find_runs(args.runs)]
+    runs = [reading.read_run(path) for path in reading.find_runs(args.runs)]
     runs = [run for run in runs if run_identity(run)[1] == args.task]
     if not runs:
         raise SystemExit(f"no runs of task {args.task!r} below {args.runs}")

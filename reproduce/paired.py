@@ -36,7 +36,7 @@ from pathlib import Path
 from phbench.loop import KEPT_CHECKPOINT, kept_pair_dir
 from phbench.paths import FIGURES_ROOT, RUNS_ROOT, SCORES_ROOT, TABLES_ROOT
 from phbench.results import catalog, paired
-from phbench.rundir import records, scores
+from phbench.rundir import reading, records, scores
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -109,7 +109,7 @@ def export_records(run_dir: Path, folder: Path) -> None:
     for name in (records.MANIFEST_FILE, records.SUMMARY_FILE):
         if (run_dir / name).exists():
             records.atomic_write_bytes(folder / name, (run_dir / name).read_bytes())
-    rows = records.read_eval(run_dir / records.EVAL_FILE)
+    rows = reading.read_eval(run_dir / records.EVAL_FILE)
     records.atomic_write_text(folder / scores.EVAL_FILE, scores.eval_text(rows))
     if (run_dir / records.TRAIN_FILE).exists():
         records.atomic_write_bytes(

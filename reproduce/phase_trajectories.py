@@ -17,7 +17,7 @@ from collections.abc import Sequence
 from pathlib import Path
 
 from phbench import probes
-from phbench.rundir import records
+from phbench.rundir import reading, records
 
 
 def parser() -> argparse.ArgumentParser:
@@ -44,7 +44,7 @@ def build(
     """Trajectories and phase probes for every task below `runs_dir`; task -> files written."""
     run_dirs = [
         path
-        for path in records.find_runs(runs_dir)
+        for path in reading.find_runs(runs_dir)
         if len(path.relative_to(runs_dir).parts) == 3 and records.is_complete(path)
     ]
     found = sorted({path.parent.name for path in run_dirs})

@@ -24,14 +24,14 @@ from pathlib import Path
 
 import numpy as np
 
-from phbench.rundir import records, scores
+from phbench.rundir import reading, records, scores
 
 
 def restated(folder: Path) -> dict[str, bytes]:
     """The files of one score folder that change, with their new bytes."""
     summary_path = folder / records.SUMMARY_FILE
     summary = json.loads(summary_path.read_text(encoding="utf-8"))
-    rows = records.read_eval(folder / scores.EVAL_FILE)
+    rows = reading.read_eval(folder / scores.EVAL_FILE)
     final = rows[rows["env_frames"] == rows["env_frames"].max()]["return"].to_numpy()
     experiment = folder.parents[3].name  # <scores>/<experiment>/<budget>/<method>/<task>/seed<k>
     new = dict(summary)
@@ -49,7 +49,7 @@ def restated(folder: Path) -> dict[str, bytes]:
     diagnostics = folder / records.DIAGNOSTICS_FILE
     if records.SUMMARY_FILE in out and diagnostics.exists():
         content = json.loads(diagnostics.read_text(encoding="utf-8"))
-        if content.get("summary_sha256") == records.summary_sha256(folder):
+        if content.get("summary_sha256") == reading.summary_sha256(folder):
             import hashlib
 
             content["summary_sha256"] = hashlib.sha256(out[records.SUMMARY_FILE]).hexdigest()

@@ -46,7 +46,7 @@ from pathlib import Path
 from phbench import paths
 from phbench.results import catalog, progress, report
 from phbench.results.selection import SelectionError
-from phbench.rundir import records, scores
+from phbench.rundir import reading, records, scores
 
 POLL_S = 5.0  # seconds between looks at the jobs
 # What --fit allows for a diagnosis (reproduce/diagnose.py): about 6 min of one core at
@@ -211,7 +211,7 @@ def undiagnosed(
         for job in narrowed(experiment, methods, seeds)
         if records.is_complete(run := records.run_folder(runs_dir, *job))
         and (run / records.CHECKPOINT_FILE).exists()
-        and records.read_diagnostics(records.run_folder(scored, *job)) is None
+        and reading.read_diagnostics(records.run_folder(scored, *job)) is None
     ]
 
 

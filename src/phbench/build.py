@@ -76,7 +76,7 @@ def trainer_precision(cfg: DictConfig, device: str) -> str:
 
 def machine(device: str) -> str:
     """The machine a run on `device` ("cpu" or "cuda") trains on: the GPU's name, or "cpu
-    (<model>)"; what `records.machine_of` reads back from a manifest's device line."""
+    (<model>)"; what `manifest.machine_of` reads back from a manifest's device line."""
     if device == "cuda":
         return torch.cuda.get_device_name()
     return f"cpu ({cpu_bf16.cpu_model() or 'unknown model'})"

@@ -22,15 +22,14 @@ import pandas as pd
 
 from phbench.paths import RUNS_ROOT
 from phbench.rundir import lock
+from phbench.rundir.reading import find_runs, read_eval
 from phbench.rundir.records import (
     CHECKPOINT_FILE,
     EVAL_FILE,
     HYDRA_CONFIG,
     TRAIN_FILE,
     RecordError,
-    find_runs,
     is_complete,
-    read_eval,
     read_summary,
 )
 

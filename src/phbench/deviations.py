@@ -1,5 +1,5 @@
 """What a run does differently from the papers and the reference code: one line each, with the
-document that explains it, written into every run's manifest (`records.write_manifest`)."""
+document that explains it, written into every run's manifest (`manifest.write_manifest`)."""
 
 from __future__ import annotations
 

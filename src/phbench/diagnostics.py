@@ -4,7 +4,7 @@ A cpu-budget evaluation is 3 episodes, too few to tell a weak policy from an unl
 its checkpoint lives only on the machine that trained it. `diagnose` measures, from the run's
 final checkpoint, what a low or surprising final return needs to be read, and writes it to
 ``<run>/diagnostics.json`` (exported beside the score by `scores.write_run_records`, read by
-`records.read_diagnostics`):
+`reading.read_diagnostics`):
 
 - **policy returns**: `episodes` episodes acting with the policy's mean (as evaluations do) and
   as many with its samples (as training episodes do), from the same initial states in every run
@@ -35,7 +35,7 @@ import torch
 
 from phbench.metrics.action_effects import action_effects, summarize
 from phbench.probes import LoadedRun, collect_trajectories, load_run, probe_env
-from phbench.rundir import records
+from phbench.rundir import reading, records
 
 EPISODES = 10  # per way of acting: enough to see a bimodal policy, ~3 min per way at 64x64
 STARTS = (10, 30, 50, 70)  # agent steps of the action-effect episode where actions are tried
@@ -108,7 +108,7 @@ def diagnose(
     effects = summarize(action_effect_rows(run_dir, horizon, starts))
     content = {
         "format": records.DIAGNOSTICS_FORMAT,
-        "summary_sha256": records.summary_sha256(run_dir),  # the run measured
+        "summary_sha256": reading.summary_sha256(run_dir),  # the run measured
         "checkpoint_frames": frames,
         "episodes": episodes,
         "policy_mean_returns": [round(float(x), 4) for x in returns["mean"]],

@@ -32,12 +32,8 @@ from omegaconf import DictConfig, OmegaConf
 from phbench.config_schema import MAX_SEED
 from phbench.loop import KEPT_CHECKPOINT, KEPT_DIR, kept_pair_dir
 from phbench.paths import RUNS_ROOT
-from phbench.rundir.records import (
-    HYDRA_CONFIG,
-    MANIFEST_FILE,
-    RUNTIME_KEYS,
-    config_hash,
-)
+from phbench.rundir.manifest import RUNTIME_KEYS, config_hash
+from phbench.rundir.records import HYDRA_CONFIG, MANIFEST_FILE
 
 FORK_KEYS = ("parent", "frames", "seed", "arm")
 # Keys a fork may set: what stage 2 does (the constraints, the freeze), how evaluation is run,

@@ -35,17 +35,19 @@ from phbench.loop import CheckpointError, FrameLimitReached
 from phbench.paths import CONFIG_DIR
 from phbench.rundir.lock import RunLocked, describe_holder
 from phbench.rundir.lock import acquire as lock_run_dir
+from phbench.rundir.manifest import (
+    config_changes,
+    recorded_config,
+    write_manifest,
+    write_run_config,
+)
 from phbench.rundir.records import (
     CHECKPOINT_FILE,
     STOPPED_EXIT,
     RecordError,
-    config_changes,
     is_complete,
     loop_counters,
-    recorded_config,
     set_aside_attempt,
-    write_manifest,
-    write_run_config,
 )
 from phbench.rundir.scores import write_in_run
 from phbench.runtime import retain_freed_memory

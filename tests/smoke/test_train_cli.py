@@ -364,7 +364,7 @@ def test_diagnose_measures_a_complete_run_and_puts_it_beside_its_score(
     import shutil
 
     from phbench.metrics.action_effects import summarize
-    from phbench.rundir import records
+    from phbench.rundir import reading, records
 
     run = tmp_path / "run"
     shutil.copytree(smoke_runs["ph_dreamer"], run)  # the fixture's runs stay as trained
@@ -377,7 +377,7 @@ def test_diagnose_measures_a_complete_run_and_puts_it_beside_its_score(
         timeout=600,
     )
     assert proc.returncode == 0, proc.stderr[-3000:]
-    found = records.read_diagnostics(run)
+    found = reading.read_diagnostics(run)
     assert found["episodes"] == 2 and found["checkpoint_frames"] == 600
     for key in ("policy_mean_returns", "policy_sample_returns"):
         assert len(found[key]) == 2 and all(0 <= r <= 200 for r in found[key]), found[key]

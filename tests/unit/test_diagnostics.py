@@ -14,7 +14,7 @@ import numpy as np
 import pytest
 
 from phbench.results import aggregate, catalog, selection, tables
-from phbench.rundir import records, scores
+from phbench.rundir import reading, records, scores
 from tests.fixtures import runs as fixture
 from tests.scripts import load_script
 
@@ -37,7 +37,7 @@ def measured_runs(runs_root: Path, tmp_path: Path) -> tuple[Path, Path]:
     runs = tmp_path / "runs"
     shutil.copytree(runs_root / fixture.EXPERIMENT, runs)
     run = records.run_folder(runs, "r2dreamer", "cheetah_run", 1)
-    measured = MEASURED | {"summary_sha256": records.summary_sha256(run)}
+    measured = MEASURED | {"summary_sha256": reading.summary_sha256(run)}
     (run / records.DIAGNOSTICS_FILE).write_text(json.dumps(measured))
     scores.export_runs(runs, tmp_path / "scores", fixture.EXPERIMENT)
     return runs, tmp_path / "scores"
@@ -49,28 +49,28 @@ def test_diagnostics_go_beside_the_score_and_stay_when_exported_again_without(
     runs, root = measured_runs
     run = records.run_folder(runs, "r2dreamer", "cheetah_run", 1)
     folder = scores.export_run(run, root, fixture.EXPERIMENT)
-    measured = records.read_diagnostics(folder)
-    assert measured == MEASURED | {"summary_sha256": records.summary_sha256(run)}
+    measured = reading.read_diagnostics(folder)
+    assert measured == MEASURED | {"summary_sha256": reading.summary_sha256(run)}
     (run / records.DIAGNOSTICS_FILE).unlink()  # e.g. the run folder came back from elsewhere
     assert scores.export_run(run, root, fixture.EXPERIMENT) == folder
-    assert records.read_diagnostics(folder) == measured
+    assert reading.read_diagnostics(folder) == measured
     # The run trained again (another summary.json): the old measurement is not of this run.
     summary = json.loads((run / records.SUMMARY_FILE).read_text())
     (run / records.SUMMARY_FILE).write_text(json.dumps(summary | {"wall_s": 1.0}))
-    assert records.read_diagnostics(folder) == measured  # the score folder's summary is the old
+    assert reading.read_diagnostics(folder) == measured  # the score folder's summary is the old
     scores.export_run(run, root, fixture.EXPERIMENT)
     assert not (folder / records.DIAGNOSTICS_FILE).exists()
     other = records.run_folder(runs, "r2dreamer", "cheetah_run", 0)
-    assert records.read_diagnostics(scores.export_run(other, root, fixture.EXPERIMENT)) is None
+    assert reading.read_diagnostics(scores.export_run(other, root, fixture.EXPERIMENT)) is None
 
 
 def test_unreadable_or_foreign_diagnostics_are_named(tmp_path) -> None:
     (tmp_path / records.DIAGNOSTICS_FILE).write_text("{")
     with pytest.raises(records.RecordError, match="diagnostics.json: unreadable diagnostics"):
-        records.read_diagnostics(tmp_path)
+        reading.read_diagnostics(tmp_path)
     (tmp_path / records.DIAGNOSTICS_FILE).write_text(json.dumps({"format": 99}))
     with pytest.raises(records.RecordError, match="diagnostics format 99, this code reads 1"):
-        records.read_diagnostics(tmp_path)
+        reading.read_diagnostics(tmp_path)
 
 
 def test_the_table_puts_each_measured_run_beside_its_final_return(measured_runs) -> None:
@@ -126,7 +126,7 @@ def test_the_study_lists_complete_runs_here_whose_scores_lack_diagnostics(tmp_pa
             score = records.run_folder(scored, method, "walker_stand", seed)
             score.mkdir(parents=True)
             shutil.copy(run / records.SUMMARY_FILE, score)
-            fingerprint = {"summary_sha256": records.summary_sha256(run)}
+            fingerprint = {"summary_sha256": reading.summary_sha256(run)}
             (score / records.DIAGNOSTICS_FILE).write_text(json.dumps(MEASURED | fingerprint))
     assert study.undiagnosed(experiment, runs, tmp_path / "scores") == [
         ("hrssm", "walker_stand", 0)

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from phbench.metrics.alignment import alignment_metrics
-from phbench.rundir import records
+from phbench.rundir import reading
 from tests.fixtures import runs as fixture
 from tests.scripts import load_script
 
@@ -19,8 +19,8 @@ learning_check = load_script("learning_check")  # it imports its sibling baselin
 @pytest.fixture(scope="module")
 def runs(tmp_path_factory: pytest.TempPathFactory) -> dict:
     root = fixture.make_runs(tmp_path_factory.mktemp("runs"))
-    found = records.find_runs(root / fixture.EXPERIMENT)
-    return {(p.parts[-3], p.parts[-2], p.name): records.read_run(p) for p in found}
+    found = reading.find_runs(root / fixture.EXPERIMENT)
+    return {(p.parts[-3], p.parts[-2], p.name): reading.read_run(p) for p in found}
 
 
 def test_eval_curve_averages_the_episodes_of_each_evaluation(runs: dict) -> None:
@@ -73,7 +73,7 @@ def test_summary_table_shows_action_effects_where_measured(runs: dict, tmp_path:
         }
     ).to_csv(copy / "action_effects.csv", index=False)
     baselines = {"random": np.array([1.0, 2.0])}
-    measured = learning_check.summary_table([records.read_run(copy)], baselines)
+    measured = learning_check.summary_table([reading.read_run(copy)], baselines)
     assert measured.splitlines()[2].endswith("| 1.00 / 4.00, 1.00 |")
     plain = learning_check.summary_table([run], baselines)
     assert plain.splitlines()[2].endswith("| - |")

@@ -10,7 +10,7 @@ import pytest
 import torch
 
 from phbench.results import catalog, progress
-from phbench.rundir import lock, records, scores
+from phbench.rundir import lock, manifest, records, scores
 from tests.scripts import load_script
 
 # Real method ids (the variants build on ph_dreamer), two tasks, three seeds, budget cpu.
@@ -151,8 +151,8 @@ def test_a_run_is_trained_on_the_processor_every_start_names(
     tmp_path, devices, segments, expected
 ) -> None:
     _manifest(tmp_path, devices, segments)
-    assert records.trained_on(tmp_path) == expected
-    assert records.trained_on(tmp_path / "absent") is None
+    assert manifest.trained_on(tmp_path) == expected
+    assert manifest.trained_on(tmp_path / "absent") is None
 
 
 def test_rates_prefer_runs_trained_on_this_machine(tmp_path) -> None:
@@ -220,7 +220,7 @@ def test_the_machine_a_manifest_names_is_the_machine_a_run_trains_on(monkeypatch
 
     monkeypatch.setattr(cpu_bf16, "cpu_model", lambda: "Vendor CPU, 2 sockets")
     line = build.describe_device("cpu", kernels)
-    assert records.machine_of(line) == build.machine("cpu") == "cpu (Vendor CPU, 2 sockets)"
+    assert manifest.machine_of(line) == build.machine("cpu") == "cpu (Vendor CPU, 2 sockets)"
 
 
 def test_study_estimates_for_the_device_its_overrides_name(monkeypatch) -> None:

@@ -6,7 +6,7 @@ from pathlib import Path
 
 import pytest
 
-from phbench.rundir import records
+from phbench.rundir import manifest, reading, records
 from phbench.rundir.records import EVAL_COLUMNS, EvalLog, RecordError
 
 
@@ -67,7 +67,7 @@ def test_eval_log_columns_roundtrip_and_resume_without_duplicates(tmp_path: Path
     assert keys == [(0, 0), (0, 1), (1000, 0), (1000, 1)]
     assert [r["return"] for r in rows] == [1.5, 1.5, 2.0, 2.0]
     assert rows[0]["tec_work"] == 3.25 and rows[0]["msj"] != rows[0]["msj"]  # NaN kept as empty
-    frame = records.read_eval(path)
+    frame = reading.read_eval(path)
     assert list(frame.columns) == list(EVAL_COLUMNS) and len(frame) == 4
     assert not [p for p in tmp_path.iterdir() if p.name != "eval.csv"]
 
@@ -93,26 +93,28 @@ def test_summary_marks_completion(tmp_path: Path) -> None:
 
 def test_manifest_fields(tmp_path: Path) -> None:
     config = {"seed": 0, "method": {"name": "r2dreamer"}}
-    manifest = records.write_manifest(tmp_path, config, "smoke", "cpu")
+    written = manifest.write_manifest(tmp_path, config, "smoke", "cpu")
     on_disk = json.loads((tmp_path / "manifest.json").read_text())
-    assert on_disk == manifest
-    assert set(manifest["versions"]) == set(records.VERSIONED_PACKAGES)
-    assert manifest["budget"] == "smoke" and manifest["device"] == "cpu"
+    assert on_disk == written
+    assert set(written["versions"]) == set(manifest.VERSIONED_PACKAGES)
+    assert written["budget"] == "smoke" and written["device"] == "cpu"
     reordered = {"method": {"name": "r2dreamer"}, "seed": 0}
-    assert manifest["config_sha256"] == records.config_hash(reordered)
-    assert manifest["config_sha256"] != records.config_hash(reordered | {"seed": 1})
-    assert set(manifest["git"]) == {"commit", "dirty"}
-    assert manifest["start_time_utc"].endswith("+00:00")
-    assert manifest["config"] == config and records.recorded_config(tmp_path) == config
+    assert written["config_sha256"] == manifest.config_hash(reordered)
+    assert written["config_sha256"] != manifest.config_hash(reordered | {"seed": 1})
+    assert set(written["git"]) == {"commit", "dirty"}
+    assert written["start_time_utc"].endswith("+00:00")
+    assert written["config"] == config and manifest.recorded_config(tmp_path) == config
 
 
 def test_manifest_keeps_every_start_of_a_resumed_run(tmp_path: Path) -> None:
     config = {"seed": 0}
-    first = records.write_manifest(tmp_path, config, "cpu", "cpu (Intel Xeon), native bf16 kernels")
+    first = manifest.write_manifest(
+        tmp_path, config, "cpu", "cpu (Intel Xeon), native bf16 kernels"
+    )
     assert first["segments"] == [
         {"start_time_utc": first["start_time_utc"], "device": first["device"], "git": first["git"]}
     ]
-    second = records.write_manifest(
+    second = manifest.write_manifest(
         tmp_path, config, "cpu", "cpu (AMD EPYC), emulated bf16 kernels"
     )
     assert [seg["device"] for seg in second["segments"]] == [first["device"], second["device"]]
@@ -120,35 +122,37 @@ def test_manifest_keeps_every_start_of_a_resumed_run(tmp_path: Path) -> None:
     # a manifest written before segments existed: its own start becomes the first segment
     old = {k: v for k, v in first.items() if k != "segments"} | {"start_time_utc": "then"}
     (tmp_path / "manifest.json").write_text(json.dumps(old))
-    third = records.write_manifest(tmp_path, config, "cpu", "cpu")
+    third = manifest.write_manifest(tmp_path, config, "cpu", "cpu")
     assert [seg["start_time_utc"] for seg in third["segments"]] == ["then", third["start_time_utc"]]
 
 
 def test_config_changes_name_dotted_keys_and_ignore_runtime_keys() -> None:
     old = {"seed": 0, "train": {"train_ratio": 128, "batch_size": 16}, "torch_threads": 1}
     new = {"seed": 0, "train": {"train_ratio": 256}, "torch_threads": 2, "budget": {"x": 1}}
-    assert records.config_changes(old, new) == [
+    assert manifest.config_changes(old, new) == [
         "budget.x: <unset> -> 1",
         "train.batch_size: 16 -> <unset>",
         "train.train_ratio: 128 -> 256",
     ]
     runtime = {"resume": False, "logger": {"kind": "tb"}, "experiment_name": "moved"}
-    assert records.config_changes(old, old | runtime) == []
-    assert records.recorded_config(Path("/nonexistent/run")) is None
+    assert manifest.config_changes(old, old | runtime) == []
+    assert manifest.recorded_config(Path("/nonexistent/run")) is None
 
 
 def test_key_added_later_with_behaviour_preserving_default_is_no_change(monkeypatch) -> None:
-    monkeypatch.setitem(records.ADDED_KEY_DEFAULTS, "train.log_every", 1)
+    monkeypatch.setitem(manifest.ADDED_KEY_DEFAULTS, "train.log_every", 1)
     recorded = {"seed": 0, "train": {"train_ratio": 128}}
     assert (
-        records.config_changes(recorded, {"seed": 0, "train": {"train_ratio": 128, "log_every": 1}})
+        manifest.config_changes(
+            recorded, {"seed": 0, "train": {"train_ratio": 128, "log_every": 1}}
+        )
         == []
     )
     # another value than the one the old runs used is a change, as is an unlisted new key
-    assert records.config_changes(
+    assert manifest.config_changes(
         recorded, {"seed": 0, "train": {"train_ratio": 128, "log_every": 5}}
     ) == ["train.log_every: 1 -> 5"]
-    assert records.config_changes(
+    assert manifest.config_changes(
         recorded, {"seed": 0, "train": {"train_ratio": 128, "other": 0}}
     ) == ["train.other: <unset> -> 0"]
 
@@ -163,9 +167,9 @@ def test_read_run_and_find_runs(tmp_path: Path) -> None:
     (run / "train.csv").write_text("step,env_frames,train/ac/imag_reward\n1,4,0.5\n")
     other = tmp_path / "exp" / "r2dreamer" / "walker_walk" / "seed1"
     EvalLog(other / "eval.csv").append([_row(0, 0)])
-    assert records.find_runs(tmp_path) == [run, other]
+    assert reading.find_runs(tmp_path) == [run, other]
 
-    record = records.read_run(run)
+    record = reading.read_run(run)
     assert record.config["run_name"] == "r2dreamer"  # interpolations resolved
     assert record.train["train/ac/imag_reward"].tolist() == [0.5]
     assert record.summary is None and not record.complete and record.probes is None
@@ -184,12 +188,12 @@ def test_corrupt_record_error_names_the_file(tmp_path: Path, name: str, content:
     EvalLog(tmp_path / "eval.csv").append([_row(0, 0)])
     (tmp_path / name).write_text(content)
     with pytest.raises(RecordError, match=str(tmp_path / name)):
-        records.read_run(tmp_path)
+        reading.read_run(tmp_path)
 
 
 def test_missing_eval_is_not_a_run(tmp_path: Path) -> None:
     with pytest.raises(RecordError, match="not a run folder"):
-        records.read_run(tmp_path)
+        reading.read_run(tmp_path)
 
 
 def test_set_aside_attempt_moves_only_attempt_records(tmp_path: Path) -> None:
@@ -206,7 +210,7 @@ def test_set_aside_attempt_moves_only_attempt_records(tmp_path: Path) -> None:
     assert (run / "manifest.json").exists()  # the run's identity stays
     assert records.set_aside_attempt(run) is None  # nothing left to move
     (run / "eval.csv").write_text("new evals")
-    assert records.find_runs(tmp_path) == [run]  # a discarded attempt is not a run
+    assert reading.find_runs(tmp_path) == [run]  # a discarded attempt is not a run
 
 
 @pytest.mark.parametrize(

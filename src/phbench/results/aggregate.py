@@ -22,7 +22,7 @@ from phbench.results import baselines, catalog
 from phbench.results.catalog import PH_METHOD
 from phbench.results.selection import Selection
 from phbench.results.tabledata import MIN_CI_SEEDS, TableData, cell
-from phbench.rundir import records, scores
+from phbench.rundir import manifest, records, scores
 
 REFERENCE_FILES = {
     "table1_returns": "table1_returns.csv",
@@ -1267,11 +1267,11 @@ def compute(selection: Selection, methods: Sequence[str], tasks: Sequence[str]) 
     """What the complete runs took to train (docs/metrics.md §13), per method and per machine
     (one sub-row each): the run count, the training hours per run (mean ± sample std) and in
     all, and a last row over every method. The machine is the one every start of a run names in
-    its manifest (`records.trained_on`); the hours are summary.json's ``wall_s``, which
+    its manifest (`manifest.trained_on`); the hours are summary.json's ``wall_s``, which
     score.json copies (runs without one are left out and counted in the caption)."""
     chosen = [r for r in selection.of(methods) if r.task in tasks]
     timed = [r for r in chosen if r.score.get("wall_s") is not None]
-    machine_by_run = {r.name: records.trained_on(r.folder) or UNKNOWN_MACHINE for r in timed}
+    machine_by_run = {r.name: manifest.trained_on(r.folder) or UNKNOWN_MACHINE for r in timed}
     machines = sorted(set(machine_by_run.values()), key=lambda m: (m == UNKNOWN_MACHINE, m))
     methods_timed = [m for m in methods if any(r.method == m for r in timed)]
     rows = [*methods_timed, ALL_METHODS_ROW] if methods_timed else []
@@ -1357,7 +1357,7 @@ def _torch_threads(folder: Path) -> int | None | str:
     """`torch_threads` of a score folder's manifest config: an int, None (torch's default), or
     "?" where the manifest or the key is missing."""
     try:
-        config = records.recorded_config(folder)
+        config = manifest.recorded_config(folder)
     except records.RecordError:
         config = None
     if config is None or "torch_threads" not in config:

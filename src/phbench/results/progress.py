@@ -31,7 +31,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from phbench.results import catalog
-from phbench.rundir import lock, records, scores
+from phbench.rundir import lock, manifest, records, scores
 
 STATES = ("scored", "complete", "started", "checkpoint unreadable", "not started")
 
@@ -49,7 +49,7 @@ class Cell:
         wall_s: Seconds of training recorded so far (0 where nothing is recorded).
         training: A live process holds the run's lock (always False for a finished run).
         trained_on: The machine every recorded start of the run trained on
-            (`records.trained_on`), None where unknown or mixed.
+            (`manifest.trained_on`), None where unknown or mixed.
     """
 
     method: str
@@ -80,7 +80,7 @@ def cell(method: str, task: str, seed: int, run_dir: Path, score_dir: Path, targ
     finished = _finished(score_dir, run_dir)
     if finished is not None:
         state, frames, wall_s = finished
-        machine = records.trained_on(score_dir if state == "scored" else run_dir)
+        machine = manifest.trained_on(score_dir if state == "scored" else run_dir)
         return Cell(method, task, seed, state, frames, frames, wall_s, trained_on=machine)
     training = lock.holder(run_dir) is not None
     checkpoint = run_dir / records.CHECKPOINT_FILE
@@ -91,7 +91,7 @@ def cell(method: str, task: str, seed: int, run_dir: Path, score_dir: Path, targ
     except records.RecordError:
         return Cell(method, task, seed, "checkpoint unreadable", 0, target, 0.0, training)
     frames, wall_s = int(counters.get("env_frames", 0)), float(counters.get("wall_s", 0.0))
-    machine = records.trained_on(run_dir)
+    machine = manifest.trained_on(run_dir)
     return Cell(method, task, seed, "started", frames, target, wall_s, training, trained_on=machine)
 
 
@@ -146,7 +146,7 @@ STARTED_SHARE_HERE = 0.1
 def rates(cells: Iterable[Cell], here: str | None = None) -> dict[str, float]:
     """Seconds per env frame of each method that has trained: its training time over frames in
     the first of these pools that holds a run of it: the finished runs trained on machine
-    `here` (this one's, as `records.machine_of` names it), its started runs there past
+    `here` (this one's, as `manifest.machine_of` names it), its started runs there past
     `STARTED_SHARE_HERE` of their frames, the finished runs of any machine, the started ones.
     Machines differ by up to ~2x at the cpu budget (a Xeon's bf16 kernels against an AVX2 EPYC's
     emulated ones), so a rate measured here is preferred to a longer record from elsewhere."""

@@ -26,7 +26,7 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
-from phbench.rundir import records, scores
+from phbench.rundir import manifest, reading, records, scores
 
 PAPER_PROTOCOL = {"budget_env_frames": 500_000, "model": "size12m", "train_ratio": 512}
 PAPER_SEEDS = 5  # seeds per cell of the paper experiments (docs/protocol.md §3)
@@ -64,7 +64,7 @@ class ScoreRecord:
     @functools.cached_property
     def diagnostics(self) -> dict[str, Any] | None:
         """diagnostics.json beside the score (`phbench.diagnostics`), None if never measured."""
-        return records.read_diagnostics(self.folder)
+        return reading.read_diagnostics(self.folder)
 
     @functools.cached_property
     def arrays(self) -> dict[str, np.ndarray]:
@@ -177,8 +177,8 @@ def _differing_keys(a: Mapping[str, Any], b: Mapping[str, Any]) -> list[str]:
     """Config keys that differ between two runs of a cell (the seed is expected to differ)."""
     # config_changes fills a key the older config lacks from ADDED_KEY_DEFAULTS only in one
     # direction; a key differs when it does in both.
-    forward = records.config_changes(a, b)
-    backward = {change.split(":")[0] for change in records.config_changes(b, a)}
+    forward = manifest.config_changes(a, b)
+    backward = {change.split(":")[0] for change in manifest.config_changes(b, a)}
     return [c for c in forward if c.split(":")[0] in backward and c.split(":")[0] not in SEED_KEYS]
 
 

@@ -1,4 +1,5 @@
-"""What a training run writes and reads in its folder: the layout, atomic writes, the manifest
-and config checks, the eval log and summary, checkpoint counters (`records`), the lock that
-keeps one process per folder (`lock`), and the compact scores a complete run exports
-(`scores`). Training writes through it and reporting reads through it; it imports neither."""
+"""What a training run writes and reads in its folder: the layout, atomic writes, the eval log
+and summary, checkpoint counters (`records`), the provenance and config checks (`manifest`),
+whole folders read back (`reading`), the lock that keeps one process per folder (`lock`), and the
+compact scores a complete run exports (`scores`). Training writes through it and reporting reads
+through it; it imports neither."""

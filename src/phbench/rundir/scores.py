@@ -43,7 +43,7 @@ import numpy as np
 import pandas as pd
 
 from phbench.metrics import alignment, imagination, phase_volume, returns
-from phbench.rundir import records
+from phbench.rundir import manifest, reading, records
 from phbench.rundir.records import EVAL_COLUMNS, RecordError
 
 FORMAT = 1
@@ -149,7 +149,7 @@ def _load_npz(path: Path) -> dict[str, np.ndarray]:
 
 
 def _config_without_runtime(config: Mapping[str, Any]) -> dict[str, Any]:
-    return {k: v for k, v in config.items() if k not in records.RUNTIME_KEYS and k != "hydra"}
+    return {k: v for k, v in config.items() if k not in manifest.RUNTIME_KEYS and k != "hydra"}
 
 
 def _protocol(config: Mapping[str, Any], summary: Mapping[str, Any]) -> dict[str, Any]:
@@ -171,7 +171,7 @@ def extract(run_dir: Path | str) -> CompactScore:
     Raises:
         RecordError: Naming the folder, if the run is not complete or a record is unreadable.
     """
-    run = records.read_run(run_dir)
+    run = reading.read_run(run_dir)
     if not run.complete:
         raise RecordError(run.path, "not a complete run (no summary.json with status complete)")
     summary = run.summary
@@ -197,7 +197,7 @@ def extract(run_dir: Path | str) -> CompactScore:
         "updates": summary.get("updates"),
         "wall_s": summary.get("wall_s"),
         "protocol": protocol,
-        "config_sha256": records.config_hash(config),
+        "config_sha256": manifest.config_hash(config),
         "config": config,
         "final_return": float(final["final_return"].iloc[0]) if final is not None else None,
         "final_episodes": int(final["episodes"].iloc[0]) if final is not None else 0,
@@ -297,7 +297,7 @@ def read(folder: Path | str) -> CompactScore:
         raise RecordError(path, f"unreadable score ({error})") from error
     if score.get("format") != FORMAT:
         raise RecordError(path, f"score format {score.get('format')}, this code reads {FORMAT}")
-    rows = records.read_eval(folder / EVAL_FILE)
+    rows = reading.read_eval(folder / EVAL_FILE)
     return CompactScore(score=score, eval=rows, arrays={})
 
 
@@ -346,14 +346,14 @@ def write_run_records(run_dir: Path | str, folder: Path | str) -> None:
     """Beside a committed score: the run's manifest.json and summary.json, its train.csv
     behaviour columns as train.csv.gz (a fresh clone keeps what the run was and did) and, where
     the run has it, its diagnostics.json. A later export without one keeps the one there if it
-    measured this run (`records.read_diagnostics`), and removes it if it measured another."""
+    measured this run (`reading.read_diagnostics`), and removes it if it measured another."""
     run_dir, folder = Path(run_dir), Path(folder)
     for name in RUN_RECORDS:
         records.atomic_write_bytes(folder / name, (run_dir / name).read_bytes())
     if (run_dir / records.DIAGNOSTICS_FILE).exists():
         data = (run_dir / records.DIAGNOSTICS_FILE).read_bytes()
         records.atomic_write_bytes(folder / records.DIAGNOSTICS_FILE, data)
-    elif records.read_diagnostics(folder) is None:
+    elif reading.read_diagnostics(folder) is None:
         (folder / records.DIAGNOSTICS_FILE).unlink(missing_ok=True)
     if (run_dir / "train.csv").exists():
         records.atomic_write_bytes(folder / TRAIN_TRACE_FILE, train_trace_bytes(run_dir))
@@ -400,7 +400,7 @@ def export_runs(
     experiment = experiment or runs_dir.name
     seen: dict[tuple, Path] = {}
     written = []
-    for run_dir in records.find_runs(runs_dir):
+    for run_dir in reading.find_runs(runs_dir):
         if not records.is_complete(run_dir) or records.is_fork(run_dir):
             continue  # a fork shares its parent's (method, task, seed): reproduce/paired.py
         compact = extract(run_dir)
