@@ -93,6 +93,23 @@ def one_method_per_class() -> list[str]:
 
 
 SMOKE_METHODS = one_method_per_class()
+# The fixture's runs other than PH-Dreamer's are half the smoke budget: collection, updates, two
+# evaluations and a checkpoint at the end, at half the rendering (the suite's largest cost).
+# PH-Dreamer's keeps the whole budget, so that its stage 2 outlasts calibration. Reruns of a
+# run pass its overrides, or they would be another config.
+SHORT_FRAMES = 300
+
+
+def fixture_frames(method: str) -> int:
+    return 600 if method == "ph_dreamer" else SHORT_FRAMES
+
+
+def fixture_overrides(method: str) -> tuple[str, ...]:
+    return (
+        f"method={method}",
+        "env.task=walker_walk",
+        f"budget.env_frames={fixture_frames(method)}",
+    )
 
 
 def test_smoke_runs_cover_every_method_class_once_by_its_base() -> None:
@@ -111,7 +128,7 @@ def smoke_runs(tmp_path_factory) -> dict[str, Path]:
         # R2-Dreamer's run also writes TensorBoard events (a logger is not part of the run's
         # identity: the other tests rerun it without one). The console is kept for its tests.
         logger = ["logger=tensorboard"] if method == "r2dreamer" else []
-        proc = run_train(run_dir, f"method={method}", "env.task=walker_walk", *logger)
+        proc = run_train(run_dir, *fixture_overrides(method), *logger)
         (root / f"{method}.stderr").write_text(proc.stderr)
         (root / f"{method}.stdout").write_text(proc.stdout)
         return run_dir
@@ -156,7 +173,9 @@ def test_final_evaluation_animation_in_run_folder_and_tensorboard(smoke_runs) ->
     run_dir = smoke_runs["r2dreamer"]
     gif = run_dir / "eval_episode.gif"
     frames = len(np.load(run_dir / "probes.npz")["reward"])
-    final = pd.read_csv(run_dir / "eval.csv").query("env_frames == 600 and episode == 0")
+    final = pd.read_csv(run_dir / "eval.csv").query(
+        f"env_frames == {fixture_frames('r2dreamer')} and episode == 0"
+    )
     assert frames == int(final["length"].iloc[0]) + 1 == 101
     with Image.open(gif) as animation:
         assert animation.size == (64, 64) and animation.n_frames <= frames
@@ -174,7 +193,7 @@ def test_final_evaluation_animation_in_run_folder_and_tensorboard(smoke_runs) ->
 
 @pytest.mark.parametrize("method", SMOKE_METHODS)
 def test_method_trains_and_writes_complete_records(method: str, smoke_runs) -> None:
-    assert_complete_records(smoke_runs[method], method)
+    assert_complete_records(smoke_runs[method], method, budget_frames=fixture_frames(method))
 
 
 @pytest.mark.parametrize("method", SMOKE_METHODS)
@@ -197,7 +216,8 @@ def test_eval_physics_metrics_equal_recomputation_from_traces(smoke_runs) -> Non
     """tec_* and msj of the final eval episode, recomputed from its recorded probe traces."""
     run_dir = smoke_runs["r2dreamer"]
     probes = np.load(run_dir / "probes.npz")
-    row = pd.read_csv(run_dir / "eval.csv").query("env_frames == 600 and episode == 0").iloc[0]
+    final = f"env_frames == {fixture_frames('r2dreamer')} and episode == 0"
+    row = pd.read_csv(run_dir / "eval.csv").query(final).iloc[0]
     steps = probes["trace_qvel"][1:]  # (T, R, nv) after each agent step; row 0 is the reset
     qvel = steps.reshape(-1, steps.shape[-1])
     qacc = probes["trace_qacc"][1:].reshape(-1, steps.shape[-1])
@@ -218,8 +238,9 @@ def test_env_frame_clock_drives_ph_dreamer_schedules(smoke_runs) -> None:
     updates = train.dropna(subset=["train/ph/stage"])
     assert (updates["train/ph/lambda"].dropna() > 0).any()
     stage2 = updates[updates["train/ph/stage"] == 2]
-    assert len(stage2) and (stage2["env_frames"] >= 0.8 * 600).all()
-    assert (updates.loc[updates["train/ph/stage"] == 1, "env_frames"] < 0.8 * 600).all()
+    frames = fixture_frames("ph_dreamer")
+    assert len(stage2) and (stage2["env_frames"] >= 0.8 * frames).all()
+    assert (updates.loc[updates["train/ph/stage"] == 1, "env_frames"] < 0.8 * frames).all()
     constrained = stage2[stage2["train/constraints/calibrating"] == 0]
     assert len(constrained) and (constrained["train/constraints/c_energy"].abs() > 0).all()
     assert constrained["train/constraints/mean_abs_energy"].gt(0).all()
@@ -230,7 +251,7 @@ def test_env_frame_clock_drives_ph_dreamer_schedules(smoke_runs) -> None:
 def test_rerun_of_complete_run_does_nothing(smoke_runs) -> None:
     run_dir = smoke_runs["r2dreamer"]
     before = (run_dir / "eval.csv").read_text()
-    proc = run_train(run_dir, "method=r2dreamer", "env.task=walker_walk")
+    proc = run_train(run_dir, *fixture_overrides("r2dreamer"))
     assert "is complete" in proc.stdout
     assert (run_dir / "eval.csv").read_text() == before
 
@@ -238,7 +259,7 @@ def test_rerun_of_complete_run_does_nothing(smoke_runs) -> None:
 def test_rerun_with_another_config_is_refused_and_keeps_records(smoke_runs) -> None:
     run_dir = smoke_runs["r2dreamer"]
     before = (run_dir / "eval.csv").read_text()
-    overrides = ("method=r2dreamer", "env.task=walker_walk")
+    overrides = fixture_overrides("r2dreamer")
     proc = run_train(run_dir, *overrides, "train.train_ratio=8", check=False)
     assert proc.returncode != 0
     assert "holds a run with a different config (train.train_ratio: 16 -> 8)" in proc.stderr
@@ -378,7 +399,7 @@ def test_diagnose_measures_a_complete_run_and_puts_it_beside_its_score(
     )
     assert proc.returncode == 0, proc.stderr[-3000:]
     found = reading.read_diagnostics(run)
-    assert found["episodes"] == 2 and found["checkpoint_frames"] == 600
+    assert found["episodes"] == 2 and found["checkpoint_frames"] == fixture_frames("ph_dreamer")
     for key in ("policy_mean_returns", "policy_sample_returns"):
         assert len(found[key]) == 2 and all(0 <= r <= 200 for r in found[key]), found[key]
     rows = pd.read_csv(run / records.ACTION_EFFECTS_FILE)
