@@ -11,11 +11,22 @@ from pathlib import Path
 
 import pytest
 
-from phbench.results import readme, report, selection
+from phbench.results import catalog, paired_report, readme, report, selection
 from tests.helpers import REPO
 
 RESULTS = REPO / "results"
-TABLE_FOLDERS = sorted(path for path in (RESULTS / "tables").glob("*/*") if path.is_dir())
+TABLE_EXTENSIONS = (".csv", ".md", ".tex")
+
+
+def is_paired(folder: Path) -> bool:
+    """A paired experiment's tables (`phbench.results.paired_report`), not a grid's."""
+    name = folder.parent.name
+    return name in catalog.experiment_names() and bool(catalog.experiment(name).paired)
+
+
+ALL_FOLDERS = sorted(path for path in (RESULTS / "tables").glob("*/*") if path.is_dir())
+TABLE_FOLDERS = [folder for folder in ALL_FOLDERS if not is_paired(folder)]
+PAIRED_FOLDERS = [folder for folder in ALL_FOLDERS if is_paired(folder)]
 
 
 def test_there_are_committed_tables() -> None:
@@ -36,11 +47,27 @@ def test_committed_tables_are_what_the_committed_scores_give(folder: Path, tmp_p
     committed = {
         path.name: path.read_text()
         for path in folder.iterdir()
-        if path.stem in report.TABLES and path.suffix in (".csv", ".md", ".tex")
+        if path.stem in report.TABLES and path.suffix in TABLE_EXTENSIONS
     }
     assert sorted(rebuilt) == sorted(committed)
     stale = [name for name in rebuilt if rebuilt[name] != committed[name]]
     assert stale == [], f"{folder}: rebuilt from results/scores these differ: {stale}"
+
+
+@pytest.mark.parametrize(
+    "folder", PAIRED_FOLDERS, ids=[str(p.relative_to(RESULTS)) for p in PAIRED_FOLDERS]
+)
+def test_committed_paired_tables_are_what_the_committed_records_give(
+    folder: Path, tmp_path: Path
+) -> None:
+    experiment = catalog.experiment(folder.parent.name)
+    scores = RESULTS / "scores" / experiment.experiment_name / folder.name
+    written = paired_report.write(
+        scores, experiment.paired, tmp_path / "tables", tmp_path / "figures", experiment
+    )
+    rebuilt = {p.name: p.read_text() for p in written if p.suffix in TABLE_EXTENSIONS}
+    committed = {p.name: p.read_text() for p in folder.iterdir() if p.suffix in TABLE_EXTENSIONS}
+    assert rebuilt == committed
 
 
 def test_the_readme_copies_are_the_committed_tables() -> None:
