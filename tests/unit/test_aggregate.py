@@ -248,10 +248,13 @@ def test_ablation_rows_come_from_the_method_configs() -> None:
 
 
 def test_committed_tables_regenerate_identically_from_the_committed_scores(tmp_path) -> None:
-    """Every results/tables/<experiment>/<budget>/ rebuilt from results/scores alone (and the
-    pilot's pilot.csv from them and results/baselines)."""
+    """Every grid's results/tables/<experiment>/<budget>/ rebuilt from results/scores alone (and
+    the pilot's pilot.csv from them and results/baselines); a paired experiment's tables are
+    checked by tests/unit/test_committed_results.py."""
     committed = sorted(
-        p for p in (REPO / "results" / "tables").glob("*/*") if p.is_dir() and any(p.glob("*.csv"))
+        p
+        for p in (REPO / "results" / "tables").glob("*/*")
+        if p.is_dir() and any(p.glob("*.csv")) and not catalog.experiment(p.parent.name).paired
     )
     if not committed:
         pytest.skip("no committed tables")
