@@ -173,8 +173,12 @@ def instantiate_agent(
 
 
 def build_agent(cfg: DictConfig, env: VectorEnv) -> L.LightningModule:
-    """The method's agent for `env`'s observation/action spaces and physics spec."""
-    return instantiate_agent(cfg, env.obs_shape, env.act_dim, env_spec(env))
+    """The method's agent for `env`'s observation/action spaces and physics spec; a fork's
+    agent seeds its own generators from the fork's stream (`local_generator_seed`)."""
+    agent = instantiate_agent(cfg, env.obs_shape, env.act_dim, env_spec(env))
+    if "fork" in cfg:
+        agent.fork_stream = train_stream_seed(cfg)
+    return agent
 
 
 # -- the online loop and its trainer -----------------------------------------------------------
@@ -204,8 +208,6 @@ def build_loop(
     `keep_checkpoints` frame count and at each of the method's stage starts."""
     settings = LoopSettings.from_config(cfg)
     settings.keep_frames = tuple(sorted({*settings.keep_frames, *agent.stage_start_frames()}))
-    if "fork" in cfg:
-        agent.fork_stream = train_stream_seed(cfg)
     return OnlineLoop(*envs, replay, settings, run_dir, run_info(cfg), progress=progress)
 
 
