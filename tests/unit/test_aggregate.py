@@ -23,8 +23,12 @@ import pytest
 from scipy import stats as scipy_stats
 
 from phbench.metrics import imagination, phase_volume, stats
-from phbench.results import aggregate, catalog, figures, progress, report, selection, tables
+from phbench.results import catalog, figures, progress, report, selection, tables
 from phbench.results.selection import SelectionError
+from phbench.results.table_specs import build_table
+from phbench.results.table_specs.cells import MSJ_UNIT
+from phbench.results.table_specs.compute import ALL_METHODS_ROW, UNKNOWN_MACHINE
+from phbench.results.table_specs.energy import ablation_methods
 from phbench.rundir import records, scores
 from tests.fixtures import runs as fixture
 from tests.scripts import load_script
@@ -181,13 +185,13 @@ def test_seeds_filter_what_is_loaded_so_best_of_n_grows_with_n(tmp_path) -> None
     for seed in range(5):
         fixture._write_run(runs, "r2dreamer", "cheetah_run", seed, "smoke", complete=True)
     chosen = report.collect(fixture.EXPERIMENT, None, None, (0, 1), runs, tmp_path / "scores")
-    best = aggregate.table1_returns(chosen, ["r2dreamer"], ["cheetah_run"])
+    best = build_table("table1_returns", chosen, ["r2dreamer"], ["cheetah_run"])
     assert best.cell("r2dreamer", "best", "cheetah_run")["value"] == fixture.final_return(
         "r2dreamer", "cheetah_run", 1
     )
     assert best.cell("r2dreamer", "best", "cheetah_run")["n"] == 2
     every = selection.load(tmp_path / "scores", fixture.EXPERIMENT)
-    table = aggregate.table1_returns(every, ["r2dreamer"], ["cheetah_run"])
+    table = build_table("table1_returns", every, ["r2dreamer"], ["cheetah_run"])
     assert table.cell("r2dreamer", "best", "cheetah_run")["value"] == fixture.final_return(
         "r2dreamer", "cheetah_run", 4
     )
@@ -197,7 +201,7 @@ def test_seeds_filter_what_is_loaded_so_best_of_n_grows_with_n(tmp_path) -> None
 
 def test_table3_normalises_by_r2dreamer_even_when_the_rows_leave_it_out(scores_root) -> None:
     chosen = selection.load(scores_root, fixture.EXPERIMENT, "smoke")
-    table = aggregate.table3_energy(chosen, ["ph_dreamer"], list(fixture.TASKS))
+    table = build_table("table3_energy", chosen, ["ph_dreamer"], list(fixture.TASKS))
     assert table.rows == ["ph_dreamer"]
     assert table.cell("ph_dreamer", "ours", "tec_change")["value"] == pytest.approx(-10.0)
 
@@ -208,7 +212,7 @@ def test_a_non_paper_protocol_called_paper_is_not_a_reproduction(tmp_path) -> No
         for seed in range(5):
             fixture._write_run(runs, method, "cheetah_run", seed, "paper", complete=True)
     chosen = report.collect(fixture.EXPERIMENT, "paper", None, None, runs, tmp_path / "scores")
-    data = aggregate.table1_returns(chosen, ["r2dreamer", "ph_dreamer"], ["cheetah_run"])
+    data = build_table("table1_returns", chosen, ["r2dreamer", "ph_dreamer"], ["cheetah_run"])
     assert not data.protocol.reproduction
     assert "NOT the paper's protocol" in tables.caption(data)
     assert "Reproduction" not in tables.caption(data)
@@ -230,7 +234,7 @@ def test_lpv_that_cannot_be_computed_names_the_run(runs_root, tmp_path) -> None:
     chosen = fixture.fixture_selection(runs, tmp_path / "scores")
     entry = chosen.cell("ph_dreamer", "cheetah_run")[1].score["lpv"]["own"]["deter_phys"]
     assert entry["value"] is None and "1 component(s)" in entry["error"]
-    data = aggregate.table2_phase_volume(chosen, list(fixture.TASKS))
+    data = build_table("table2_phase_volume", chosen, (), list(fixture.TASKS))
     caption = tables.caption(data)
     assert "LPV not computable" in caption and "ph_dreamer/cheetah_run/seed1" in caption
     assert data.cell("cheetah_run", "ours", "ph_dreamer")["n"] == 1  # seed 0 only
@@ -238,7 +242,7 @@ def test_lpv_that_cannot_be_computed_names_the_run(runs_root, tmp_path) -> None:
 
 def test_ablation_rows_come_from_the_method_configs() -> None:
     methods = catalog.experiment("cpu_study").methods
-    rows = aggregate.ablation_methods(methods)
+    rows = ablation_methods(methods)
     assert rows[0] == "r2dreamer" and rows[-1] == "ph_dreamer"
     variants = {m for m in catalog.method_ids() if catalog.is_variant_of(m, "ph_dreamer")}
     assert set(rows[1:-1]) == (variants & set(methods)) - {"ph_dreamer"}
@@ -660,7 +664,7 @@ def test_energy_alignment_table_holds_each_runs_r_and_nrmse(runs_root, scores_ro
     from phbench.metrics import alignment
 
     chosen = selection.load(scores_root, fixture.EXPERIMENT, "smoke")
-    data = aggregate.energy_alignment(chosen, ["r2dreamer", "ph_dreamer"], list(fixture.TASKS))
+    data = build_table("energy_alignment", chosen, ["r2dreamer", "ph_dreamer"], list(fixture.TASKS))
     assert data.rows == ["ph_dreamer"]  # R2-Dreamer has no energy model
     expected = []
     for task in fixture.TASKS:
@@ -684,7 +688,7 @@ def test_differences_to_r2dreamer_with_welch_cis_and_bootstrap_from_five_seeds(t
         fixture._write_run(runs, "hrssm", "cheetah_run", seed, "smoke", complete=True)
     chosen = report.collect(fixture.EXPERIMENT, None, None, None, runs, tmp_path / "scores")
     methods = ["r2dreamer", "ph_dreamer", "dreamerv3", "hrssm"]
-    data = aggregate.differences(chosen, methods, ["cheetah_run"])
+    data = build_table("differences", chosen, methods, ["cheetah_run"])
     assert data.rows == ["ph_dreamer", "dreamerv3", "hrssm"]
     assert data.stats == ["welch"]  # 3 seeds: no bootstrap sub-row
     finals = {
@@ -716,7 +720,7 @@ def test_differences_to_r2dreamer_with_welch_cis_and_bootstrap_from_five_seeds(t
         assert few["n"] == count and np.isnan(few["low"]) and np.isnan(few["high"])
         assert f"(n={count})" in text
     # Three seeds: Table 1 shows the mean's t interval and no IQM.
-    returns = aggregate.table1_returns(chosen, ["r2dreamer", "dreamerv3"], ["cheetah_run"])
+    returns = build_table("table1_returns", chosen, ["r2dreamer", "dreamerv3"], ["cheetah_run"])
     assert "iqm" not in returns.stats and "IQM" in tables.caption(returns)
     t = returns.cell("r2dreamer", "t", "cheetah_run")
     assert (t["low"], t["high"]) == pytest.approx(stats.t_interval(finals["r2dreamer"]))
@@ -725,7 +729,7 @@ def test_differences_to_r2dreamer_with_welch_cis_and_bootstrap_from_five_seeds(t
         for seed in range(3, 5):
             fixture._write_run(runs, method, "cheetah_run", seed, "smoke", complete=True)
     chosen = report.collect(fixture.EXPERIMENT, None, None, None, runs, tmp_path / "scores")
-    five = aggregate.differences(chosen, ["r2dreamer", "ph_dreamer"], ["cheetah_run"])
+    five = build_table("differences", chosen, ["r2dreamer", "ph_dreamer"], ["cheetah_run"])
     assert five.stats == ["welch", "bootstrap"]
     seeds5 = {
         m: np.array([fixture.final_return(m, "cheetah_run", s) for s in range(5)])
@@ -734,7 +738,7 @@ def test_differences_to_r2dreamer_with_welch_cis_and_bootstrap_from_five_seeds(t
     boot = five.cell("ph_dreamer", "bootstrap", "return")
     expected = stats.bootstrap_difference_ci([seeds5["ph_dreamer"]], [seeds5["r2dreamer"]])
     assert (boot["low"], boot["high"]) == pytest.approx(expected)
-    returns = aggregate.table1_returns(chosen, ["r2dreamer", "ph_dreamer"], ["cheetah_run"])
+    returns = build_table("table1_returns", chosen, ["r2dreamer", "ph_dreamer"], ["cheetah_run"])
     iqm = returns.cell("r2dreamer", "iqm", "cheetah_run")
     assert "iqm" in returns.stats and iqm["value"] == pytest.approx(
         stats.iqm(seeds5["r2dreamer"][:, None])
@@ -764,8 +768,12 @@ def test_versus_baselines_is_a_welch_interval_of_seeds_against_episodes(tmp_path
         ("cheetah_run", "zero"): [0.0, 2.0],
         ("walker_walk", "random"): [40.0, 50.0, 45.0],
     }
-    data = aggregate.versus_baselines(
-        chosen, ["r2dreamer", "dreamerv3"], tasks, _baseline_frame(episodes)
+    data = build_table(
+        "versus_baselines",
+        chosen,
+        ["r2dreamer", "dreamerv3"],
+        tasks,
+        baselines=_baseline_frame(episodes),
     )
     finals = {
         t: np.array([fixture.final_return("r2dreamer", t, s) for s in range(3)]) for t in tasks
@@ -811,7 +819,9 @@ def test_versus_baselines_is_a_welch_interval_of_seeds_against_episodes(tmp_path
     # A single baseline episode has no spread: no interval, said in the caption; a non-finite
     # episode makes the difference undefined.
     lone = {("cheetah_run", "random"): [4.0], ("cheetah_run", "zero"): [0.0, float("nan")]}
-    data = aggregate.versus_baselines(chosen, ["r2dreamer"], ["cheetah_run"], _baseline_frame(lone))
+    data = build_table(
+        "versus_baselines", chosen, ["r2dreamer"], ["cheetah_run"], baselines=_baseline_frame(lone)
+    )
     got = data.cell("r2dreamer", "random", "cheetah_run")
     assert got["n"] == 3 and np.isnan(got["low"])
     assert got["value"] == pytest.approx(finals["cheetah_run"].mean() - 4.0)
@@ -831,8 +841,13 @@ def test_figure3_zoom_is_where_the_energy_moves() -> None:
 
 def test_runs_table_holds_every_run_of_the_grid_and_names_the_untrained(scores_root) -> None:
     chosen = selection.load(scores_root, fixture.EXPERIMENT, "smoke")
-    data = aggregate.runs(
-        chosen, list(fixture.METHODS), list(fixture.TASKS), (0, 1), fixture.BASELINES
+    data = build_table(
+        "runs",
+        chosen,
+        list(fixture.METHODS),
+        list(fixture.TASKS),
+        seeds=(0, 1),
+        baselines=fixture.BASELINES,
     )
     assert data.stats == [f"{t}/seed{s}" for t in fixture.TASKS for s in (0, 1)]
     # Fixture episodes are final_return -+ 5: mean final_return, sample std sqrt(50); the
@@ -847,7 +862,7 @@ def test_runs_table_holds_every_run_of_the_grid_and_names_the_untrained(scores_r
     assert data.cell("r2dreamer", "cheetah_run/seed1", "tec_work")["value"] == pytest.approx(61.0)
     assert data.cell("r2dreamer", "cheetah_run/seed1", "tec_heat")["value"] == pytest.approx(39.0)
     msj = data.cell("r2dreamer", "cheetah_run/seed1", "msj")["value"]
-    assert msj == pytest.approx(8.4 / aggregate.MSJ_UNIT)
+    assert msj == pytest.approx(8.4 / MSJ_UNIT)
     # Energy r only where there is an energy model, and then the run's own.
     assert data.cell("r2dreamer", "cheetah_run/seed1", "r_next")["status"] == "n/a"
     ph = next(r for r in chosen.cell("ph_dreamer", "cheetah_run") if r.seed == 0)
@@ -874,7 +889,14 @@ def test_runs_table_marks_what_a_run_lacks_apart_from_what_is_undefined(scores_r
     one = next(r for r in chosen.cell("r2dreamer", "cheetah_run") if r.seed == 0)
     one.eval = one.eval[one.eval["env_frames"] == one.eval["env_frames"].max()]
     no_baselines = pd.DataFrame(columns=["task", "policy", "episode", "return"])
-    data = aggregate.runs(chosen, ["r2dreamer", "ph_dreamer"], ["cheetah_run"], (0,), no_baselines)
+    data = build_table(
+        "runs",
+        chosen,
+        ["r2dreamer", "ph_dreamer"],
+        ["cheetah_run"],
+        seeds=(0,),
+        baselines=no_baselines,
+    )
     assert data.cell("ph_dreamer", "cheetah_run/seed0", "r_next")["status"] == "nan"
     assert data.cell("ph_dreamer", "cheetah_run/seed0", "r_current")["status"] == "ok"
     assert data.cell("r2dreamer", "cheetah_run/seed0", "previous")["status"] == "n/a"
@@ -944,19 +966,19 @@ def test_compute_table_sums_each_methods_training_hours_per_machine(tmp_path) ->
             manifest["segments"] = [{"device": d} for d in devices]
         (run / "manifest.json").write_text(json.dumps(manifest))
     chosen = report.collect(fixture.EXPERIMENT, None, None, None, runs, tmp_path / "scores")
-    data = aggregate.compute(chosen, ["r2dreamer", "dreamerv3", "ph_dreamer"], ["cheetah_run"])
-    everything = aggregate.ALL_METHODS_ROW
+    data = build_table("compute", chosen, ["r2dreamer", "dreamerv3", "ph_dreamer"], ["cheetah_run"])
+    everything = ALL_METHODS_ROW
     assert data.rows == ["r2dreamer", "ph_dreamer", everything]  # dreamerv3: no run
-    assert data.stats == [epyc, xeon, aggregate.UNKNOWN_MACHINE]
+    assert data.stats == [epyc, xeon, UNKNOWN_MACHINE]
     pair = (1.5, np.std([1.0, 2.0], ddof=1))
     mixed = (4.0, np.std([3.0, 5.0], ddof=1))
     expected = {
         ("r2dreamer", epyc): (2, *pair, 3.0),
         ("r2dreamer", xeon): (1, 4.0, np.nan, 4.0),
-        ("ph_dreamer", aggregate.UNKNOWN_MACHINE): (2, *mixed, 8.0),
+        ("ph_dreamer", UNKNOWN_MACHINE): (2, *mixed, 8.0),
         (everything, epyc): (2, *pair, 3.0),
         (everything, xeon): (1, 4.0, np.nan, 4.0),
-        (everything, aggregate.UNKNOWN_MACHINE): (2, *mixed, 8.0),
+        (everything, UNKNOWN_MACHINE): (2, *mixed, 8.0),
     }
     for (row, machine), (count, mean, spread, total) in expected.items():
         assert data.cell(row, machine, "runs")["value"] == count
@@ -968,17 +990,17 @@ def test_compute_table_sums_each_methods_training_hours_per_machine(tmp_path) ->
     assert data.sub_rows() == [
         ("r2dreamer", epyc),
         ("r2dreamer", xeon),
-        ("ph_dreamer", aggregate.UNKNOWN_MACHINE),
+        ("ph_dreamer", UNKNOWN_MACHINE),
         (everything, epyc),
         (everything, xeon),
-        (everything, aggregate.UNKNOWN_MACHINE),
+        (everything, UNKNOWN_MACHINE),
     ]
     with pytest.raises(KeyError):
         data.cell("ph_dreamer", epyc, "runs")
     text = tables.to_markdown(data)
     assert "| R2-Dreamer | cpu (AMD EPYC) | 2 | 1.50 ± 0.71 | 3.0 |" in text
     assert "|  | cpu (Intel Xeon) | 1 | 4.00 | 4.0 |" in text
-    assert f"| PH-Dreamer | {aggregate.UNKNOWN_MACHINE} | 2 | 4.00 ± 1.41 | 8.0 |" in text
+    assert f"| PH-Dreamer | {UNKNOWN_MACHINE} | 2 | 4.00 ± 1.41 | 8.0 |" in text
     assert not any("--" in line for line in tables.markdown_rows(data)[2:])  # after the rule
     csv = pd.read_csv(io.StringIO(tables.to_csv(data)), comment="#")
     assert list(csv["id"]) == [row for row, _ in data.sub_rows()]
@@ -1004,10 +1026,10 @@ def test_the_summary_row_holds_the_full_tables_numbers(tmp_path) -> None:
             "return": [1.0, 2.0, 3.0, 4.0],
         }
     )
-    summary = aggregate.study_summary(chosen, methods, tasks, base)
-    full = aggregate.table1_returns(chosen, methods, tasks)
-    energy = aggregate.table3_energy(chosen, methods, tasks)
-    versus = aggregate.versus_baselines(chosen, methods, tasks, base)
+    summary = build_table("summary", chosen, methods, tasks, baselines=base)
+    full = build_table("table1_returns", chosen, methods, tasks)
+    energy = build_table("table3_energy", chosen, methods, tasks)
+    versus = build_table("versus_baselines", chosen, methods, tasks, baselines=base)
     for method in methods:
         ours, t = summary.cell(method, "ours", "return"), full.cell(method, "t", "cheetah_run")
         assert [ours[k] for k in ("value", "low", "high")] == pytest.approx(

@@ -13,7 +13,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from phbench.results import aggregate, catalog, selection, tables
+from phbench.results import catalog, selection, tables
+from phbench.results.table_specs import build_table
 from phbench.rundir import reading, records, scores
 from tests.fixtures import runs as fixture
 from tests.scripts import load_script
@@ -77,7 +78,7 @@ def test_the_table_puts_each_measured_run_beside_its_final_return(measured_runs)
     _, root = measured_runs
     chosen = selection.load(root, fixture.EXPERIMENT, "smoke")
     methods, tasks = list(fixture.METHODS), list(fixture.TASKS)
-    data = aggregate.diagnostics(chosen, methods, tasks, (0, 1))
+    data = build_table("diagnostics", chosen, methods, tasks, seeds=(0, 1))
     stat = "cheetah_run/seed1"
     mean = data.cell("r2dreamer", stat, "policy_mean")
     # 10, 20, 30, 60: mean 30, squared deviations 400 + 100 + 0 + 900 over 3.

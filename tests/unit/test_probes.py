@@ -7,7 +7,7 @@ import torch
 
 from phbench import probes
 from phbench.nets.rssm import State
-from phbench.results import aggregate
+from phbench.results.table_specs import build_table
 from tests.fixtures import runs as fixture
 
 REPO = Path(__file__).resolve().parents[2]
@@ -77,8 +77,8 @@ def test_rollout_restores_the_global_torch_rng() -> None:
 
 def test_table2_prefers_shared_trajectories(tmp_path: Path) -> None:
     root = fixture.make_runs(tmp_path / "runs")
-    own = aggregate.table2_phase_volume(
-        fixture.fixture_selection(root, tmp_path / "own"), tasks=fixture.TASKS
+    own = build_table(
+        "table2_phase_volume", fixture.fixture_selection(root, tmp_path / "own"), (), fixture.TASKS
     )
     assert any("own first final-evaluation episode" in note for note in own.notes)
     # The shared states of every compared run: an isotropic Gaussian with a known log volume.
@@ -87,8 +87,11 @@ def test_table2_prefers_shared_trajectories(tmp_path: Path) -> None:
         for run in sorted((root / fixture.EXPERIMENT / method).glob("*/seed*")):
             states = rng.normal(scale=2.0, size=(4, 400, 32))
             np.savez(run / "phase_probes.npz", deter_phys=states)
-    shared = aggregate.table2_phase_volume(
-        fixture.fixture_selection(root, tmp_path / "shared"), tasks=fixture.TASKS
+    shared = build_table(
+        "table2_phase_volume",
+        fixture.fixture_selection(root, tmp_path / "shared"),
+        (),
+        fixture.TASKS,
     )
     assert not any("not built" in note for note in shared.notes)
     value = shared.cell("cheetah_run", "ours", "r2dreamer")["value"]

@@ -17,77 +17,20 @@ The flow of ``make tables-from-records`` and ``make study`` (and of each reprodu
 from __future__ import annotations
 
 import io
-from collections.abc import Callable, Sequence
-from dataclasses import dataclass
+from collections.abc import Sequence
 from pathlib import Path
 
 import pandas as pd
 
 from phbench.paths import FIGURES_ROOT, RUNS_ROOT, SCORES_ROOT, TABLES_ROOT
-from phbench.results import aggregate, baselines, catalog, figures, selection, tables
+from phbench.results import baselines, catalog, figures, selection, tables
 from phbench.results.selection import Selection
+from phbench.results.table_specs import SPECS, TABLES, build_table, load_reference
 from phbench.results.tabledata import TableData
 from phbench.rundir import scores
 
 REFERENCE_DIR = Path("results/reference")
 BASELINES_DIR = baselines.BASELINES_DIR
-
-
-@dataclass(frozen=True)
-class Inputs:
-    """What the builders read besides the scores: the paper's numbers
-    (`aggregate.load_reference`), the baseline policies' returns (`baselines.load_baselines`)
-    and the seeds of the grid (the `runs` table has a sub-row per seed, trained or not)."""
-
-    reference: dict[str, pd.DataFrame]
-    baselines: pd.DataFrame
-    seeds: tuple[int, ...]
-
-
-# Each table's builder, called as (selection, rows, tasks, inputs); the order is the order
-# they are written in.
-BUILDERS: dict[str, Callable[[Selection, tuple[str, ...], tuple[str, ...], Inputs], TableData]] = {
-    "summary": lambda chosen, rows, tasks, inputs: aggregate.study_summary(
-        chosen, rows, tasks, inputs.baselines
-    ),
-    "table1_returns": lambda chosen, rows, tasks, inputs: aggregate.table1_returns(
-        chosen, rows, tasks, inputs.reference
-    ),
-    "table1_imagined": lambda chosen, rows, tasks, inputs: aggregate.table1_imagined(
-        chosen, rows, tasks, inputs.reference
-    ),
-    "table2_phase_volume": lambda chosen, _, tasks, inputs: aggregate.table2_phase_volume(
-        chosen, tasks, inputs.reference
-    ),
-    "table3_energy": lambda chosen, rows, tasks, inputs: aggregate.table3_energy(
-        chosen, rows, tasks, inputs.reference
-    ),
-    "ablations": lambda chosen, rows, tasks, inputs: aggregate.ablations(
-        chosen, rows, tasks, inputs.reference
-    ),
-    "energy_alignment": lambda chosen, rows, tasks, _: aggregate.energy_alignment(
-        chosen, rows, tasks
-    ),
-    "differences": lambda chosen, rows, tasks, _: aggregate.differences(chosen, rows, tasks),
-    "versus_baselines": lambda chosen, rows, tasks, inputs: aggregate.versus_baselines(
-        chosen, rows, tasks, inputs.baselines
-    ),
-    "runs": lambda chosen, rows, tasks, inputs: aggregate.runs(
-        chosen, rows, tasks, inputs.seeds, inputs.baselines
-    ),
-    "diagnostics": lambda chosen, rows, tasks, inputs: aggregate.diagnostics(
-        chosen, rows, tasks, inputs.seeds
-    ),
-    "compute": lambda chosen, rows, tasks, _: aggregate.compute(chosen, rows, tasks),
-}
-TABLES = tuple(BUILDERS)
-# The paper experiment whose grid gives a table's rows, where it files runs in the folder.
-TABLE_EXPERIMENT = {
-    "table1_returns": "table1",
-    "table1_imagined": "table1",
-    "table3_energy": "table3",
-    "ablations": "ablations",
-}
 
 
 class EmptierTable(RuntimeError):
@@ -121,13 +64,15 @@ def collect(
 
 
 def rows(table: str, experiment: str) -> tuple[str, ...]:
-    """The methods (rows) of a table for the runs filed in folder `experiment`."""
-    own = TABLE_EXPERIMENT.get(table)
-    if own is not None and catalog.experiment(own).experiment_name == experiment:
-        return catalog.experiment(own).methods
+    """The methods (rows) of a table for the runs filed in folder `experiment`: its paper
+    experiment's (`TableSpec.rows_from`) where that experiment files its runs there, else the
+    folder's experiment's, in the spec's `row_order`."""
+    spec = SPECS[table]
+    if spec.rows_from and catalog.experiment(spec.rows_from).experiment_name == experiment:
+        return catalog.experiment(spec.rows_from).methods
     found = catalog.experiment_for_folder(experiment)
     methods = found.methods if found else tuple(catalog.method_order())
-    return tuple(aggregate.ablation_methods(methods)) if table == "ablations" else methods
+    return tuple(spec.row_order(methods)) if spec.row_order else methods
 
 
 def grid_tasks(experiment: str) -> tuple[str, ...] | None:
@@ -158,17 +103,21 @@ def build_tables(
     """The named tables of a selection; `methods` replaces every table's rows when given. A table
     without rows (energy alignment when no method has an energy model) is left out."""
     tasks = tuple(tasks or columns(chosen.experiment, chosen))
-    unknown = [name for name in names if name not in BUILDERS]
+    unknown = [name for name in names if name not in SPECS]
     if unknown:
         raise ValueError(f"unknown table '{unknown[0]}'; valid: {', '.join(TABLES)}")
-    inputs = Inputs(
-        reference=aggregate.load_reference(reference_dir),
-        baselines=baselines.load_baselines(baselines_dir, tasks),
-        seeds=grid_seeds(chosen),
-    )
+    reference = load_reference(reference_dir)
+    policies = baselines.load_baselines(baselines_dir, tasks)
+    seeds = grid_seeds(chosen)
     built = [
-        BUILDERS[name](
-            chosen, tuple(methods) if methods else rows(name, chosen.experiment), tasks, inputs
+        build_table(
+            name,
+            chosen,
+            tuple(methods) if methods else rows(name, chosen.experiment),
+            tasks,
+            reference=reference,
+            baselines=policies,
+            seeds=seeds,
         )
         for name in names
     ]
