@@ -9,7 +9,7 @@ For each complete run folder, `phbench.diagnostics.diagnose` writes ``<run>/diag
 (the final policy over --episodes episodes from starts shared by every run, acting with its mean
 and with its samples; the world model's action effects against MuJoCo), unless the folder
 already has one (--force measures again); then the run's score folder is written again with it
-(`scores.export_run`, identical bytes otherwise), ready to commit. `reproduce/study.py` runs
+(`export.export_run`, identical bytes otherwise), ready to commit. `reproduce/study.py` runs
 this for each run as it completes: a checkpoint is not committed, so a run can only be measured
 on the machine that trained it. Prints one line per run.
 """
@@ -20,7 +20,7 @@ import argparse
 from pathlib import Path
 
 from phbench import diagnostics, paths
-from phbench.rundir import reading, records, scores
+from phbench.rundir import export, reading, records
 
 
 def parser() -> argparse.ArgumentParser:
@@ -84,7 +84,7 @@ def main(argv: list[str] | None = None) -> None:
         found = None if args.force else reading.read_diagnostics(run)
         if found is None:
             found = diagnostics.diagnose(run, episodes=args.episodes)
-        folder = scores.export_run(run, args.scores_dir, args.experiment)
+        folder = export.export_run(run, args.scores_dir, args.experiment)
         print(f"{line(run, found)}; scores {folder}", flush=True)
 
 

@@ -36,7 +36,7 @@ from pathlib import Path
 from phbench.loop import KEPT_CHECKPOINT, kept_pair_dir
 from phbench.paths import FIGURES_ROOT, RUNS_ROOT, SCORES_ROOT, TABLES_ROOT
 from phbench.results import catalog, paired
-from phbench.rundir import reading, records, scores
+from phbench.rundir import export, reading, records, scores
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -113,7 +113,7 @@ def export_records(run_dir: Path, folder: Path) -> None:
     records.atomic_write_text(folder / scores.EVAL_FILE, scores.eval_text(rows))
     if (run_dir / records.TRAIN_FILE).exists():
         records.atomic_write_bytes(
-            folder / scores.TRAIN_TRACE_FILE, scores.train_trace_bytes(run_dir)
+            folder / scores.TRAIN_TRACE_FILE, export.train_trace_bytes(run_dir)
         )
 
 

@@ -15,7 +15,7 @@ import argparse
 import sys
 from pathlib import Path
 
-from phbench.rundir import records, scores
+from phbench.rundir import export, records
 
 
 def main(argv: list[str] | None = None) -> list[Path]:
@@ -27,11 +27,11 @@ def main(argv: list[str] | None = None) -> list[Path]:
     try:
         for path in args.runs:
             if records.is_complete(path):
-                written.append(scores.export_run(path, args.scores_dir))
+                written.append(export.export_run(path, args.scores_dir))
             elif not path.is_dir():
                 raise records.RecordError(path, "no such folder")
             else:
-                written += scores.export_runs(path, args.scores_dir)
+                written += export.export_runs(path, args.scores_dir)
     except records.RecordError as error:
         print(f"scores.py: {error}", file=sys.stderr)
         raise SystemExit(1) from None

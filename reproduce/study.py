@@ -46,7 +46,7 @@ from pathlib import Path
 from phbench import paths
 from phbench.results import catalog, progress, report
 from phbench.results.selection import SelectionError
-from phbench.rundir import reading, records, scores
+from phbench.rundir import export, reading, records, scores
 
 POLL_S = 5.0  # seconds between looks at the jobs
 # What --fit allows for a diagnosis (reproduce/diagnose.py): about 6 min of one core at
@@ -400,7 +400,7 @@ def _stopped(returncode: int, stopping: bool) -> bool:
 def ended(
     args: argparse.Namespace, experiment: catalog.Experiment, job, returncode: int, stopping: bool
 ) -> bool:
-    """Report a job that ended and write its score folder (`scores.export_run`) if it completed;
+    """Report a job that ended and write its score folder (`export.export_run`) if it completed;
     False if it failed.
 
     While the study stops, a run that exits 143 (checkpointed) or dies of SIGTERM (signalled
@@ -410,7 +410,7 @@ def ended(
     run_dir = records.run_folder(args.runs_root / experiment.experiment_name, *job)
     name = str(records.run_folder(Path(), *job))
     if returncode == 0 and records.is_complete(run_dir):
-        scored = scores.export_run(run_dir, args.scores_dir, experiment.experiment_name)
+        scored = export.export_run(run_dir, args.scores_dir, experiment.experiment_name)
         print(f"done {name}; scores {scored}", flush=True)
         return True
     if _stopped(returncode, stopping):

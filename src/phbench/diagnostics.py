@@ -3,7 +3,7 @@
 A cpu-budget evaluation is 3 episodes, too few to tell a weak policy from an unlucky start, and
 its checkpoint lives only on the machine that trained it. `diagnose` measures, from the run's
 final checkpoint, what a low or surprising final return needs to be read, and writes it to
-``<run>/diagnostics.json`` (exported beside the score by `scores.write_run_records`, read by
+``<run>/diagnostics.json`` (exported beside the score by `export.write_run_records`, read by
 `reading.read_diagnostics`):
 
 - **policy returns**: `episodes` episodes acting with the policy's mean (as evaluations do) and

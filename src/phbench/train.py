@@ -33,6 +33,7 @@ from phbench.console import quiet_third_party_output
 from phbench.deviations import run_deviations
 from phbench.loop import CheckpointError, FrameLimitReached
 from phbench.paths import CONFIG_DIR
+from phbench.rundir.export import write_in_run
 from phbench.rundir.lock import RunLocked, describe_holder
 from phbench.rundir.lock import acquire as lock_run_dir
 from phbench.rundir.manifest import (
@@ -49,7 +50,6 @@ from phbench.rundir.records import (
     loop_counters,
     set_aside_attempt,
 )
-from phbench.rundir.scores import write_in_run
 from phbench.runtime import retain_freed_memory
 
 

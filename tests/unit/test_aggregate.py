@@ -23,9 +23,11 @@ import pytest
 from scipy import stats as scipy_stats
 
 from phbench.metrics import imagination, phase_volume, stats
-from phbench.results import aggregate, catalog, figures, progress, report, selection, tables
+from phbench.results import aggregate, catalog, progress, report, selection, tables
+from phbench.results.figures.alignment import INSET_STEPS, zoom_window
+from phbench.results.figures.phase_space import phase_space_figure, project_panels
 from phbench.results.selection import SelectionError
-from phbench.rundir import records, scores
+from phbench.rundir import export, records, score_stats, scores
 from tests.fixtures import runs as fixture
 from tests.scripts import load_script
 
@@ -37,7 +39,7 @@ BASELINES = REPO / "results" / "baselines"
 @pytest.fixture(scope="module")
 def scores_root(runs_root: Path, tmp_path_factory: pytest.TempPathFactory) -> Path:
     root = tmp_path_factory.mktemp("scores")
-    scores.export_runs(runs_root / fixture.EXPERIMENT, root)
+    export.export_runs(runs_root / fixture.EXPERIMENT, root)
     return root
 
 
@@ -60,19 +62,19 @@ def _script(name: str, *args, cwd: Path = REPO) -> subprocess.CompletedProcess:
 
 def test_compact_score_is_small_deterministic_and_keeps_the_numbers(runs_root, tmp_path) -> None:
     run = _run(runs_root, "ph_dreamer", "cheetah_run", 0)
-    first = scores.write(scores.extract(run), tmp_path / "a")
-    second = scores.write(scores.extract(run), tmp_path / "b")
+    first = scores.write(export.extract(run), tmp_path / "a")
+    second = scores.write(export.extract(run), tmp_path / "b")
     names = sorted(p.name for p in first.iterdir())
     assert names == ["evaluations.csv", "probes.npz", "score.json"]
     assert [(first / n).read_bytes() for n in names] == [(second / n).read_bytes() for n in names]
     assert sum((first / n).stat().st_size for n in names) < 300_000
     back = scores.read(first)
     assert back.score["final_return"] == fixture.final_return("ph_dreamer", "cheetah_run", 0)
-    assert back.eval.equals(scores.extract(run).eval)
+    assert back.eval.equals(export.extract(run).eval)
     # The stored low-rank states rebuild the run's h^phys after burn-in, to float16 precision.
     with np.load(run / "probes.npz") as probes:
-        full = phase_volume.phase_states(probes, "deter_phys")[: scores.MAX_STATES]
-    rebuilt = scores.stored_states(scores.arrays_of(first), "deter_phys")
+        full = phase_volume.phase_states(probes, "deter_phys")[: score_stats.MAX_STATES]
+    rebuilt = score_stats.stored_states(scores.arrays_of(first), "deter_phys")
     assert rebuilt.shape == full.shape
     kept = back.score["stored_variance"]["deter_phys"]
     assert kept > 0.99 and np.abs(rebuilt - full).max() < 0.05
@@ -85,7 +87,7 @@ def test_run_records_beside_a_score_are_exact_and_deterministic(runs_root, tmp_p
     run = _run(runs_root, "ph_dreamer", "cheetah_run", 0)
     for name in ("a", "b"):
         (tmp_path / name).mkdir()
-        scores.write_run_records(run, tmp_path / name)
+        export.write_run_records(run, tmp_path / name)
     for name in (*scores.RUN_RECORDS, scores.TRAIN_TRACE_FILE):
         assert (tmp_path / "a" / name).read_bytes() == (tmp_path / "b" / name).read_bytes()
     for name in scores.RUN_RECORDS:
@@ -104,17 +106,17 @@ def test_pooled_window_stats_equal_the_pooled_samples() -> None:
     rng = np.random.default_rng(0)
     samples = [rng.normal(5.0, 2.0, size=n) for n in (7, 30, 1)]
     expected = imagination.pooled_mean_std(samples)
-    got = scores.pooled(scores._window_stats(s) for s in samples)
+    got = score_stats.pooled(score_stats.window_stats(s) for s in samples)
     assert got == pytest.approx(expected)
 
 
 def test_a_complete_run_writes_its_compact_score_and_incomplete_ones_are_not_exported(
     runs_root, tmp_path
 ) -> None:
-    folder = scores.write_in_run(_run(runs_root, "r2dreamer", "walker_walk", 1))
+    folder = export.write_in_run(_run(runs_root, "r2dreamer", "walker_walk", 1))
     assert folder == _run(runs_root, "r2dreamer", "walker_walk", 1) / scores.IN_RUN_DIR
     assert scores.read(folder).score["seed"] == 1
-    written = scores.export_runs(runs_root / fixture.EXPERIMENT, tmp_path)
+    written = export.export_runs(runs_root / fixture.EXPERIMENT, tmp_path)
     names = {str(p.relative_to(tmp_path)) for p in written}
     assert "fixture/smoke/ph_dreamer/walker_walk/seed0" in names
     assert "fixture/smoke/ph_dreamer/walker_walk/seed1" not in names  # no summary.json
@@ -135,11 +137,11 @@ def test_duplicate_runs_are_refused_naming_both(runs_root, tmp_path) -> None:
     twin = copy / "elsewhere" / "seed0"
     shutil.copytree(copy / "r2dreamer" / "cheetah_run" / "seed0", twin)
     with pytest.raises(scores.RecordError, match="same run") as error:
-        scores.export_runs(copy, tmp_path / "scores")
+        export.export_runs(copy, tmp_path / "scores")
     assert str(twin) in str(error.value) or str(copy / "r2dreamer") in str(error.value)
     # In the scores layout: a score filed under another seed's folder.
     root = tmp_path / "s2"
-    scores.export_runs(runs_root / fixture.EXPERIMENT, root)
+    export.export_runs(runs_root / fixture.EXPERIMENT, root)
     base = root / fixture.EXPERIMENT / "smoke" / "r2dreamer" / "cheetah_run"
     shutil.copytree(base / "seed0", base / "seed7")
     with pytest.raises(SelectionError, match="two records of r2dreamer/cheetah_run/seed0") as e:
@@ -317,7 +319,7 @@ def test_report_without_records_exits_nonzero_and_writes_nothing(tmp_path, budge
     scores_dir = tmp_path / "scores"
     if budget == "paper":  # scores exist, but of another budget
         fixture._write_run(tmp_path / "runs", "r2dreamer", "cheetah_run", 0, "smoke", True)
-        scores.export_runs(tmp_path / "runs" / fixture.EXPERIMENT, scores_dir)
+        export.export_runs(tmp_path / "runs" / fixture.EXPERIMENT, scores_dir)
         shutil.rmtree(tmp_path / "runs")
     before = {p: p.read_bytes() for p in (tmp_path / "tables").rglob("*") if p.is_file()}
     args = ["--experiment", fixture.EXPERIMENT, "--runs-root", tmp_path / "runs"]
@@ -339,7 +341,7 @@ def test_phase_space_panels_of_one_task_share_one_basis_and_limits(scores_root) 
     r2 = chosen.cell("r2dreamer", "cheetah_run")[0]
     ph = chosen.cell("ph_dreamer", "cheetah_run")[0]
     panels = {"R2": (r2, "deter_phys"), "PH": (ph, "deter_phys"), "PH x": (ph, "ph_x")}
-    projected, bases, limits = figures.project_panels(panels)
+    projected, bases, limits = project_panels(panels)
     np.testing.assert_array_equal(bases["R2"][1], bases["PH"][1])  # one projection matrix
     np.testing.assert_array_equal(limits["R2"][0], limits["PH"][0])
     np.testing.assert_array_equal(limits["R2"][1], limits["PH"][1])
@@ -347,10 +349,10 @@ def test_phase_space_panels_of_one_task_share_one_basis_and_limits(scores_root) 
     # cloud is its centred states times that matrix.
     mean, axes = bases["R2"]
     np.testing.assert_allclose(axes @ axes.T, np.eye(3), atol=1e-9)
-    states = scores.stored_states(r2.arrays, "deter_phys")
+    states = score_stats.stored_states(r2.arrays, "deter_phys")
     np.testing.assert_allclose(projected["R2"], (states - mean) @ axes.T)
     assert bases["PH x"][1].shape[1] == 32  # x has its own basis (another space)
-    fig = figures.phase_space_figure(panels, "t")
+    fig = phase_space_figure(panels, "t")
     drawn = [ax for ax in fig.axes if hasattr(ax, "get_zlim")]
     assert drawn[0].get_xlim() == drawn[1].get_xlim() and drawn[0].get_zlim() == drawn[1].get_zlim()
     assert any("LPV = " in t.get_text() for ax in drawn for t in ax.texts)
@@ -415,7 +417,7 @@ def test_the_study_fills_its_first_task_before_it_starts_a_second(tmp_path) -> N
 
 def test_a_run_the_study_sees_complete_is_committed_whole(runs_root, tmp_path) -> None:
     """What a fresh clone needs of a completed run is written when it ends, not by a later
-    `--no-run`: the same folder `scores.export_runs` writes."""
+    `--no-run`: the same folder `export.export_runs` writes."""
     study = load_script("study")
     experiment = catalog.experiment("cpu_study")
     runs = tmp_path / "runs" / experiment.experiment_name / "r2dreamer" / "walker_stand"
@@ -425,7 +427,7 @@ def test_a_run_the_study_sees_complete_is_committed_whole(runs_root, tmp_path) -
     )
     job = ("r2dreamer", "walker_stand", 0)
     assert study.ended(args, experiment, job, 0, stopping=False)
-    exported = scores.export_runs(tmp_path / "runs" / experiment.experiment_name, tmp_path / "b")
+    exported = export.export_runs(tmp_path / "runs" / experiment.experiment_name, tmp_path / "b")
     written = tmp_path / "scores" / exported[0].relative_to(tmp_path / "b")
     assert sorted(p.name for p in written.iterdir()) == sorted(
         p.name for p in exported[0].iterdir()
@@ -824,9 +826,9 @@ def test_versus_baselines_is_a_welch_interval_of_seeds_against_episodes(tmp_path
 def test_figure3_zoom_is_where_the_energy_moves() -> None:
     energy = np.full(500, 30.0)
     energy[300:320] = np.linspace(30.0, 90.0, 20)  # the only motion of the episode
-    first, last = figures.zoom_window(energy)
-    assert last - first == figures.INSET_STEPS and first <= 300 and 319 <= last
-    assert figures.zoom_window(np.arange(10.0)) == (0, 9)  # shorter than a window: all of it
+    first, last = zoom_window(energy)
+    assert last - first == INSET_STEPS and first <= 300 and 319 <= last
+    assert zoom_window(np.arange(10.0)) == (0, 9)  # shorter than a window: all of it
 
 
 def test_runs_table_holds_every_run_of_the_grid_and_names_the_untrained(scores_root) -> None:

@@ -14,7 +14,7 @@ import numpy as np
 import pytest
 
 from phbench.results import aggregate, catalog, selection, tables
-from phbench.rundir import reading, records, scores
+from phbench.rundir import export, reading, records, scores
 from tests.fixtures import runs as fixture
 from tests.scripts import load_script
 
@@ -39,7 +39,7 @@ def measured_runs(runs_root: Path, tmp_path: Path) -> tuple[Path, Path]:
     run = records.run_folder(runs, "r2dreamer", "cheetah_run", 1)
     measured = MEASURED | {"summary_sha256": reading.summary_sha256(run)}
     (run / records.DIAGNOSTICS_FILE).write_text(json.dumps(measured))
-    scores.export_runs(runs, tmp_path / "scores", fixture.EXPERIMENT)
+    export.export_runs(runs, tmp_path / "scores", fixture.EXPERIMENT)
     return runs, tmp_path / "scores"
 
 
@@ -48,20 +48,20 @@ def test_diagnostics_go_beside_the_score_and_stay_when_exported_again_without(
 ) -> None:
     runs, root = measured_runs
     run = records.run_folder(runs, "r2dreamer", "cheetah_run", 1)
-    folder = scores.export_run(run, root, fixture.EXPERIMENT)
+    folder = export.export_run(run, root, fixture.EXPERIMENT)
     measured = reading.read_diagnostics(folder)
     assert measured == MEASURED | {"summary_sha256": reading.summary_sha256(run)}
     (run / records.DIAGNOSTICS_FILE).unlink()  # e.g. the run folder came back from elsewhere
-    assert scores.export_run(run, root, fixture.EXPERIMENT) == folder
+    assert export.export_run(run, root, fixture.EXPERIMENT) == folder
     assert reading.read_diagnostics(folder) == measured
     # The run trained again (another summary.json): the old measurement is not of this run.
     summary = json.loads((run / records.SUMMARY_FILE).read_text())
     (run / records.SUMMARY_FILE).write_text(json.dumps(summary | {"wall_s": 1.0}))
     assert reading.read_diagnostics(folder) == measured  # the score folder's summary is the old
-    scores.export_run(run, root, fixture.EXPERIMENT)
+    export.export_run(run, root, fixture.EXPERIMENT)
     assert not (folder / records.DIAGNOSTICS_FILE).exists()
     other = records.run_folder(runs, "r2dreamer", "cheetah_run", 0)
-    assert reading.read_diagnostics(scores.export_run(other, root, fixture.EXPERIMENT)) is None
+    assert reading.read_diagnostics(export.export_run(other, root, fixture.EXPERIMENT)) is None
 
 
 def test_unreadable_or_foreign_diagnostics_are_named(tmp_path) -> None:

@@ -6,7 +6,7 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from phbench.results import figures
+from phbench.results.figures.energy_return import energy_correlations
 
 
 def test_energy_correlations_by_hand() -> None:
@@ -21,8 +21,8 @@ def test_energy_correlations_by_hand() -> None:
             "msj": [1.0, 2.0, 3.0, 5.0],
         }
     )
-    r = figures.energy_correlations(energy)
+    r = energy_correlations(energy)
     assert r["tec_return"] == pytest.approx(-1.0)
     expected = np.corrcoef([2.0, 4.0, 6.0, 8.0], [1.0, 2.0, 3.0, 5.0])[0, 1]
     assert r["tec_work_msj"] == pytest.approx(expected)
-    assert figures.energy_correlations(energy.iloc[:2]) == {}
+    assert energy_correlations(energy.iloc[:2]) == {}

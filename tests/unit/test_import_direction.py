@@ -36,9 +36,9 @@ def phbench_imports(path: Path) -> set[str]:
 def test_run_folders_and_reporting_never_import_training() -> None:
     wrong = {}
     for side, allowed in ALLOWED.items():
-        for path in sorted((PACKAGE / side).glob("*.py")):
+        for path in sorted((PACKAGE / side).rglob("*.py")):  # subpackages too (results/figures)
             if extra := phbench_imports(path) - allowed:
-                wrong[f"{side}/{path.name}"] = sorted(extra)
+                wrong[str(path.relative_to(PACKAGE))] = sorted(extra)
     assert wrong == {}
 
 

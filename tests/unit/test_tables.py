@@ -204,7 +204,7 @@ def test_reproduce_table1_no_run_matches_golden(
 def test_learning_curves_draw_the_baselines_and_where_stage2_begins() -> None:
     """Each panel gets a horizontal line at the random and the zero policy's mean return on its
     task, and panels with PH-Dreamer a vertical line where its stage 2 begins."""
-    from phbench.results import figures
+    from phbench.results.figures.curves import learning_curves_figure
 
     rows = pd.DataFrame(
         [
@@ -224,7 +224,7 @@ def test_learning_curves_draw_the_baselines_and_where_stage2_begins() -> None:
         ("with PH", "walker_stand", ["r2dreamer", "ph_dreamer"]),
         ("without", "walker_stand", ["dreamerv3"]),
     ]
-    fig = figures.learning_curves_figure(
+    fig = learning_curves_figure(
         rows, panels, "t", baselines=baselines, stage2_frames={"walker_stand": 1600.0}
     )
     with_ph, without = fig.axes[:2]
@@ -244,6 +244,6 @@ def test_learning_curves_draw_the_baselines_and_where_stage2_begins() -> None:
         "random policy (mean of 3 episodes)" in legend and "PH-Dreamer's stage 2 begins" in legend
     )
     # Without baselines, no horizontal lines and no policy in the legend.
-    bare = figures.learning_curves_figure(rows, panels, "t", stage2_frames={"walker_stand": 1600.0})
+    bare = learning_curves_figure(rows, panels, "t", stage2_frames={"walker_stand": 1600.0})
     assert all(flat_lines(ax, 1) == [] for ax in bare.axes[:2])
     assert not any("policy" in t.get_text() for t in bare.legends[0].get_texts())

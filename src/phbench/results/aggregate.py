@@ -22,7 +22,7 @@ from phbench.results import baselines, catalog
 from phbench.results.catalog import PH_METHOD
 from phbench.results.selection import Selection
 from phbench.results.tabledata import MIN_CI_SEEDS, TableData, cell
-from phbench.rundir import manifest, records, scores
+from phbench.rundir import manifest, records, score_stats, scores
 
 REFERENCE_FILES = {
     "table1_returns": "table1_returns.csv",
@@ -279,7 +279,7 @@ def table1_imagined(
         for task in tasks:
             runs = selection.cell(method, task)
             for stat, key in (("imagined", "imagined"), ("training", "training_returns")):
-                mean, spread, count = scores.pooled(r.score[key] for r in runs)
+                mean, spread, count = score_stats.pooled(r.score[key] for r in runs)
                 seeds = sum(1 for r in runs if r.score[key]["n"])
                 cells.append(cell(method, stat, task, mean, std=spread, n=seeds))
                 means[stat].append(mean)

@@ -21,7 +21,8 @@ import numpy as np
 import pandas as pd
 
 from phbench.metrics import action_gradient
-from phbench.results import figures, paired
+from phbench.results import paired
+from phbench.results.figures.save import save_figure
 from phbench.rundir import records
 
 MEASURE_LABELS = {"return": "return difference", "tec": "log TEC ratio", "msj": "log MSJ ratio"}
@@ -115,7 +116,7 @@ def gradient_markdown(table: pd.DataFrame) -> str:
 
 def figure(means: pd.DataFrame, reference: str, x: str, path: Path, xlabel: str) -> list[Path]:
     """TEC (y) against `x`, one point per parent and arm, each joined to its parent's reference;
-    written as `path`.png and .pdf (`figures.save_figure`)."""
+    written as `path`.png and .pdf (`save_figure`)."""
     import seaborn as sns
     from matplotlib.figure import Figure
 
@@ -140,7 +141,7 @@ def figure(means: pd.DataFrame, reference: str, x: str, path: Path, xlabel: str)
     ax.set_ylabel("TEC (work + heat), mean over paired episodes")
     ax.legend(fontsize=8, frameon=False)
     ax.set_title("stage-2 arms per parent (budget=cpu; not the paper's protocol)", fontsize=9)
-    return figures.save_figure(fig, path.parent, path.name)
+    return save_figure(fig, path.parent, path.name)
 
 
 def write(

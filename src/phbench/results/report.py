@@ -3,7 +3,7 @@
 The flow of ``make tables-from-records`` and ``make study`` (and of each reproduce script):
 
 1. `collect`: complete runs under ``<runs root>/<experiment>`` (if any) are exported to compact
-   scores (`scores.export_runs`), then the scores of the budget are loaded
+   scores (`export.export_runs`), then the scores of the budget are loaded
    (`selection.load`), so a fresh clone with only the committed scores builds the same tables
    as the machine that trained the runs;
 2. `build_tables`: the rows of each table come from the experiment configs
@@ -24,10 +24,11 @@ from pathlib import Path
 import pandas as pd
 
 from phbench.paths import FIGURES_ROOT, RUNS_ROOT, SCORES_ROOT, TABLES_ROOT
-from phbench.results import aggregate, baselines, catalog, figures, selection, tables
+from phbench.results import aggregate, baselines, catalog, selection, tables
+from phbench.results.figures import writer
 from phbench.results.selection import Selection
 from phbench.results.tabledata import TableData
-from phbench.rundir import scores
+from phbench.rundir import export
 
 REFERENCE_DIR = Path("results/reference")
 BASELINES_DIR = baselines.BASELINES_DIR
@@ -115,7 +116,7 @@ def collect(
     """
     runs_dir = Path(runs_root) / experiment
     if runs_dir.is_dir():
-        for folder in scores.export_runs(runs_dir, scores_root, experiment):
+        for folder in export.export_runs(runs_dir, scores_root, experiment):
             print(f"scores: {folder}")
     return selection.load(scores_root, experiment, budget, tasks, seeds)
 
@@ -233,7 +234,7 @@ def write_figures(
     order = catalog.method_order()  # figures list methods in the paper's order
     present.sort(key=lambda m: order.index(m) if m in order else len(order))
     base = baselines.load_baselines(baselines_dir, tasks)
-    return figures.figures_from_selection(chosen, out, present, tasks, base)
+    return writer.figures_from_selection(chosen, out, present, tasks, base)
 
 
 def report(
