@@ -19,7 +19,7 @@ from phbench.results.table_specs.cells import (
 )
 from phbench.results.table_specs.spec import Computed, Context, Stat, TableSpec, TaskColumns
 from phbench.results.tabledata import MIN_CI_SEEDS, cell
-from phbench.rundir import scores
+from phbench.rundir import score_stats
 
 
 def iqm_cell(
@@ -110,7 +110,7 @@ def imagined_cells(context: Context) -> Computed:
         for task in context.tasks:
             runs = context.selection.cell(method, task)
             for stat, key in (("imagined", "imagined"), ("training", "training_returns")):
-                mean, spread, count = scores.pooled(r.score[key] for r in runs)
+                mean, spread, count = score_stats.pooled(r.score[key] for r in runs)
                 seeds = sum(1 for r in runs if r.score[key]["n"])
                 cells.append(cell(method, stat, task, mean, std=spread, n=seeds))
                 means[stat].append(mean)
