@@ -4,11 +4,11 @@
     phbench-report cpu_study                                           # every run of an experiment
     phbench-report results/runs/cpu_study                              # the same, by path
 
-For each run: its status (complete; running, naming the process that holds its run.lock;
-incomplete with a checkpoint to resume from; incomplete without one), env frames reached out of
-the budget, updates, the last evaluation (frame, mean return over its episodes) and where the
-experiment's tables are. Reads the records only (no torch, no lock taken, nothing written), so
-it is safe beside runs in progress.
+For each run: its state (`phbench.rundir.state`: complete, checkpointed, checkpoint
+unreadable or no checkpoint; and while a live process holds its run.lock, "training now" with
+that process), env frames reached out of the budget, updates, the last evaluation (frame, mean
+return over its episodes) and where the experiment's tables are. Reads the records only (no
+torch, no lock taken, nothing written), so it is safe beside runs in progress.
 """
 
 from __future__ import annotations
@@ -21,10 +21,9 @@ from pathlib import Path
 import pandas as pd
 
 from phbench.paths import RUNS_ROOT
-from phbench.rundir import lock
+from phbench.rundir import state
 from phbench.rundir.reading import find_runs, read_eval
 from phbench.rundir.records import (
-    CHECKPOINT_FILE,
     EVAL_FILE,
     HYDRA_CONFIG,
     TRAIN_FILE,
@@ -35,7 +34,7 @@ from phbench.rundir.records import (
 
 
 @dataclass
-class RunStatus:
+class RunReport:
     """One run folder's state as the report shows it."""
 
     path: Path
@@ -44,7 +43,7 @@ class RunStatus:
     seed: str
     budget: str
     experiment: str
-    status: str
+    state: state.RunState
     frames: int | None
     budget_frames: int | None
     updates: int | None
@@ -103,8 +102,8 @@ def _collapse(run_dir: Path, config: dict) -> str | None:
     return collapse.collapse_line(frame, float(config.get("kl_free", 1.0)))
 
 
-def run_status(run_dir: Path) -> RunStatus:
-    """Read one run folder's records into a `RunStatus` (unreadable files give the status)."""
+def read_run(run_dir: Path) -> RunReport:
+    """Read one run folder's records into a `RunReport` (an unreadable eval.csv is a warning)."""
     run_dir = Path(run_dir)
     config = _config(run_dir)
     method = config.get("method", {}).get("name") or run_dir.parent.parent.name
@@ -113,7 +112,7 @@ def run_status(run_dir: Path) -> RunStatus:
     seed = str(config.get("seed", run_dir.name.removeprefix("seed")))
     eval_frames = eval_return = None
     episodes = 0
-    status = None
+    warnings = []
     try:
         evals = read_eval(run_dir / EVAL_FILE)
         if len(evals):
@@ -121,32 +120,29 @@ def run_status(run_dir: Path) -> RunStatus:
             last = evals[evals["env_frames"] == eval_frames]
             eval_return, episodes = float(last["return"].mean()), len(last)
     except RecordError as error:
-        status = f"unreadable ({error})"
+        warnings.append(f"eval.csv unreadable ({error})")
     frames, updates = _train_progress(run_dir)
+    found = state.of_run(run_dir, counters=False)  # no torch: safe and quick beside training
     if is_complete(run_dir):
         summary = _summary(run_dir)
-        status = status or "complete"
         frames, updates = summary.get("env_frames", frames), summary.get("updates", updates)
-    elif status is None and (holder := lock.holder(run_dir)) is not None:
-        status = f"running (pid {holder.get('pid', '?')} on {holder.get('host', '?')})"
-    elif status is None:
-        resumable = (run_dir / CHECKPOINT_FILE).exists()
-        status = "incomplete, resumable" if resumable else "incomplete, no checkpoint"
-    return RunStatus(
+    if collapsed := _collapse(run_dir, config):
+        warnings.append(collapsed)
+    return RunReport(
         path=run_dir,
         method=str(method),
         task=str(task),
         seed=seed,
         budget=str(budget.get("name", "?")),
         experiment=str(config.get("experiment_name", run_dir.parents[2].name)),
-        status=status,
+        state=found,
         frames=frames,
         budget_frames=budget.get("env_frames"),
         updates=updates,
         eval_frames=eval_frames,
         eval_return=eval_return,
         eval_episodes=episodes,
-        warning=_collapse(run_dir, config),
+        warning="; ".join(warnings) or None,
     )
 
 
@@ -174,7 +170,7 @@ def _count(value: int | None, total: int | None = None) -> str:
     return f"{value} / {total} ({100 * value / total:.0f}%)"
 
 
-def format_run(run: RunStatus) -> str:
+def format_run(run: RunReport) -> str:
     last = "none yet"
     if run.eval_frames is not None:
         last = (
@@ -184,7 +180,7 @@ def format_run(run: RunStatus) -> str:
     lines = [
         ("run", str(run.path)),
         ("identity", f"{run.method} on {run.task}, seed {run.seed}, budget {run.budget}"),
-        ("status", run.status),
+        ("state", run.state.text()),
         ("frames", _count(run.frames, run.budget_frames)),
         ("updates", _count(run.updates)),
         ("last eval", last),
@@ -195,25 +191,22 @@ def format_run(run: RunStatus) -> str:
     return "\n".join(f"{key:<10} {value}" for key, value in lines)
 
 
-def format_experiment(root: Path, runs: list[RunStatus]) -> str:
+def format_experiment(root: Path, runs: list[RunReport]) -> str:
     rows = pd.DataFrame(
         {
             "method": [r.method for r in runs],
             "task": [r.task for r in runs],
             "seed": [r.seed for r in runs],
             "budget": [r.budget for r in runs],
-            "status": [r.status for r in runs],
+            "state": [r.state.text() for r in runs],
             "frames": [_count(r.frames, r.budget_frames) for r in runs],
             "updates": [_count(r.updates) for r in runs],
             "eval_frames": [_count(r.eval_frames) for r in runs],
             "eval_return": ["?" if r.eval_return is None else f"{r.eval_return:.1f}" for r in runs],
         }
     )
-    counts = rows["status"].str.split(" (", regex=False).str[0].value_counts()
-    head = f"experiment {root}: {len(runs)} runs (" + ", ".join(
-        f"{n} {status}" for status, n in counts.items()
-    )
-    lines = [head + ")", rows.to_string(index=False)]
+    counts = state.counts_text((r.state.state for r in runs), sum(r.state.training for r in runs))
+    lines = [f"experiment {root}: {len(runs)} runs ({counts})", rows.to_string(index=False)]
     lines += [f"warning: {r.method}/{r.task}/seed{r.seed}: {r.warning}" for r in runs if r.warning]
     for experiment, budget in sorted({(r.experiment, r.budget) for r in runs}):
         folder = tables_dir(runs[0].path, experiment, budget)
@@ -242,7 +235,7 @@ def report(argv: list[str] | None = None) -> None:
     """Entry point of `phbench-report` (see the module docstring)."""
     parser = argparse.ArgumentParser(
         prog="phbench-report",
-        description="Status, frames, last evaluation and tables of a run folder or experiment.",
+        description="State, frames, last evaluation and tables of a run folder or experiment.",
     )
     parser.add_argument("target", help="a run folder, an experiment folder or experiment name")
     parser.add_argument(
@@ -251,12 +244,12 @@ def report(argv: list[str] | None = None) -> None:
     args = parser.parse_args(sys.argv[1:] if argv is None else argv)
     folder = resolve(args.target, args.runs_root)
     if (folder / EVAL_FILE).is_file():
-        print(format_run(run_status(folder)))
+        print(format_run(read_run(folder)))
         return
     runs = find_runs(folder)
     if not runs:
         raise SystemExit(f"phbench-report: {folder} holds no run (no eval.csv below it)")
-    print(format_experiment(folder, [run_status(r) for r in runs]))
+    print(format_experiment(folder, [read_run(r) for r in runs]))
 
 
 if __name__ == "__main__":

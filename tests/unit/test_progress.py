@@ -78,10 +78,10 @@ def test_each_run_is_found_in_its_state_with_its_frames_and_training_time(roots)
     assert cells["dreamerv3", WALKER, 0].state == "complete"
     assert cells["dreamerv3", WALKER, 0].wall_s == 10000.0
     assert cells["hrssm", WALKER, 0] == progress.Cell(
-        "hrssm", WALKER, 0, "started", 5000, TARGET, 2500.0
+        "hrssm", WALKER, 0, "checkpointed", 5000, TARGET, 2500.0
     )
     assert cells["hrssm", WALKER, 1] == progress.Cell(
-        "hrssm", WALKER, 1, "not started", 0, TARGET, 0.0, training=True
+        "hrssm", WALKER, 1, "no checkpoint", 0, TARGET, 0.0, training=True
     )
     assert cells["hrssm", WALKER, 2].state == "checkpoint unreadable"
     assert not cells["hrssm", WALKER, 2].training
@@ -91,7 +91,7 @@ def test_each_run_is_found_in_its_state_with_its_frames_and_training_time(roots)
 def test_the_time_left_uses_the_method_then_its_base_then_the_median_rate(roots) -> None:
     cells = _cells(roots)
     rates = progress.rates(cells.values())
-    # s per frame: R2 (4000 + 6000) / 40k, V3 10000 / 20k, PH 2000 / 20k, HRSSM 2500 / 5k (started)
+    # s per frame: R2 (4000 + 6000) / 40k, V3 10000 / 20k, PH 2000 / 20k, HRSSM 2500 / 5k
     expected = {"r2dreamer": 0.25, "dreamerv3": 0.5, "ph_dreamer": 0.1, "hrssm": 0.5}
     assert rates == pytest.approx(expected)
     left = {key: progress.seconds_left(c, rates) for key, c in cells.items()}
@@ -103,7 +103,10 @@ def test_the_time_left_uses_the_method_then_its_base_then_the_median_rate(roots)
     # By hand, walker_stand: R2 s2 5000; V3 s1-2 20000; HRSSM s0 7500, s1-2 20000; PH s1-2
     # 4000; the variant 3 x 2000. cheetah_run: 3 x (5000 + 10000 + 10000 + 2000 + 2000).
     text = progress.render(EXPERIMENT, list(cells.values()))
-    counts = "3 scored, 1 complete, 1 started, 1 checkpoint unreadable, 24 not started"
+    counts = (
+        "3 scored, 1 complete, 1 checkpointed, 1 checkpoint unreadable, 1 no checkpoint, "
+        "23 not started"
+    )
     assert f"30 runs: {counts}; 1 training now" in text
     assert f"left: {(62_500 + 87_000) / 3600:.1f} h of training" in text
 
@@ -164,13 +167,13 @@ def test_rates_prefer_runs_trained_on_this_machine(tmp_path) -> None:
     cells = [
         run("r2dreamer", "scored", TARGET, 0.1 * TARGET, xeon),
         run("r2dreamer", "scored", TARGET, 0.3 * TARGET, EPYC),
-        run("r2dreamer", "started", quarter, 0.9 * quarter, EPYC),  # finished here come first
+        run("r2dreamer", "checkpointed", quarter, 0.9 * quarter, EPYC),  # finished here come first
         run("dreamerv3", "scored", TARGET, 0.1 * TARGET, xeon),
-        run("dreamerv3", "started", quarter, 0.3 * quarter, EPYC),
+        run("dreamerv3", "checkpointed", quarter, 0.3 * quarter, EPYC),
         run("hrssm", "scored", TARGET, 0.1 * TARGET, xeon),
-        run("hrssm", "started", 1000, 1000.0, EPYC),  # under a tenth of its frames: not yet
-        run("hrssm", "started", quarter, 0.7 * quarter, None),  # machine unknown: not here
-        run("ph_dreamer", "started", 1000, 200.0, None),
+        run("hrssm", "checkpointed", 1000, 1000.0, EPYC),  # under a tenth of its frames: not yet
+        run("hrssm", "checkpointed", quarter, 0.7 * quarter, None),  # machine unknown: not here
+        run("ph_dreamer", "checkpointed", 1000, 200.0, None),
     ]
     expected = {"r2dreamer": 0.3, "dreamerv3": 0.3, "hrssm": 0.1, "ph_dreamer": 0.2}
     assert progress.rates(cells, EPYC) == pytest.approx(expected)
@@ -187,7 +190,7 @@ def test_a_cell_reads_its_machine_from_the_folder_its_state_comes_from(tmp_path)
     _write(records.run_folder(scored, "r2dreamer", WALKER, 0), scores.SCORE_FILE, {"a": 1})
     _manifest(records.run_folder(scored, "r2dreamer", WALKER, 0), [EPYC])
     _manifest(records.run_folder(runs, "r2dreamer", WALKER, 0), [EPYC, xeon])
-    # Complete but not scored, and started: their run folder's.
+    # Complete but not scored, and checkpointed: their run folder's.
     complete = records.run_folder(runs, "dreamerv3", WALKER, 0)
     _write(complete, records.SUMMARY_FILE, {"status": "complete", "env_frames": TARGET})
     _manifest(complete, [xeon])
@@ -208,7 +211,7 @@ def test_a_cell_reads_its_machine_from_the_folder_its_state_comes_from(tmp_path)
     assert {key: (c.state, c.trained_on) for key, c in found.items()} == {
         ("r2dreamer", 0): ("scored", EPYC),
         ("dreamerv3", 0): ("complete", xeon),
-        ("hrssm", 0): ("started", EPYC),
+        ("hrssm", 0): ("checkpointed", EPYC),
         ("hrssm", 1): ("not started", None),
     }
     assert found["r2dreamer", 0].wall_s == 0.0  # a score without a training time: none counted

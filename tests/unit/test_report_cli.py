@@ -71,7 +71,7 @@ def test_report_of_a_complete_run(runs_root: Path) -> None:
     proc = report(str(run))
     assert proc.returncode == 0, proc.stderr
     fields = dict(line.split(None, 1) for line in proc.stdout.splitlines())
-    assert fields["status"] == "complete"
+    assert fields["state"] == "complete"
     assert fields["frames"] == f"{BUDGET_FRAMES} / {BUDGET_FRAMES} (100%)"
     assert fields["updates"] == "250"
     expected = final_return("r2dreamer", "walker_walk", 1)  # the episodes are -5 and +5 around it
@@ -88,9 +88,10 @@ def test_report_of_an_experiment_by_name(runs_root: Path) -> None:
     lines = proc.stdout.splitlines()
     # 3 methods x 2 tasks x 2 seeds without dreamerv3/walker_walk, plus one hrssm cpu run.
     assert lines[0] == (
-        f"experiment {runs_root / EXPERIMENT}: 11 runs (10 complete, 1 incomplete, no checkpoint)"
+        f"experiment {runs_root / EXPERIMENT}: 11 runs "
+        "(10 complete, 1 no checkpoint; 0 training now)"
     )
-    incomplete = [line for line in lines if "incomplete" in line and "ph_dreamer" in line]
+    incomplete = [line for line in lines if "no checkpoint" in line and "ph_dreamer" in line]
     assert len(incomplete) == 1 and "walker_walk" in incomplete[0]
     assert any(line.startswith(f"tables ({EXPERIMENT}, cpu): ") for line in lines)
 
@@ -105,15 +106,15 @@ def test_report_of_an_unknown_target_fails_in_one_line(runs_root: Path) -> None:
 
 
 def test_report_names_the_process_training_a_run(runs_root: Path) -> None:
-    """A run whose run.lock a live process holds reads as running, with that process; once
-    the lock is released it reads as incomplete again."""
+    """A run whose run.lock a live process holds reads as training now, with that process; once
+    the lock is released it reads as its state alone again."""
     from phbench.rundir.lock import acquire
 
     run = runs_root / EXPERIMENT / "ph_dreamer" / "walker_walk" / "seed1"  # the incomplete one
     with acquire(run):
         held = report(str(run))
     released = report(str(run))
-    status = dict(line.split(None, 1) for line in held.stdout.splitlines())["status"]
-    assert status.startswith(f"running (pid {os.getpid()} on ")
-    after = dict(line.split(None, 1) for line in released.stdout.splitlines())["status"]
-    assert after == "incomplete, no checkpoint"
+    held_state = dict(line.split(None, 1) for line in held.stdout.splitlines())["state"]
+    assert held_state.startswith(f"no checkpoint, training now (pid {os.getpid()} on ")
+    after = dict(line.split(None, 1) for line in released.stdout.splitlines())["state"]
+    assert after == "no checkpoint"

@@ -1,21 +1,14 @@
 """Where an experiment's grid stands, and the compute it still needs.
 
-Each (method, task, seed) cell of the grid is in one of these states:
-
-    scored                 its score folder is in the scores root (committed, or ready to be)
-    complete               its run folder has summary.json; its score folder is not written yet
-    started                its run folder has a checkpoint: the next start resumes from its frame
-    checkpoint unreadable  its checkpoint cannot be read (phbench-train refuses to resume it)
-    not started
-
-and a cell not finished may be training now (a live process holds its run.lock,
-`lock.holder`): ahead of its checkpoint, or before its first. `phbench-report` shows the records
-of the run folders that exist; this is the grid's view, with the cells that have no folder here
-(scored elsewhere, or not started).
+Each (method, task, seed) cell of the grid is in one of the states of `phbench.rundir.state`
+(scored, complete, checkpointed, checkpoint unreadable, no checkpoint, not started), and a cell
+not finished may be training now. `phbench-report` shows the records of the run folders that
+exist; this is the grid's view, with the cells that have no folder here (scored elsewhere, or
+not started).
 
 The time a cell still needs is its frames left times a rate in seconds per env frame: the
 method's recorded training time over frames (``wall_s``, summed over every segment of a run) in
-this experiment's finished runs, or while none has finished, in its started runs (the
+this experiment's finished runs, or while none has finished, in its checkpointed runs (the
 checkpoint's ``wall_s`` and frames so far), those trained on this machine first (`rates`);
 else the rate of the method config it builds on (an ablation's base); else the median of the
 methods' rates. The total is in hours of one training job at the thread count the records were
@@ -31,9 +24,9 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from phbench.results import catalog
-from phbench.rundir import lock, manifest, records, scores
+from phbench.rundir import records, scores, state
 
-STATES = ("scored", "complete", "started", "checkpoint unreadable", "not started")
+STATES = state.STATES
 
 
 @dataclass(frozen=True)
@@ -42,9 +35,9 @@ class Cell:
 
     Attributes:
         method, task, seed: The run.
-        state: One of `STATES`.
-        frames: Env frames trained: the run's total once finished, the checkpoint's for a started
-            run, 0 otherwise.
+        state: One of `STATES` (`phbench.rundir.state`).
+        frames: Env frames trained: the run's total once finished, the checkpoint's for a
+            checkpointed run, 0 otherwise.
         target: Env frames the run trains in all.
         wall_s: Seconds of training recorded so far (0 where nothing is recorded).
         training: A live process holds the run's lock (always False for a finished run).
@@ -64,51 +57,32 @@ class Cell:
 
     @property
     def finished(self) -> bool:
-        return self.state in ("scored", "complete")
+        return self.state in state.FINISHED
 
 
 def grid(experiment: catalog.Experiment) -> list[tuple[str, str, int]]:
     """(method, task, seed) of every run, task by task, each seed by seed in the experiment's
-    method order: the order `reproduce/study.py` trains them in (after resuming started ones)."""
+    method order: the order `reproduce/study.py` trains them in (after resuming checkpointed
+    ones)."""
     return [
         (m, t, s) for t in experiment.tasks for s in experiment.seeds for m in experiment.methods
     ]
 
 
 def cell(method: str, task: str, seed: int, run_dir: Path, score_dir: Path, target: int) -> Cell:
-    """The state of one run from its run folder and its score folder."""
-    finished = _finished(score_dir, run_dir)
-    if finished is not None:
-        state, frames, wall_s = finished
-        machine = manifest.trained_on(score_dir if state == "scored" else run_dir)
-        return Cell(method, task, seed, state, frames, frames, wall_s, trained_on=machine)
-    training = lock.holder(run_dir) is not None
-    checkpoint = run_dir / records.CHECKPOINT_FILE
-    if not checkpoint.exists():
-        return Cell(method, task, seed, "not started", 0, target, 0.0, training)
-    try:
-        counters = records.loop_counters(checkpoint)
-    except records.RecordError:
-        return Cell(method, task, seed, "checkpoint unreadable", 0, target, 0.0, training)
-    frames, wall_s = int(counters.get("env_frames", 0)), float(counters.get("wall_s", 0.0))
-    machine = manifest.trained_on(run_dir)
-    return Cell(method, task, seed, "started", frames, target, wall_s, training, trained_on=machine)
-
-
-def _finished(score_dir: Path, run_dir: Path) -> tuple[str, int, float] | None:
-    """(state, env frames, wall_s) of a scored or complete run, else None. Both records hold the
-    frames and training time (score.json copies them from summary.json); an unreadable one is
-    read as 0 frames of unknown time, which leaves it out of the rates."""
-    if (score_dir / scores.SCORE_FILE).exists():
-        try:
-            content = scores.read(score_dir).score
-        except records.RecordError:
-            content = {}
-        return "scored", int(content.get("env_frames", 0)), float(content.get("wall_s") or 0.0)
-    if records.is_complete(run_dir):
-        summary = records.read_summary(run_dir)
-        return "complete", int(summary.get("env_frames", 0)), float(summary.get("wall_s") or 0.0)
-    return None
+    """The state of one run from its run folder and its score folder (`state.of_run`)."""
+    found = state.of_run(run_dir, score_dir)
+    return Cell(
+        method,
+        task,
+        seed,
+        found.state,
+        found.frames,
+        found.frames if found.finished else target,
+        found.wall_s,
+        found.training,
+        found.trained_on,
+    )
 
 
 def cells(experiment: catalog.Experiment, runs_root: Path, scores_root: Path) -> list[Cell]:
@@ -138,7 +112,7 @@ def cells(experiment: catalog.Experiment, runs_root: Path, scores_root: Path) ->
     ]
 
 
-# A started run's rate counts among this machine's once it has trained this share of its frames
+# A checkpointed run's rate counts among this machine's once it has trained this share of its frames
 # (before, its start-up and first evaluation weigh too much in it).
 STARTED_SHARE_HERE = 0.1
 
@@ -146,17 +120,21 @@ STARTED_SHARE_HERE = 0.1
 def rates(cells: Iterable[Cell], here: str | None = None) -> dict[str, float]:
     """Seconds per env frame of each method that has trained: its training time over frames in
     the first of these pools that holds a run of it: the finished runs trained on machine
-    `here` (this one's, as `manifest.machine_of` names it), its started runs there past
-    `STARTED_SHARE_HERE` of their frames, the finished runs of any machine, the started ones.
+    `here` (this one's, as `manifest.machine_of` names it), its checkpointed runs there past
+    `STARTED_SHARE_HERE` of their frames, the finished runs of any machine, the checkpointed ones.
     Machines differ by up to ~2x at the cpu budget (a Xeon's bf16 kernels against an AVX2 EPYC's
     emulated ones), so a rate measured here is preferred to a longer record from elsewhere."""
     cells = list(cells)
     local = [c for c in cells if here is not None and c.trained_on == here]
     pools = (
         [c for c in local if c.finished],
-        [c for c in local if c.state == "started" and c.frames >= STARTED_SHARE_HERE * c.target],
+        [
+            c
+            for c in local
+            if c.state == state.CHECKPOINTED and c.frames >= STARTED_SHARE_HERE * c.target
+        ],
         [c for c in cells if c.finished],
-        [c for c in cells if c.state == "started"],
+        [c for c in cells if c.state == state.CHECKPOINTED],
     )
     rate: dict[str, float] = {}
     for pool in pools:
@@ -206,8 +184,7 @@ def render(experiment: catalog.Experiment, cells: Sequence[Cell], here: str | No
             f"{c.frames:>6}/{c.target:<6}  {c.wall_s / 3600:>9.2f}  {hours_text(left):>6}  "
             f"{source:<{width}}  {'training' if c.training else ''}".rstrip()
         )
-    counts = ", ".join(f"{sum(c.state == s for c in cells)} {s}" for s in STATES)
-    counts += f"; {sum(c.training for c in cells)} training now"
+    counts = state.counts_text((c.state for c in cells), sum(c.training for c in cells))
     known = "" if math.isnan(total) else f"{total / 3600:.1f} h"
     lines += [
         "",
@@ -216,11 +193,11 @@ def render(experiment: catalog.Experiment, cells: Sequence[Cell], here: str | No
         "(divide by the jobs run at once)",
         "(s per env frame: the recorded training time of the method's finished runs "
         + (
-            f"on this machine ({here}), else of its runs started here past "
+            f"on this machine ({here}), else of its runs checkpointed here past "
             f"{STARTED_SHARE_HERE:.0%} of their frames, else of its finished runs elsewhere, "
             if here
             else ""
         )
-        + "else of its started ones, else its base method's, else the median method's)",
+        + "else of its checkpointed ones, else its base method's, else the median method's)",
     ]
     return "\n".join(lines)
