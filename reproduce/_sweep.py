@@ -31,6 +31,7 @@ from pathlib import Path
 
 from phbench import paths
 from phbench.results import catalog, report
+from phbench.results.seeds import seeds_argument
 from phbench.results.selection import Selection, SelectionError
 from phbench.results.tabledata import TableData
 from phbench.rundir import records
@@ -39,7 +40,7 @@ from phbench.rundir.records import RecordError
 REPO = Path(__file__).resolve().parents[1]
 LAUNCHERS = ("basic", "submitit_local", "submitit_slurm", "slurm")
 # A smoke table proves the pipeline; one seed per cell keeps `make table1` within minutes.
-DEFAULT_SEEDS = {"smoke": "0"}
+DEFAULT_SEEDS = {"smoke": (0,)}
 GRID_KEYS = catalog.GRID_KEYS
 sweep_values = catalog.sweep_values
 
@@ -83,9 +84,9 @@ def parser(description: str, experiment: str) -> argparse.ArgumentParser:
     p.add_argument("--tasks", type=_ids, default=None, help="comma-separated tasks")
     p.add_argument(
         "--seeds",
-        default=None,
-        help="Hydra sweep value, e.g. 0 or 0,1 or 'range(0,5)': the seeds trained and the only "
-        "ones loaded; default: train 0 at budget smoke, else the experiment's; load all",
+        type=seeds_argument,
+        help="e.g. 0 or 0,1 or 0-4 or 0-2,5: the seeds trained and the only ones loaded; "
+        "default: train 0 at budget smoke, else the experiment's; load all",
     )
     p.add_argument("overrides", nargs="*", help="extra Hydra overrides for the sweep")
     return p
@@ -188,9 +189,9 @@ def make_plan(
         grid["env.task"] = list(args.tasks)
     seed_override = any(o.partition("=")[0] == "seed" for o in args.overrides)
     if args.seeds is not None:
-        grid["seed"] = sweep_values("seed", args.seeds)
+        grid["seed"] = [str(s) for s in args.seeds]
     elif not seed_override and budget in DEFAULT_SEEDS:
-        grid["seed"] = sweep_values("seed", DEFAULT_SEEDS[budget])
+        grid["seed"] = [str(s) for s in DEFAULT_SEEDS[budget]]
     for key in GRID_KEYS:
         if not grid.get(key):
             raise SystemExit(f"experiment {args.experiment}: no values for {key}")

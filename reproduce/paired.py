@@ -36,6 +36,7 @@ from pathlib import Path
 from phbench.loop import KEPT_CHECKPOINT, kept_pair_dir
 from phbench.paths import FIGURES_ROOT, RUNS_ROOT, SCORES_ROOT, TABLES_ROOT
 from phbench.results import catalog, paired
+from phbench.results.seeds import seeds_argument
 from phbench.rundir import reading, records, scores
 
 REPO = Path(__file__).resolve().parents[1]
@@ -278,7 +279,11 @@ def write_report(layout: Layout, tables_root: Path, figures_root: Path) -> list[
 def parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--experiment", default="stage2_paired")
-    p.add_argument("--parents", help="parent seeds, e.g. 0,1 (default: the experiment's)")
+    p.add_argument(
+        "--parents",
+        type=seeds_argument,
+        help="parent seeds, e.g. 0,1 or 0-2 (default: the experiment's)",
+    )
     p.add_argument("--jobs", type=int, default=2)
     p.add_argument("--threads", type=int, default=1)
     p.add_argument("--status", action="store_true", help="print what is done and left")
@@ -312,13 +317,13 @@ def main(argv: list[str] | None = None) -> int:
                 f"paired.py: no paired evaluations in {layout.scores}: nothing written"
             )
         return 0
-    seeds = [int(s) for s in args.parents.split(",")] if args.parents else list(experiment.seeds)
-    unknown = sorted(set(seeds) - set(experiment.seeds))
+    parents = list(args.parents or experiment.seeds)
+    unknown = sorted(set(parents) - set(experiment.seeds))
     if unknown:
         raise SystemExit(
             f"paired.py: parents {unknown} not in {experiment.name}: {list(experiment.seeds)}"
         )
-    queue = jobs(layout, seeds, int(experiment.paired["eval_episodes"]), args.threads)
+    queue = jobs(layout, parents, int(experiment.paired["eval_episodes"]), args.threads)
     if args.status:
         for job in queue:
             print(f"{'done' if job.done() else 'todo'}  {job.name}")

@@ -3,7 +3,7 @@ the tables and figures are built from the scores alone (no training).
 
 python reproduce/report.py                          # every experiment folder with scores or runs
 python reproduce/report.py --experiment cpu_study   # one (a config name or a runs folder name)
-python reproduce/report.py --experiment table1 --budget paper --seeds 0,1
+python reproduce/report.py --experiment table1 --budget paper --seeds 0-2
 
 Writes results/tables/<experiment_name>/<budget>/*.csv|tex|md and
 results/figures/<experiment_name>/<budget>/*.png|pdf. Nothing to build from, several budgets
@@ -19,6 +19,7 @@ from pathlib import Path
 
 from phbench import paths
 from phbench.results import catalog, report
+from phbench.results.seeds import seeds_argument
 from phbench.results.selection import SelectionError
 from phbench.rundir import records, scores
 
@@ -27,7 +28,9 @@ def parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--experiment", default=None, help="experiment config or runs folder name")
     p.add_argument("--budget", default=None, help="default: the one the scores hold")
-    p.add_argument("--seeds", default=None, help="e.g. 0,1 or 'range(0,3)': only these are loaded")
+    p.add_argument(
+        "--seeds", type=seeds_argument, help="e.g. 0,1 or 0-4 or 0-2,5: only these are loaded"
+    )
     p.add_argument("--runs-root", type=Path, default=paths.RUNS_ROOT)
     p.add_argument("--scores-dir", type=Path, default=paths.SCORES_ROOT)
     p.add_argument("--tables-dir", type=Path, default=paths.TABLES_ROOT)
@@ -62,7 +65,7 @@ def folders(args: argparse.Namespace) -> list[str]:
 
 def main(argv: list[str] | None = None) -> list[Path]:
     args = parser().parse_args(argv)
-    seeds = [int(s) for s in catalog.sweep_values("seed", args.seeds)] if args.seeds else None
+    loaded = list(args.seeds) if args.seeds else None
     reference = None if str(args.reference).lower() == "none" else args.reference
     paths: list[Path] = []
     try:
@@ -70,7 +73,7 @@ def main(argv: list[str] | None = None) -> list[Path]:
             written = report.report(
                 name,
                 args.budget,
-                seeds,
+                loaded,
                 args.runs_root,
                 args.scores_dir,
                 args.tables_dir,

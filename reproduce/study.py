@@ -45,6 +45,7 @@ from pathlib import Path
 
 from phbench import paths
 from phbench.results import catalog, progress, report
+from phbench.results.seeds import seeds_argument
 from phbench.results.selection import SelectionError
 from phbench.rundir import reading, records, scores
 
@@ -88,7 +89,7 @@ def parser() -> argparse.ArgumentParser:
         help="only print each run's state and the core-hours left (phbench.results.progress)",
     )
     p.add_argument("--methods", type=lambda v: v.split(","), help="train only these, e.g. a,b")
-    p.add_argument("--seeds", type=lambda v: [int(x) for x in v.split(",")], help="e.g. 1,2")
+    p.add_argument("--seeds", type=seeds_argument, help="train only these, e.g. 1,2 or 0-4")
     p.add_argument(
         "--hours",
         type=positive_hours,

@@ -128,10 +128,10 @@ def test_smoke_default_is_one_seed_and_cli_replaces_axes(sweep) -> None:
     )
     assert plan.seeds == (1, 2) and plan.tasks == ("walker_walk",)
     assert plan.overrides == ("budget.env_frames=100",)
-    assert sweep.make_plan(_args("table1", "cpu", seeds="0,3")).seeds == (0, 3)
+    assert sweep.make_plan(_args("table1", "cpu", seeds=(0, 3))).seeds == (0, 3)
     # At smoke the one-seed default yields to seeds asked for on the command line.
     assert sweep.make_plan(_args("table1", "smoke", overrides=["seed=0,1"])).seeds == (0, 1)
-    assert sweep.make_plan(_args("table1", "smoke", seeds="2")).seeds == (2,)
+    assert sweep.make_plan(_args("table1", "smoke", seeds=(2,))).seeds == (2,)
 
 
 def test_train_command_writes_into_the_runs_root(sweep, tmp_path: Path) -> None:
