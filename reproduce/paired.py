@@ -2,12 +2,13 @@
 report.
 
     python reproduce/paired.py                      # everything missing, 2 jobs of 1 thread
-    python reproduce/paired.py --parents 0,1        # only these parents and what hangs on them
-    python reproduce/paired.py --status             # what is done, what is left
+    python reproduce/paired.py --parents 0-1        # only these parents and what hangs on them
+    python reproduce/paired.py --status             # what is done, what is left, runs' states
     python reproduce/paired.py --report             # tables and figures from the scores only
 
-Jobs, each a subprocess, `--jobs` at a time, in this order of preference (a job starts once what
-it needs is done, so a parent's forks and evaluations go before the next parent's training):
+Jobs, each a subprocess, `--jobs` at a time (`_jobs.Plan`), in this order of preference (a job
+starts once what it needs is done, so a parent's forks and evaluations go before the next
+parent's training):
 
     parent p         phbench-train experiment=stage2_paired seed=p (ends at its kept pair)
     gradient p       reproduce/action_gradient.py on the parent's pair
@@ -16,7 +17,8 @@ it needs is done, so a parent's forks and evaluations go before the next parent'
     evaluate fork    reproduce/paired_eval.py on the fork's final checkpoint
 
 A job is done when its output exists, so the same command resumes (an interrupted training job
-resumes from its checkpoint). As each job ends, its compact records go to
+resumes from its checkpoint); SIGTERM is passed on to the jobs in progress, no other starts, and
+the script exits 143. As each job ends, its compact records go to
 ``results/scores/<experiment>/<budget>/`` (parents/, forks/, paired_eval/, action_gradient/),
 the files to commit; the tables and figures are rebuilt from those alone
 (`phbench.results.paired`), so `--report` on a fresh clone gives the same files.
@@ -26,29 +28,19 @@ from __future__ import annotations
 
 import argparse
 import os
-import subprocess
 import sys
-import time
-from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
+
+from _jobs import Job, Plan, Pool
 
 from phbench.loop import KEPT_CHECKPOINT, kept_pair_dir
 from phbench.paths import FIGURES_ROOT, RUNS_ROOT, SCORES_ROOT, TABLES_ROOT
 from phbench.results import catalog, paired
 from phbench.results.seeds import seeds_argument
-from phbench.rundir import reading, records, scores
+from phbench.rundir import reading, records, scores, state
 
 REPO = Path(__file__).resolve().parents[1]
-
-
-@dataclass
-class Job:
-    name: str
-    command: list[str]
-    done: Callable[[], bool]
-    needs: list[str] = field(default_factory=list)
-    export: Callable[[], None] = lambda: None
 
 
 @dataclass(frozen=True)
@@ -70,6 +62,10 @@ class Layout:
     @property
     def runs(self) -> Path:
         return self.runs_root / self.experiment.experiment_name
+
+    @property
+    def logs(self) -> Path:
+        return self.runs / "logs"
 
     @property
     def scores(self) -> Path:
@@ -122,12 +118,17 @@ def jobs(layout: Layout, parents: list[int], episodes: int, threads: int) -> lis
     plan, n = layout.plan, layout.frames
     train = [sys.executable, "-m", "phbench.train"]
     out: list[Job] = []
+
+    def job(name, command, done, needs=(), export=lambda: None, run_dir=None) -> Job:
+        log = layout.logs / f"{name.replace(' ', '_')}.log"
+        return Job(name, command, log, list(needs), done, export, key=run_dir)
+
     for p in parents:
         parent_dir = layout.parent(p)
         pair = kept_pair_dir(parent_dir, n) / KEPT_CHECKPOINT
         parent_name = f"parent {p}"
         out.append(
-            Job(
+            job(
                 parent_name,
                 [
                     *train,
@@ -140,10 +141,11 @@ def jobs(layout: Layout, parents: list[int], episodes: int, threads: int) -> lis
                 export=lambda d=parent_dir, p=p: export_records(
                     d, layout.scores / "parents" / f"seed{p}"
                 ),
+                run_dir=parent_dir,
             )
         )
         out.append(
-            Job(
+            job(
                 f"gradient {p}",
                 python(
                     "action_gradient.py",
@@ -160,7 +162,7 @@ def jobs(layout: Layout, parents: list[int], episodes: int, threads: int) -> lis
             )
         )
         out.append(
-            Job(
+            job(
                 f"evaluate parent {p}",
                 python(
                     "paired_eval.py",
@@ -183,7 +185,7 @@ def jobs(layout: Layout, parents: list[int], episodes: int, threads: int) -> lis
                 run_dir = layout.fork(p, arm, k)
                 fork_name = f"fork {p} {arm} {k}"
                 out.append(
-                    Job(
+                    job(
                         fork_name,
                         [
                             *train,
@@ -200,11 +202,12 @@ def jobs(layout: Layout, parents: list[int], episodes: int, threads: int) -> lis
                         export=lambda d=run_dir, p=p, arm=arm, k=k: export_records(
                             d, layout.scores / "forks" / f"seed{p}" / arm / f"fork_seed{k}"
                         ),
+                        run_dir=run_dir,
                     )
                 )
                 target = layout.evaluation(p, arm, k)
                 out.append(
-                    Job(
+                    job(
                         f"evaluate {p} {arm} {k}",
                         python(
                             "paired_eval.py",
@@ -223,48 +226,27 @@ def jobs(layout: Layout, parents: list[int], episodes: int, threads: int) -> lis
     return out
 
 
-def run_jobs(queue: list[Job], slots: int, logs: Path, report: Callable[[], None]) -> int:
-    """Run the queue, `slots` at a time; returns the number of failed jobs."""
-    logs.mkdir(parents=True, exist_ok=True)
-    finished = {job.name for job in queue if job.done()}
-    for job in queue:  # records of jobs done before (e.g. a parent trained by hand)
-        if job.name in finished:
-            job.export()
-    failed: set[str] = set()
-    running: dict[str, tuple[Job, subprocess.Popen]] = {}
-    pending = [job for job in queue if job.name not in finished]
+def run_jobs(queue: list[Job], slots: int, report) -> int:
+    """Run the queue, `slots` at a time (`_jobs.Plan`); the number of failed jobs, or exit 143
+    when SIGTERM stopped it (the jobs in progress checkpoint; the same command resumes)."""
+    plan = Plan(queue, "paired.py", after_done=report)
     env = {**os.environ, "OMP_NUM_THREADS": os.environ.get("OMP_NUM_THREADS", "1")}
-    while pending or running:
-        for job in list(pending):
-            if len(running) >= slots:
-                break
-            if any(need in failed for need in job.needs):
-                pending.remove(job)
-                failed.add(job.name)
-                print(f"paired.py: {job.name}: skipped, a job it needs failed", flush=True)
-            elif all(need in finished for need in job.needs):
-                pending.remove(job)
-                with open(logs / f"{job.name.replace(' ', '_')}.log", "ab") as log:
-                    # The child holds its own copy of the descriptor; ours closes here.
-                    running[job.name] = (
-                        job,
-                        subprocess.Popen(job.command, cwd=REPO, stdout=log, stderr=log, env=env),
-                    )
-                print(f"paired.py: {job.name}: started", flush=True)
-        time.sleep(2)
-        for name, (job, proc) in list(running.items()):
-            if proc.poll() is None:
-                continue
-            del running[name]
-            if proc.returncode == 0 and job.done():
-                job.export()
-                finished.add(name)
-                print(f"paired.py: {name}: done", flush=True)
-                report()
-            else:
-                failed.add(name)
-                print(f"paired.py: {name}: failed (exit {proc.returncode}); see {logs}", flush=True)
-    return len(failed)
+    cause = plan.run(Pool("paired.py", slots, env=env, cwd=REPO))
+    if cause is not None:
+        print(f"paired.py: stopped by {cause}; the same command resumes", file=sys.stderr)
+        raise SystemExit(records.STOPPED_EXIT)
+    return len(plan.failed)
+
+
+def status_text(queue: list[Job]) -> str:
+    """One line a job: done or todo, and a training job's run state (`phbench.rundir.state`)."""
+    lines = []
+    for job in queue:
+        line = f"{'done' if job.done() else 'todo'}  {job.name}"
+        if job.key is not None:  # a training job: its run folder
+            line += f"  ({state.of_run(job.key, counters=False).text()})"
+        lines.append(line)
+    return "\n".join(lines)
 
 
 def write_report(layout: Layout, tables_root: Path, figures_root: Path) -> list[Path]:
@@ -325,10 +307,9 @@ def main(argv: list[str] | None = None) -> int:
         )
     queue = jobs(layout, parents, int(experiment.paired["eval_episodes"]), args.threads)
     if args.status:
-        for job in queue:
-            print(f"{'done' if job.done() else 'todo'}  {job.name}")
+        print(status_text(queue))
         return 0
-    return 1 if run_jobs(queue, args.jobs, layout.runs / "logs", report) else 0
+    return 1 if run_jobs(queue, args.jobs, report) else 0
 
 
 if __name__ == "__main__":

@@ -37,11 +37,11 @@ from __future__ import annotations
 
 import argparse
 import os
-import signal
-import subprocess
 import sys
 import time
 from pathlib import Path
+
+from _jobs import Job, Pool, stopped_exit
 
 from phbench import paths
 from phbench.results import catalog, progress, report
@@ -275,71 +275,46 @@ def train(args: argparse.Namespace, experiment: catalog.Experiment) -> list[str]
     total = len(experiment.methods) * len(experiment.tasks) * len(experiment.seeds)
     print(f"{experiment.name}: {len(queue)} of {total} runs to train or resume", flush=True)
     logs = runs_dir / "logs"
-    logs.mkdir(parents=True, exist_ok=True)
     env = os.environ | {"OMP_NUM_THREADS": str(args.threads)}
-    # (kind, job) -> (process, log); kind "train" (phbench-train) or "diagnose" (diagnose.py)
-    running: dict[tuple, tuple[subprocess.Popen, object]] = {}
+    deadline = None
+    if args.hours is not None:
+        deadline = (time.monotonic() + 3600 * args.hours, f"--hours {args.hours:g}")
+    pool = Pool("study.py", args.jobs, env, poll_s=POLL_S, deadline=deadline)
     failed = []
-    stopping = []
 
-    def stop(cause: str) -> None:
-        stopping.append(cause)
-        for process, _ in running.values():
-            process.send_signal(signal.SIGTERM)
-
-    def start(kind: str, job: tuple) -> None:
-        path = log_path(logs, kind, job)
-        need = f", {needs[job] / 3600:.2f} h of training left" if kind == "train" and needs else ""
-        what = job_name(job) if kind == "train" else f"diagnosing {job_name(job)}"
+    def job(kind: str, grid_job: tuple) -> Job:
+        path = log_path(logs, kind, grid_job)
+        training = kind == "train"
+        need = f", {needs[grid_job] / 3600:.2f} h of training left" if training and needs else ""
+        what = job_name(grid_job) if training else f"diagnosing {job_name(grid_job)}"
         print(f"start {what} (log {path}{need})", flush=True)
-        maker = command if kind == "train" else diagnose_command
-        log = path.open("a")
-        process = subprocess.Popen(
-            maker(args, experiment, job), stdout=log, stderr=subprocess.STDOUT, env=env
-        )
-        running[(kind, job)] = (process, log)
-        if stopping:  # SIGTERM came while this job was starting: stop it too
-            process.send_signal(signal.SIGTERM)
+        maker = command if training else diagnose_command
+        return Job(what, maker(args, experiment, grid_job), path, key=(kind, grid_job))
 
-    previous = signal.signal(signal.SIGTERM, lambda signum, frame: stop("SIGTERM"))
-    deadline = None if args.hours is None else time.monotonic() + 3600 * args.hours
-    try:
-        while True:
-            if deadline is not None and time.monotonic() > deadline and not stopping:
-                print(f"study.py: --hours {args.hours:g} reached; stopping the runs", flush=True)
-                stop(f"--hours {args.hours:g}")
-            while len(running) < args.jobs and not stopping:
-                left = deadline - time.monotonic() if args.fit else None
-                # A diagnosis first: a checkpoint is measured while this machine still has it.
-                if probes and (left is None or DIAGNOSE_S <= left):
-                    start("diagnose", probes.pop(0))
-                    continue
-                job = next_job(queue, None if left is None else left - after, needs)
-                if job is None:
-                    break
-                start("train", job)
-            if not running:
-                break
-            time.sleep(POLL_S)
-            for (kind, job), (process, log) in list(running.items()):
-                if process.poll() is None:
-                    continue
-                log.close()
-                del running[(kind, job)]
-                code, path = process.returncode, log_path(logs, kind, job)
-                if kind == "diagnose":
-                    ok = diagnosed(job, code, bool(stopping), path)
-                else:
-                    ok = ended(args, experiment, job, code, bool(stopping))
-                    if ok and not stopping and not args.no_diagnose:
-                        probes.append(job)  # ended() while not stopping: the run completed
-                if ok and code == 0:  # new scores or diagnostics
-                    rewrite_artefacts(args, experiment, job_name(job))
-                if not ok:
-                    what = "" if kind == "train" else " (diagnosis)"
-                    failed.append(f"{records.run_folder(Path(), *job)}{what}")
-    finally:
-        signal.signal(signal.SIGTERM, previous)
+    def next_one() -> Job | None:
+        left = pool.seconds_left() if args.fit else None
+        # A diagnosis first: a checkpoint is measured while this machine still has it.
+        if probes and (left is None or DIAGNOSE_S <= left):
+            return job("diagnose", probes.pop(0))
+        grid_job = next_job(queue, None if left is None else left - after, needs)
+        return None if grid_job is None else job("train", grid_job)
+
+    def finished(done: Job, code: int) -> None:
+        kind, grid_job = done.key
+        stopping = bool(pool.stopping)
+        if kind == "diagnose":
+            ok = diagnosed(grid_job, code, stopping, done.log)
+        else:
+            ok = ended(args, experiment, grid_job, code, stopping)
+            if ok and not stopping and not args.no_diagnose:
+                probes.append(grid_job)  # ended() while not stopping: the run completed
+        if ok and code == 0:  # new scores or diagnostics
+            rewrite_artefacts(args, experiment, job_name(grid_job))
+        if not ok:
+            what = "" if kind == "train" else " (diagnosis)"
+            failed.append(f"{records.run_folder(Path(), *grid_job)}{what}")
+
+    stopping = pool.run(next_one, finished)
     if args.fit and queue:
         skipped = ", ".join(f"{job_name(j)} ({progress.hours_text(needs[j])})" for j in queue)
         print(
@@ -356,7 +331,7 @@ def train(args: argparse.Namespace, experiment: catalog.Experiment) -> list[str]
             flush=True,
         )
     if stopping:
-        print(f"study.py: stopped by {stopping[0]}; the same command resumes", file=sys.stderr)
+        print(f"study.py: stopped by {stopping}; the same command resumes", file=sys.stderr)
         raise SystemExit(records.STOPPED_EXIT)
     return failed
 
@@ -392,12 +367,6 @@ def rewrite_artefacts(args: argparse.Namespace, experiment: catalog.Experiment, 
     print(f"rewrote {len(paths)} tables and figures after {after}", flush=True)
 
 
-def _stopped(returncode: int, stopping: bool) -> bool:
-    """Whether a job that ended was stopped by the study: while it stops, exit 143 (a run
-    checkpointed) or death by SIGTERM (signalled before a handler was installed)."""
-    return stopping and returncode in (records.STOPPED_EXIT, -signal.SIGTERM)
-
-
 def ended(
     args: argparse.Namespace, experiment: catalog.Experiment, job, returncode: int, stopping: bool
 ) -> bool:
@@ -414,7 +383,7 @@ def ended(
         scored = scores.export_run(run_dir, args.scores_dir, experiment.experiment_name)
         print(f"done {name}; scores {scored}", flush=True)
         return True
-    if _stopped(returncode, stopping):
+    if stopped_exit(returncode, stopping):
         print(f"stopped {name}; checkpointed, resumes on the next start", flush=True)
         return True
     print(f"FAILED {name} (exit {returncode})", flush=True)
@@ -429,7 +398,7 @@ def diagnosed(job, returncode: int, stopping: bool, log: Path) -> bool:
     if returncode == 0:
         print(f"diagnosed {name}", flush=True)
         return True
-    if _stopped(returncode, stopping):
+    if stopped_exit(returncode, stopping):
         print(f"stopped diagnosing {name}; measured again on the next start", flush=True)
         return True
     print(f"FAILED diagnosing {name} (exit {returncode}; log {log})", flush=True)
