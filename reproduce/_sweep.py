@@ -12,7 +12,7 @@ Every script is ``python reproduce/<artefact>.py [--budget B] [--no-run] [--laun
    budget, else smoke;
 3. the complete runs under ``<runs-root>/<experiment_name>`` are exported to compact scores in
    ``<scores-dir>/<experiment_name>/<budget>/`` and the artefact is built from those scores
-   (`phbench.results.report`): the committed scores alone rebuild it on a fresh clone. Without
+   (`phbench.report.artefacts`): the committed scores alone rebuild it on a fresh clone. Without
    --budget, the budget is the one the scores hold. --seeds filters what is loaded.
 
 Nothing found for the experiment and budget: one line on stderr, exit status 1, nothing written.
@@ -30,12 +30,12 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from phbench import paths
-from phbench.results import catalog, report
-from phbench.results.seeds import seeds_argument
-from phbench.results.selection import Selection, SelectionError
-from phbench.results.tabledata import TableData
+from phbench.report import artefacts, catalog
+from phbench.report.selection import Selection, SelectionError
+from phbench.report.tabledata import TableData
 from phbench.rundir import records
 from phbench.rundir.records import RecordError
+from phbench.seeds import seeds_argument
 
 REPO = Path(__file__).resolve().parents[1]
 LAUNCHERS = ("basic", "submitit_local", "submitit_slurm", "slurm")
@@ -273,7 +273,7 @@ def load(args: argparse.Namespace, plan: Plan) -> Selection:
     Exits with one line on stderr (status 1) when there is nothing to build from.
     """
     try:
-        return report.collect(
+        return artefacts.collect(
             plan.experiment_name,
             args.budget,
             plan.tasks,
@@ -300,7 +300,7 @@ def tables_of(
 ) -> list[TableData]:
     """The named tables of the plan's rows (--methods or a method= override replace them)."""
     methods = plan.methods if (args.methods or _overridden(args, "method")) else None
-    return report.build_tables(chosen, names, plan.tasks, methods, reference_dir(args))
+    return artefacts.build_tables(chosen, names, plan.tasks, methods, reference_dir(args))
 
 
 def _overridden(args: argparse.Namespace, key: str) -> bool:
@@ -310,7 +310,7 @@ def _overridden(args: argparse.Namespace, key: str) -> bool:
 def write_tables(args: argparse.Namespace, plan: Plan, built: Sequence[TableData]) -> list[Path]:
     """Write each table's CSV, LaTeX and Markdown and report its missing cells."""
     budget = built[0].budget if built else plan.budget
-    out = args.out or report.out_dir(paths.TABLES_ROOT, plan.experiment_name, budget)
+    out = args.out or artefacts.out_dir(paths.TABLES_ROOT, plan.experiment_name, budget)
     for data in built:
         if plan.missing_methods:
             data.notes.append(
@@ -319,8 +319,8 @@ def write_tables(args: argparse.Namespace, plan: Plan, built: Sequence[TableData
                 + "."
             )
     try:
-        written = report.write_tables(built, out, force=args.force)
-    except report.EmptierTable as error:
+        written = artefacts.write_tables(built, out, force=args.force)
+    except artefacts.EmptierTable as error:
         fail(error)
     for data in built:
         missing = ", ".join(f"{r}/{c}" for r, c in data.missing) or "none"

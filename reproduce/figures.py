@@ -9,13 +9,13 @@ from __future__ import annotations
 import _sweep
 
 from phbench import paths
-from phbench.results import report
+from phbench.report import artefacts
 
 
 def build(chosen, args, plan: _sweep.Plan) -> list:
-    out = args.out or report.out_dir(paths.FIGURES_ROOT, plan.experiment_name, chosen.budget)
+    out = args.out or artefacts.out_dir(paths.FIGURES_ROOT, plan.experiment_name, chosen.budget)
     methods = plan.methods if args.methods else None
-    written = report.write_figures(chosen, out, plan.tasks, methods)
+    written = artefacts.write_figures(chosen, out, plan.tasks, methods)
     for path in written:
         print(f"wrote {path}")
     return written

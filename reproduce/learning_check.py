@@ -7,7 +7,7 @@ Reads every complete-or-running run folder below --runs for --task, and writes
 results/scores/learning_check_<budget>_<task>.csv (one row per method and evaluation, with the
 run's status, mean and std of the episode returns, TEC and MSJ; one row per baseline policy)
 and prints a markdown summary: final return, the returns of a random and of a zero-action
-policy on the same env wrapper (`baseline_policies.py`), TEC/MSJ of the final evaluation, for
+policy on the same env wrapper (`trivial_policies.py`), TEC/MSJ of the final evaluation, for
 methods with an energy probe (PH-Dreamer) the Pearson r of predicted vs MuJoCo energy on the
 final evaluation episode, and, where `reproduce/action_effects.py` has measured the run,
 whether its world model knows what actions do (model / MuJoCo spread of 15-step returns over
@@ -82,7 +82,7 @@ def action_effect_summary(run: reading.RunRecord) -> dict[str, float]:
     return summarize_action_effects(pd.read_csv(path)) if path.exists() else {}
 
 
-def summary_table(runs: list[reading.RunRecord], baselines: dict[str, np.ndarray]) -> str:
+def summary_table(runs: list[reading.RunRecord], policy_returns: dict[str, np.ndarray]) -> str:
     """Markdown: one row per run, then one per baseline policy (name -> episode returns)."""
     lines = [
         "| method | status | env frames | updates | final return (mean +- std) | TEC work | "
@@ -108,7 +108,7 @@ def summary_table(runs: list[reading.RunRecord], baselines: dict[str, np.ndarray
             f"{last.return_mean:.1f} +- {last.return_std:.1f} ({int(last.episodes)} eps) | "
             f"{last.tec_work:.4g} | {last.tec_heat:.4g} | {last.msj:.4g} | {r} | {effect_cell} |"
         )
-    for name, returns in baselines.items():
+    for name, returns in policy_returns.items():
         lines.append(
             f"| {name} policy | | | | {returns.mean():.1f} +- {returns.std(ddof=1):.1f} "
             f"({len(returns)} eps) | | | | | |"
@@ -133,7 +133,7 @@ def main() -> None:
         raise SystemExit(f"runs below {args.runs} mix budgets {sorted(budgets)}; pass one folder")
     budget = budgets.pop()
 
-    baselines = {
+    policy_returns = {
         policy: baseline_policies.baseline_returns(args.task, args.baseline_episodes, policy)
         for policy in baseline_policies.POLICIES
     }
@@ -150,7 +150,7 @@ def main() -> None:
                 "return_std": returns.std(ddof=1),
                 "episodes": len(returns),
             }
-            for policy, returns in baselines.items()
+            for policy, returns in policy_returns.items()
         ]
     )
     out = args.scores / f"learning_check_{budget}_{args.task}.csv"
@@ -159,7 +159,7 @@ def main() -> None:
     table = pd.concat([curves, baseline_rows], ignore_index=True)[columns]
     records.atomic_write_text(out, table.to_csv(index=False))
     print(f"{budget}-budget learning check on {args.task} ({out}):\n")
-    print(summary_table(runs, baselines))
+    print(summary_table(runs, policy_returns))
 
 
 if __name__ == "__main__":

@@ -21,7 +21,7 @@ resumes from its checkpoint); SIGTERM is passed on to the jobs in progress, no o
 the script exits 143. As each job ends, its compact records go to
 ``results/scores/<experiment>/<budget>/`` (parents/, forks/, paired_eval/, action_gradient/),
 the files to commit; the tables and figures are rebuilt from those alone
-(`phbench.results.paired`), so `--report` on a fresh clone gives the same files.
+(`phbench.report.paired`), so `--report` on a fresh clone gives the same files.
 """
 
 from __future__ import annotations
@@ -36,9 +36,9 @@ from _jobs import Job, Plan, Pool
 
 from phbench.loop import KEPT_CHECKPOINT, kept_pair_dir
 from phbench.paths import FIGURES_ROOT, RUNS_ROOT, SCORES_ROOT, TABLES_ROOT
-from phbench.results import catalog, paired
-from phbench.results.seeds import seeds_argument
+from phbench.report import catalog, paired
 from phbench.rundir import export, reading, records, scores, state
+from phbench.seeds import seeds_argument
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -251,7 +251,7 @@ def status_text(queue: list[Job]) -> str:
 
 def write_report(layout: Layout, tables_root: Path, figures_root: Path) -> list[Path]:
     """Tables and figures from the compact records; [] while no run has both arms evaluated."""
-    from phbench.results import paired_report
+    from phbench.report import paired_report
 
     return paired_report.write(
         layout.scores, layout.plan, tables_root, figures_root, layout.experiment

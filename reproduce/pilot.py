@@ -8,8 +8,8 @@ Trains `configs/experiment/cpu_pilot.yaml` (one R2-Dreamer seed per candidate ta
 budget=cpu) through reproduce/study.py, with its options (complete runs skipped, interrupted ones
 resumed, each run's score folder written as it completes), writes the pilot's tables and
 learning curves, then `results/tables/cpu_pilot/<budget>/pilot.csv`: per task the final return,
-the random and zero-action policies' returns on the same task (`results/baselines/`) and the
-multiple of random; `chosen` marks the task that joins cpu_study (`phbench.results.pilot`: the
+the random and zero-action policies' returns on the same task (`results/trivial_policies/`) and the
+multiple of random; `chosen` marks the task that joins cpu_study (`phbench.report.pilot`: the
 largest multiple, if at least 2). The table and the decision are printed.
 """
 
@@ -21,7 +21,7 @@ from pathlib import Path
 
 import study
 
-from phbench.results import baselines, catalog, pilot, report, selection
+from phbench.report import artefacts, catalog, pilot, selection, trivial_policies
 from phbench.rundir import records
 
 EXPERIMENT = "cpu_pilot"
@@ -32,9 +32,9 @@ def parser() -> argparse.ArgumentParser:
     p.description = __doc__.splitlines()[0]
     p.set_defaults(experiment=EXPERIMENT)
     p.add_argument(
-        "--baselines-dir",
+        "--policies-dir",
         type=Path,
-        default=baselines.BASELINES_DIR,
+        default=trivial_policies.POLICIES_DIR,
         help="where <task>.csv of the random and zero-action policies are",
     )
     return p
@@ -46,9 +46,9 @@ def write_pilot(args: argparse.Namespace) -> Path:
     chosen = selection.load(
         args.scores_dir, experiment.experiment_name, experiment.budget, experiment.tasks
     )
-    base = baselines.load_baselines(args.baselines_dir, experiment.tasks)
+    base = trivial_policies.load_returns(args.policies_dir, experiment.tasks)
     table = pilot.pilot_table(chosen, base, experiment.tasks)
-    out = report.out_dir(args.tables_dir, experiment.experiment_name, chosen.budget)
+    out = artefacts.out_dir(args.tables_dir, experiment.experiment_name, chosen.budget)
     out.mkdir(parents=True, exist_ok=True)
     path = out / "pilot.csv"
     records.atomic_write_text(path, pilot.to_csv(table))
@@ -56,7 +56,7 @@ def write_pilot(args: argparse.Namespace) -> Path:
     print(pilot.decision(table))
     for task in table.loc[table["random_return"].isna(), "task"]:
         print(
-            f"no random-policy returns for {task}: python reproduce/baseline_policies.py "
+            f"no random-policy returns for {task}: python reproduce/trivial_policies.py "
             f"{task} --write"
         )
     return path

@@ -1,4 +1,4 @@
-"""Refresh the copies of committed tables in README.md (`phbench.results.readme`).
+"""Refresh the copies of committed tables in README.md (`phbench.report.readme`).
 
 python reproduce/readme_tables.py           # rewrite every <!-- table: ... --> block
 python reproduce/readme_tables.py --check   # exit 1 naming the blocks that differ
@@ -13,7 +13,7 @@ import argparse
 import sys
 from pathlib import Path
 
-from phbench.results import readme
+from phbench.report import readme
 from phbench.rundir import records
 
 REPO = Path(__file__).resolve().parents[1]

@@ -18,10 +18,10 @@ import sys
 from pathlib import Path
 
 from phbench import paths
-from phbench.results import catalog, report
-from phbench.results.seeds import seeds_argument
-from phbench.results.selection import SelectionError
+from phbench.report import artefacts, catalog
+from phbench.report.selection import SelectionError
 from phbench.rundir import records, scores
+from phbench.seeds import seeds_argument
 
 
 def parser() -> argparse.ArgumentParser:
@@ -35,7 +35,7 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--scores-dir", type=Path, default=paths.SCORES_ROOT)
     p.add_argument("--tables-dir", type=Path, default=paths.TABLES_ROOT)
     p.add_argument("--figures-dir", type=Path, default=paths.FIGURES_ROOT)
-    p.add_argument("--reference", type=Path, default=report.REFERENCE_DIR)
+    p.add_argument("--reference", type=Path, default=artefacts.REFERENCE_DIR)
     p.add_argument("--force", action="store_true", help="replace tables holding more numbers")
     return p
 
@@ -70,7 +70,7 @@ def main(argv: list[str] | None = None) -> list[Path]:
     paths: list[Path] = []
     try:
         for name in folders(args):
-            written = report.report(
+            written = artefacts.report(
                 name,
                 args.budget,
                 loaded,
@@ -84,7 +84,7 @@ def main(argv: list[str] | None = None) -> list[Path]:
             for path in written:
                 print(f"wrote {path}")
             paths += written
-    except (SelectionError, records.RecordError, report.EmptierTable) as error:
+    except (SelectionError, records.RecordError, artefacts.EmptierTable) as error:
         print(f"report.py: {error}", file=sys.stderr)
         raise SystemExit(1) from None
     return paths

@@ -26,7 +26,7 @@ which checkpoint where they are (phbench.loop); no new run starts, the final wri
 with status 143: the same command resumes. ``--hours H`` does the same by itself after H hours,
 for a machine or allocation that ends at a known time (it then kills what runs; a checkpoint every
 `budget.checkpoint_every_frames` would lose up to that much of each run). With ``--fit`` a run
-starts only if its training left, at its method's recorded rate (`phbench.results.progress`),
+starts only if its training left, at its method's recorded rate (`phbench.report.progress`),
 ends before that deadline with `DIAGNOSE_S` to spare for its diagnosis (a diagnosis starts
 only with that much time left), the longest such run first (`next_job`); the others are skipped
 and named at the end. For a machine that keeps nothing past the deadline but what is
@@ -44,10 +44,10 @@ from pathlib import Path
 from _jobs import Job, Pool, stopped_exit
 
 from phbench import paths
-from phbench.results import catalog, progress, report
-from phbench.results.seeds import seeds_argument
-from phbench.results.selection import SelectionError
+from phbench.report import artefacts, catalog, progress
+from phbench.report.selection import SelectionError
 from phbench.rundir import export, reading, records, scores
+from phbench.seeds import seeds_argument
 
 POLL_S = 5.0  # seconds between looks at the jobs
 # What --fit allows for a diagnosis (reproduce/diagnose.py): about 6 min of one core at
@@ -86,7 +86,7 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument(
         "--status",
         action="store_true",
-        help="only print each run's state and the core-hours left (phbench.results.progress)",
+        help="only print each run's state and the core-hours left (phbench.report.progress)",
     )
     p.add_argument("--methods", type=lambda v: v.split(","), help="train only these, e.g. a,b")
     p.add_argument("--seeds", type=seeds_argument, help="train only these, e.g. 1,2 or 0-4")
@@ -338,12 +338,12 @@ def train(args: argparse.Namespace, experiment: catalog.Experiment) -> list[str]
 
 # What writing the tables and figures can raise: nothing to build from, an unreadable record, a
 # table that would hold fewer numbers than the one it replaces.
-ARTEFACT_ERRORS = (SelectionError, records.RecordError, report.EmptierTable)
+ARTEFACT_ERRORS = (SelectionError, records.RecordError, artefacts.EmptierTable)
 
 
-def artefacts(args: argparse.Namespace, experiment: catalog.Experiment) -> list[Path]:
-    """Every table and figure of the study from its scores (`report.report`); the paths."""
-    return report.report(
+def write_artefacts(args: argparse.Namespace, experiment: catalog.Experiment) -> list[Path]:
+    """Every table and figure of the study from its scores (`artefacts.report`); the paths."""
+    return artefacts.report(
         experiment.experiment_name,
         experiment.budget,
         None,
@@ -360,7 +360,7 @@ def rewrite_artefacts(args: argparse.Namespace, experiment: catalog.Experiment, 
     tables that match its scores, to be committed with them. A failure is printed, not raised:
     the other jobs go on, and the final write reports it again."""
     try:
-        paths = artefacts(args, experiment)
+        paths = write_artefacts(args, experiment)
     except ARTEFACT_ERRORS as error:
         print(f"study.py: tables not rewritten after {after}: {error}", flush=True)
         return
@@ -424,7 +424,7 @@ def run(args: argparse.Namespace) -> list[Path]:
         return []
     failed = [] if args.no_run else train(args, experiment)
     try:
-        paths = artefacts(args, experiment)
+        paths = write_artefacts(args, experiment)
     except ARTEFACT_ERRORS as error:
         print(f"study.py: {error}", file=sys.stderr)
         raise SystemExit(1) from None

@@ -1,8 +1,8 @@
-"""phbench-report: what a run folder or an experiment holds, in a few lines.
+"""phbench-status: what a run folder or an experiment holds, in a few lines.
 
-    phbench-report results/runs/cpu_study/r2dreamer/walker_stand/seed0   # one run
-    phbench-report cpu_study                                           # every run of an experiment
-    phbench-report results/runs/cpu_study                              # the same, by path
+    phbench-status results/runs/cpu_study/r2dreamer/walker_stand/seed0   # one run
+    phbench-status cpu_study                                           # every run of an experiment
+    phbench-status results/runs/cpu_study                              # the same, by path
 
 For each run: its state (`phbench.rundir.state`: complete, checkpointed, checkpoint
 unreadable or no checkpoint; and while a live process holds its run.lock, "training now" with
@@ -226,15 +226,15 @@ def resolve(target: str, runs_root: Path) -> Path:
     )
     valid = ", ".join(experiments) if experiments else f"none in {runs_root}"
     raise SystemExit(
-        f"phbench-report: '{target}' is neither a folder nor an experiment in {runs_root}; "
+        f"phbench-status: '{target}' is neither a folder nor an experiment in {runs_root}; "
         f"experiments: {valid}"
     )
 
 
-def report(argv: list[str] | None = None) -> None:
-    """Entry point of `phbench-report` (see the module docstring)."""
+def status(argv: list[str] | None = None) -> None:
+    """Entry point of `phbench-status` (see the module docstring)."""
     parser = argparse.ArgumentParser(
-        prog="phbench-report",
+        prog="phbench-status",
         description="State, frames, last evaluation and tables of a run folder or experiment.",
     )
     parser.add_argument("target", help="a run folder, an experiment folder or experiment name")
@@ -248,9 +248,9 @@ def report(argv: list[str] | None = None) -> None:
         return
     runs = find_runs(folder)
     if not runs:
-        raise SystemExit(f"phbench-report: {folder} holds no run (no eval.csv below it)")
+        raise SystemExit(f"phbench-status: {folder} holds no run (no eval.csv below it)")
     print(format_experiment(folder, [read_run(r) for r in runs]))
 
 
 if __name__ == "__main__":
-    report()
+    status()

@@ -23,21 +23,21 @@ import pytest
 from scipy import stats as scipy_stats
 
 from phbench.metrics import imagination, phase_volume, stats
-from phbench.results import catalog, progress, report, selection, tables
-from phbench.results.figures.alignment import INSET_STEPS, zoom_window
-from phbench.results.figures.phase_space import phase_space_figure, project_panels
-from phbench.results.selection import SelectionError
-from phbench.results.table_specs import build_table
-from phbench.results.table_specs.cells import MSJ_UNIT
-from phbench.results.table_specs.compute import ALL_METHODS_ROW, UNKNOWN_MACHINE
-from phbench.results.table_specs.energy import ablation_methods
+from phbench.report import artefacts, catalog, progress, render, selection
+from phbench.report.figures.alignment import INSET_STEPS, zoom_window
+from phbench.report.figures.phase_space import phase_space_figure, project_panels
+from phbench.report.selection import SelectionError
+from phbench.report.tables import build_table
+from phbench.report.tables.cells import MSJ_UNIT
+from phbench.report.tables.compute import ALL_METHODS_ROW, UNKNOWN_MACHINE
+from phbench.report.tables.energy import ablation_methods
 from phbench.rundir import export, records, score_stats, scores
 from tests.fixtures import runs as fixture
 from tests.scripts import load_script
 
 REPO = Path(__file__).resolve().parents[2]
 REFERENCE = REPO / "results" / "reference"
-BASELINES = REPO / "results" / "baselines"
+POLICY_RETURNS = REPO / "results" / "trivial_policies"
 
 
 @pytest.fixture(scope="module")
@@ -186,7 +186,7 @@ def test_seeds_filter_what_is_loaded_so_best_of_n_grows_with_n(tmp_path) -> None
     runs = tmp_path / "runs"
     for seed in range(5):
         fixture._write_run(runs, "r2dreamer", "cheetah_run", seed, "smoke", complete=True)
-    chosen = report.collect(fixture.EXPERIMENT, None, None, (0, 1), runs, tmp_path / "scores")
+    chosen = artefacts.collect(fixture.EXPERIMENT, None, None, (0, 1), runs, tmp_path / "scores")
     best = build_table("table1_returns", chosen, ["r2dreamer"], ["cheetah_run"])
     assert best.cell("r2dreamer", "best", "cheetah_run")["value"] == fixture.final_return(
         "r2dreamer", "cheetah_run", 1
@@ -213,11 +213,11 @@ def test_a_non_paper_protocol_called_paper_is_not_a_reproduction(tmp_path) -> No
     for method in ("r2dreamer", "ph_dreamer"):
         for seed in range(5):
             fixture._write_run(runs, method, "cheetah_run", seed, "paper", complete=True)
-    chosen = report.collect(fixture.EXPERIMENT, "paper", None, None, runs, tmp_path / "scores")
+    chosen = artefacts.collect(fixture.EXPERIMENT, "paper", None, None, runs, tmp_path / "scores")
     data = build_table("table1_returns", chosen, ["r2dreamer", "ph_dreamer"], ["cheetah_run"])
     assert not data.protocol.reproduction
-    assert "NOT the paper's protocol" in tables.caption(data)
-    assert "Reproduction" not in tables.caption(data)
+    assert "NOT the paper's protocol" in render.caption(data)
+    assert "Reproduction" not in render.caption(data)
     # The same runs under the paper's protocol are called a reproduction.
     for record in chosen.records:
         record.score["protocol"] |= selection.PAPER_PROTOCOL
@@ -237,7 +237,7 @@ def test_lpv_that_cannot_be_computed_names_the_run(runs_root, tmp_path) -> None:
     entry = chosen.cell("ph_dreamer", "cheetah_run")[1].score["lpv"]["own"]["deter_phys"]
     assert entry["value"] is None and "1 component(s)" in entry["error"]
     data = build_table("table2_phase_volume", chosen, (), list(fixture.TASKS))
-    caption = tables.caption(data)
+    caption = render.caption(data)
     assert "LPV not computable" in caption and "ph_dreamer/cheetah_run/seed1" in caption
     assert data.cell("cheetah_run", "ours", "ph_dreamer")["n"] == 1  # seed 0 only
 
@@ -255,7 +255,7 @@ def test_ablation_rows_come_from_the_method_configs() -> None:
 
 def test_committed_tables_regenerate_identically_from_the_committed_scores(tmp_path) -> None:
     """Every grid's results/tables/<experiment>/<budget>/ rebuilt from results/scores alone (and
-    the pilot's pilot.csv from them and results/baselines); a paired experiment's tables are
+    the pilot's pilot.csv from them and results/trivial_policies); a paired experiment's tables are
     checked by tests/unit/test_committed_results.py."""
     committed = sorted(
         p
@@ -267,50 +267,52 @@ def test_committed_tables_regenerate_identically_from_the_committed_scores(tmp_p
     for folder in committed:
         experiment, budget = folder.parent.name, folder.name
         chosen = selection.load(
-            REPO / "results" / "scores", experiment, budget, report.grid_tasks(experiment)
+            REPO / "results" / "scores", experiment, budget, artefacts.grid_tasks(experiment)
         )
-        built = report.build_tables(chosen, reference_dir=REFERENCE, baselines_dir=BASELINES)
+        built = artefacts.build_tables(chosen, reference_dir=REFERENCE, policies_dir=POLICY_RETURNS)
         out = tmp_path / experiment / budget
-        report.write_tables(built, out)
+        artefacts.write_tables(built, out)
         if (folder / "pilot.csv").exists():  # the pilot script's own table, from the scores
             script = load_script("pilot")
             script.write_pilot(
                 script.parser().parse_args(
                     ["--experiment", experiment, "--scores-dir", str(REPO / "results" / "scores")]
-                    + ["--tables-dir", str(tmp_path), "--baselines-dir", str(BASELINES)]
+                    + ["--tables-dir", str(tmp_path), "--policies-dir", str(POLICY_RETURNS)]
                 )
             )
-        for suffix in tables.FORMATS:
+        for suffix in render.FORMATS:
             for path in folder.glob(f"*.{suffix}"):
                 assert (out / path.name).read_text() == path.read_text(), path
 
 
 def test_tables_rebuilt_from_scores_alone_equal_those_from_the_runs(runs_root, tmp_path) -> None:
-    from_runs = report.collect(fixture.EXPERIMENT, "smoke", None, None, runs_root, tmp_path / "s")
-    report.write_tables(report.build_tables(from_runs, tasks=fixture.TASKS), tmp_path / "a")
+    from_runs = artefacts.collect(
+        fixture.EXPERIMENT, "smoke", None, None, runs_root, tmp_path / "s"
+    )
+    artefacts.write_tables(artefacts.build_tables(from_runs, tasks=fixture.TASKS), tmp_path / "a")
     # A fresh clone: no runs folder, only the scores.
-    alone = report.collect(
+    alone = artefacts.collect(
         fixture.EXPERIMENT, "smoke", None, None, tmp_path / "none", tmp_path / "s"
     )
-    report.write_tables(report.build_tables(alone, tasks=fixture.TASKS), tmp_path / "b")
+    artefacts.write_tables(artefacts.build_tables(alone, tasks=fixture.TASKS), tmp_path / "b")
     names = sorted(p.name for p in (tmp_path / "a").iterdir())
-    assert len(names) == len(tables.FORMATS) * len(report.TABLES)
+    assert len(names) == len(render.FORMATS) * len(artefacts.TABLES)
     for name in names:
         assert (tmp_path / "a" / name).read_bytes() == (tmp_path / "b" / name).read_bytes()
 
 
 def test_an_emptier_table_never_replaces_a_fuller_one(scores_root, tmp_path) -> None:
     chosen = selection.load(scores_root, fixture.EXPERIMENT, "smoke")
-    full = report.build_tables(chosen, ["table1_returns"], fixture.TASKS)
-    report.write_tables(full, tmp_path)
+    full = artefacts.build_tables(chosen, ["table1_returns"], fixture.TASKS)
+    artefacts.write_tables(full, tmp_path)
     before = (tmp_path / "table1_returns.csv").read_bytes()
     fewer = selection.load(scores_root, fixture.EXPERIMENT, "smoke", seeds=[1])
     fewer.records = [r for r in fewer.records if r.method != "r2dreamer"]
-    emptier = report.build_tables(fewer, ["table1_returns"], fixture.TASKS)
-    with pytest.raises(report.EmptierTable, match="not replaced"):
-        report.write_tables(emptier, tmp_path)
+    emptier = artefacts.build_tables(fewer, ["table1_returns"], fixture.TASKS)
+    with pytest.raises(artefacts.EmptierTable, match="not replaced"):
+        artefacts.write_tables(emptier, tmp_path)
     assert (tmp_path / "table1_returns.csv").read_bytes() == before
-    report.write_tables(emptier, tmp_path, force=True)
+    artefacts.write_tables(emptier, tmp_path, force=True)
     assert (tmp_path / "table1_returns.csv").read_bytes() != before
 
 
@@ -630,7 +632,7 @@ def test_a_completed_run_rewrites_the_tables_before_the_study_ends(tmp_path, mon
     assert not (tmp_path / "tables").exists()
     assert study.train(args, catalog.experiment("cpu_study")) == []
     returns = (tmp_path / "tables" / "cpu_study" / "cpu" / "table1_returns.csv").read_text()
-    assert report.filled_cells(returns) > 0  # R2-Dreamer's cell, from the scores just written
+    assert artefacts.filled_cells(returns) > 0  # R2-Dreamer's cell, from the scores just written
     assert (tmp_path / "figures" / "cpu_study" / "cpu" / "learning_curves.png").exists()
 
 
@@ -646,7 +648,7 @@ def test_study_no_run_writes_every_table_and_figure_of_the_study(tmp_path) -> No
     argv += ["--figures-dir", str(roots["figures"])]
     load_script("study").main(argv)
     out = roots["tables"] / "cpu_study" / "cpu"
-    assert sorted(p.stem for p in out.glob("*.csv")) == sorted(report.TABLES)
+    assert sorted(p.stem for p in out.glob("*.csv")) == sorted(artefacts.TABLES)
     returns = (out / "table1_returns.csv").read_text()
     # Every method of the study is a row (from its config); those without runs show --.
     for method in catalog.experiment("cpu_study").methods:
@@ -688,7 +690,7 @@ def test_differences_to_r2dreamer_with_welch_cis_and_bootstrap_from_five_seeds(t
     fixture._write_run(runs, "dreamerv3", "cheetah_run", 0, "smoke", complete=True)
     for seed in range(2):
         fixture._write_run(runs, "hrssm", "cheetah_run", seed, "smoke", complete=True)
-    chosen = report.collect(fixture.EXPERIMENT, None, None, None, runs, tmp_path / "scores")
+    chosen = artefacts.collect(fixture.EXPERIMENT, None, None, None, runs, tmp_path / "scores")
     methods = ["r2dreamer", "ph_dreamer", "dreamerv3", "hrssm"]
     data = build_table("differences", chosen, methods, ["cheetah_run"])
     assert data.rows == ["ph_dreamer", "dreamerv3", "hrssm"]
@@ -715,7 +717,7 @@ def test_differences_to_r2dreamer_with_welch_cis_and_bootstrap_from_five_seeds(t
         for m in ("ph_dreamer", "r2dreamer")
     }
     assert msj == pytest.approx((last["ph_dreamer"] - last["r2dreamer"]) / 1e6)
-    text = tables.to_csv(data)
+    text = render.to_csv(data)
     assert "MSJ (1e6)" in text and "bootstrap" not in text.split("\n", 2)[2]
     for method, count in (("dreamerv3", 1), ("hrssm", 2)):  # too few seeds: the count instead
         few = data.cell(method, "welch", "return")
@@ -723,14 +725,14 @@ def test_differences_to_r2dreamer_with_welch_cis_and_bootstrap_from_five_seeds(t
         assert f"(n={count})" in text
     # Three seeds: Table 1 shows the mean's t interval and no IQM.
     returns = build_table("table1_returns", chosen, ["r2dreamer", "dreamerv3"], ["cheetah_run"])
-    assert "iqm" not in returns.stats and "IQM" in tables.caption(returns)
+    assert "iqm" not in returns.stats and "IQM" in render.caption(returns)
     t = returns.cell("r2dreamer", "t", "cheetah_run")
     assert (t["low"], t["high"]) == pytest.approx(stats.t_interval(finals["r2dreamer"]))
     # Five seeds a side: the IQM and the (exact: 5^5 resamples) bootstrap appear.
     for method in ("r2dreamer", "ph_dreamer"):
         for seed in range(3, 5):
             fixture._write_run(runs, method, "cheetah_run", seed, "smoke", complete=True)
-    chosen = report.collect(fixture.EXPERIMENT, None, None, None, runs, tmp_path / "scores")
+    chosen = artefacts.collect(fixture.EXPERIMENT, None, None, None, runs, tmp_path / "scores")
     five = build_table("differences", chosen, ["r2dreamer", "ph_dreamer"], ["cheetah_run"])
     assert five.stats == ["welch", "bootstrap"]
     seeds5 = {
@@ -748,7 +750,7 @@ def test_differences_to_r2dreamer_with_welch_cis_and_bootstrap_from_five_seeds(t
 
 
 def _baseline_frame(episodes: dict[tuple[str, str], list[float]]) -> pd.DataFrame:
-    """A `baselines.load_baselines` frame from {(task, policy): returns}."""
+    """A `trivial_policies.load_returns` frame from {(task, policy): returns}."""
     rows = [
         (task, policy, episode, value)
         for (task, policy), values in episodes.items()
@@ -764,7 +766,7 @@ def test_versus_baselines_is_a_welch_interval_of_seeds_against_episodes(tmp_path
         for seed in range(3):
             fixture._write_run(runs, "r2dreamer", task, seed, "smoke", complete=True)
     fixture._write_run(runs, "dreamerv3", "cheetah_run", 0, "smoke", complete=True)
-    chosen = report.collect(fixture.EXPERIMENT, None, None, None, runs, tmp_path / "scores")
+    chosen = artefacts.collect(fixture.EXPERIMENT, None, None, None, runs, tmp_path / "scores")
     episodes = {  # no zero-action episodes on walker_walk
         ("cheetah_run", "random"): [1.0, 3.0, 8.0, 4.0],
         ("cheetah_run", "zero"): [0.0, 2.0],
@@ -775,7 +777,7 @@ def test_versus_baselines_is_a_welch_interval_of_seeds_against_episodes(tmp_path
         chosen,
         ["r2dreamer", "dreamerv3"],
         tasks,
-        baselines=_baseline_frame(episodes),
+        policy_returns=_baseline_frame(episodes),
     )
     finals = {
         t: np.array([fixture.final_return("r2dreamer", t, s) for s in range(3)]) for t in tasks
@@ -814,21 +816,25 @@ def test_versus_baselines_is_a_welch_interval_of_seeds_against_episodes(tmp_path
         for column in ("walker_walk", "avg"):
             assert data.cell("dreamerv3", policy, column)["status"] == "missing"
     assert ("dreamerv3", "walker_walk") in data.missing
-    text = tables.to_markdown(data)
-    assert "(n=1)" in text and "n/b" in text and "baseline_policies.py" in text
+    text = render.to_markdown(data)
+    assert "(n=1)" in text and "n/b" in text and "trivial_policies.py" in text
     assert "random actions 4.0 ± 2.9 (4 episodes)" in text  # the caption cites the baseline
     assert "single baseline episode" not in text
     # A single baseline episode has no spread: no interval, said in the caption; a non-finite
     # episode makes the difference undefined.
     lone = {("cheetah_run", "random"): [4.0], ("cheetah_run", "zero"): [0.0, float("nan")]}
     data = build_table(
-        "versus_baselines", chosen, ["r2dreamer"], ["cheetah_run"], baselines=_baseline_frame(lone)
+        "versus_baselines",
+        chosen,
+        ["r2dreamer"],
+        ["cheetah_run"],
+        policy_returns=_baseline_frame(lone),
     )
     got = data.cell("r2dreamer", "random", "cheetah_run")
     assert got["n"] == 3 and np.isnan(got["low"])
     assert got["value"] == pytest.approx(finals["cheetah_run"].mean() - 4.0)
     assert data.cell("r2dreamer", "zero", "cheetah_run")["status"] == "nan"
-    assert "No interval against a single baseline episode: random actions on" in tables.caption(
+    assert "No interval against a single baseline episode: random actions on" in render.caption(
         data
     )
 
@@ -849,7 +855,7 @@ def test_runs_table_holds_every_run_of_the_grid_and_names_the_untrained(scores_r
         list(fixture.METHODS),
         list(fixture.TASKS),
         seeds=(0, 1),
-        baselines=fixture.BASELINES,
+        policy_returns=fixture.POLICY_RETURNS,
     )
     assert data.stats == [f"{t}/seed{s}" for t in fixture.TASKS for s in (0, 1)]
     # Fixture episodes are final_return -+ 5: mean final_return, sample std sqrt(50); the
@@ -873,14 +879,14 @@ def test_runs_table_holds_every_run_of_the_grid_and_names_the_untrained(scores_r
     # Runs that are not complete are --, and the caption names them.
     assert data.cell("ph_dreamer", "walker_walk/seed1", "final")["status"] == "missing"
     assert data.cell("dreamerv3", "walker_walk/seed0", "final")["status"] == "missing"
-    text = tables.caption(data)
+    text = render.caption(data)
     assert "No complete run: DreamerV3: Walker-W seeds 0, 1; PH-Dreamer: Walker-W seed 1." in text
     baselines = "Baselines on Cheetah-Run: random actions 2.0 ± 1.4 (2 episodes), zero action 0.5"
     assert baselines in text and "Baselines on Walker-W" not in text
-    rows = tables.markdown_rows(data)
+    rows = render.markdown_rows(data)
     assert len(rows) == 2 + len(data.rows) * len(data.stats)
     assert rows[2].startswith("| DreamerV3 | Cheetah-Run seed 0 |") and rows[3].startswith("|  |")
-    legend = tables.footnote(data)
+    legend = render.footnote(data)
     assert "n/a: does not apply" in legend and "nan:" not in legend  # no undefined r here
 
 
@@ -897,25 +903,25 @@ def test_runs_table_marks_what_a_run_lacks_apart_from_what_is_undefined(scores_r
         ["r2dreamer", "ph_dreamer"],
         ["cheetah_run"],
         seeds=(0,),
-        baselines=no_baselines,
+        policy_returns=no_baselines,
     )
     assert data.cell("ph_dreamer", "cheetah_run/seed0", "r_next")["status"] == "nan"
     assert data.cell("ph_dreamer", "cheetah_run/seed0", "r_current")["status"] == "ok"
     assert data.cell("r2dreamer", "cheetah_run/seed0", "previous")["status"] == "n/a"
     assert data.cell("r2dreamer", "cheetah_run/seed0", "final")["status"] == "ok"
-    legend = tables.footnote(data)
+    legend = render.footnote(data)
     assert "nan: undefined for the run" in legend and "n/a: does not apply" in legend
-    assert "Baselines" not in tables.caption(data)
+    assert "Baselines" not in render.caption(data)
 
 
 def test_the_runs_table_shows_the_seeds_asked_for(scores_root) -> None:
     every = selection.load(scores_root, fixture.EXPERIMENT, "smoke")
-    assert report.grid_seeds(every) == fixture.SEEDS  # no grid config: the seeds found
+    assert artefacts.grid_seeds(every) == fixture.SEEDS  # no grid config: the seeds found
     only = selection.load(scores_root, fixture.EXPERIMENT, "smoke", seeds=[1])
-    assert only.seeds == (1,) and report.grid_seeds(only) == (1,)
-    [data] = report.build_tables(only, ["runs"], fixture.TASKS, baselines_dir=None)
+    assert only.seeds == (1,) and artefacts.grid_seeds(only) == (1,)
+    [data] = artefacts.build_tables(only, ["runs"], fixture.TASKS, policies_dir=None)
     assert data.stats == ["cheetah_run/seed1", "walker_walk/seed1"]
-    assert "seed 0" not in tables.to_csv(data)
+    assert "seed 0" not in render.to_csv(data)
 
 
 def test_report_loads_only_the_experiments_grid_tasks(tmp_path, monkeypatch) -> None:
@@ -930,9 +936,9 @@ def test_report_loads_only_the_experiments_grid_tasks(tmp_path, monkeypatch) -> 
 
     def tables_written(found) -> str:
         monkeypatch.setattr(catalog, "experiment_for_folder", lambda name: found)
-        report.report(
+        artefacts.report(
             fixture.EXPERIMENT, fixture.BUDGET, None, runs, out["scores"], out["tables"],
-            out["figures"], None, force=True, baselines_dir=None,
+            out["figures"], None, force=True, policies_dir=None,
         )  # fmt: skip
         folder = out["tables"] / fixture.EXPERIMENT / fixture.BUDGET
         return (folder / "table1_returns.md").read_text() + (folder / "runs.md").read_text()
@@ -967,7 +973,7 @@ def test_compute_table_sums_each_methods_training_hours_per_machine(tmp_path) ->
         if devices:
             manifest["segments"] = [{"device": d} for d in devices]
         (run / "manifest.json").write_text(json.dumps(manifest))
-    chosen = report.collect(fixture.EXPERIMENT, None, None, None, runs, tmp_path / "scores")
+    chosen = artefacts.collect(fixture.EXPERIMENT, None, None, None, runs, tmp_path / "scores")
     data = build_table("compute", chosen, ["r2dreamer", "dreamerv3", "ph_dreamer"], ["cheetah_run"])
     everything = ALL_METHODS_ROW
     assert data.rows == ["r2dreamer", "ph_dreamer", everything]  # dreamerv3: no run
@@ -999,15 +1005,15 @@ def test_compute_table_sums_each_methods_training_hours_per_machine(tmp_path) ->
     ]
     with pytest.raises(KeyError):
         data.cell("ph_dreamer", epyc, "runs")
-    text = tables.to_markdown(data)
+    text = render.to_markdown(data)
     assert "| R2-Dreamer | cpu (AMD EPYC) | 2 | 1.50 ± 0.71 | 3.0 |" in text
     assert "|  | cpu (Intel Xeon) | 1 | 4.00 | 4.0 |" in text
     assert f"| PH-Dreamer | {UNKNOWN_MACHINE} | 2 | 4.00 ± 1.41 | 8.0 |" in text
-    assert not any("--" in line for line in tables.markdown_rows(data)[2:])  # after the rule
-    csv = pd.read_csv(io.StringIO(tables.to_csv(data)), comment="#")
+    assert not any("--" in line for line in render.markdown_rows(data)[2:])  # after the rule
+    csv = pd.read_csv(io.StringIO(render.to_csv(data)), comment="#")
     assert list(csv["id"]) == [row for row, _ in data.sub_rows()]
     assert list(csv["statistic"]) == [machine for _, machine in data.sub_rows()]
-    assert tables.to_latex(data).count("PH-Dreamer") == 1
+    assert render.to_latex(data).count("PH-Dreamer") == 1
     threads = "Torch threads per run: 1 (2 runs), 2 (1 run), 10 (1 run), torch default (1 run)."
     assert threads in text
     assert "1 complete run(s) without a recorded training time are left out." in text
@@ -1018,7 +1024,7 @@ def test_the_summary_row_holds_the_full_tables_numbers(tmp_path) -> None:
     for method in ("r2dreamer", "ph_dreamer"):
         for seed in range(3):
             fixture._write_run(runs, method, "cheetah_run", seed, "smoke", complete=True)
-    chosen = report.collect(fixture.EXPERIMENT, None, None, None, runs, tmp_path / "scores")
+    chosen = artefacts.collect(fixture.EXPERIMENT, None, None, None, runs, tmp_path / "scores")
     methods, tasks = ["r2dreamer", "ph_dreamer"], ["cheetah_run"]
     base = pd.DataFrame(
         {
@@ -1028,10 +1034,10 @@ def test_the_summary_row_holds_the_full_tables_numbers(tmp_path) -> None:
             "return": [1.0, 2.0, 3.0, 4.0],
         }
     )
-    summary = build_table("summary", chosen, methods, tasks, baselines=base)
+    summary = build_table("summary", chosen, methods, tasks, policy_returns=base)
     full = build_table("table1_returns", chosen, methods, tasks)
     energy = build_table("table3_energy", chosen, methods, tasks)
-    versus = build_table("versus_baselines", chosen, methods, tasks, baselines=base)
+    versus = build_table("versus_baselines", chosen, methods, tasks, policy_returns=base)
     for method in methods:
         ours, t = summary.cell(method, "ours", "return"), full.cell(method, "t", "cheetah_run")
         assert [ours[k] for k in ("value", "low", "high")] == pytest.approx(

@@ -1,5 +1,5 @@
 """The collapsed-posterior guard: the raw KL is logged beside the clipped loss, and a run whose
-raw KL sits below the free bits for most updates is named by phbench-report."""
+raw KL sits below the free bits for most updates is named by phbench-status."""
 
 from __future__ import annotations
 
@@ -45,6 +45,6 @@ def test_phbench_report_names_a_collapsed_run(tmp_path, capsys) -> None:
     pd.DataFrame(
         {"step": range(4), "env_frames": [4, 8, 12, 16], collapse.RAW_KL: [0.1, 0.2, 0.3, 2.0]}
     ).to_csv(run / "train.csv", index=False)
-    cli.report([str(run)])
+    cli.status([str(run)])
     out = capsys.readouterr().out
     assert "warning" in out and "posterior collapsed" in out

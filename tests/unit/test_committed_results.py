@@ -11,7 +11,7 @@ from pathlib import Path
 
 import pytest
 
-from phbench.results import catalog, paired_report, readme, report, selection
+from phbench.report import artefacts, catalog, paired_report, readme, selection
 from tests.helpers import REPO
 
 RESULTS = REPO / "results"
@@ -19,7 +19,7 @@ TABLE_EXTENSIONS = (".csv", ".md", ".tex")
 
 
 def is_paired(folder: Path) -> bool:
-    """A paired experiment's tables (`phbench.results.paired_report`), not a grid's."""
+    """A paired experiment's tables (`phbench.report.paired_report`), not a grid's."""
     name = folder.parent.name
     return name in catalog.experiment_names() and bool(catalog.experiment(name).paired)
 
@@ -38,16 +38,18 @@ def test_there_are_committed_tables() -> None:
 )
 def test_committed_tables_are_what_the_committed_scores_give(folder: Path, tmp_path: Path) -> None:
     experiment, budget = folder.parent.name, folder.name
-    chosen = selection.load(RESULTS / "scores", experiment, budget, report.grid_tasks(experiment))
-    built = report.build_tables(
-        chosen, reference_dir=RESULTS / "reference", baselines_dir=RESULTS / "baselines"
+    chosen = selection.load(
+        RESULTS / "scores", experiment, budget, artefacts.grid_tasks(experiment)
     )
-    rebuilt = {path.name: path.read_text() for path in report.write_tables(built, tmp_path)}
+    built = artefacts.build_tables(
+        chosen, reference_dir=RESULTS / "reference", policies_dir=RESULTS / "trivial_policies"
+    )
+    rebuilt = {path.name: path.read_text() for path in artefacts.write_tables(built, tmp_path)}
     # Only the report's tables: a folder may also hold another script's (the pilot's pilot.csv).
     committed = {
         path.name: path.read_text()
         for path in folder.iterdir()
-        if path.stem in report.TABLES and path.suffix in TABLE_EXTENSIONS
+        if path.stem in artefacts.TABLES and path.suffix in TABLE_EXTENSIONS
     }
     assert sorted(rebuilt) == sorted(committed)
     stale = [name for name in rebuilt if rebuilt[name] != committed[name]]

@@ -13,8 +13,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from phbench.results import catalog, selection, tables
-from phbench.results.table_specs import build_table
+from phbench.report import catalog, render, selection
+from phbench.report.tables import build_table
 from phbench.rundir import export, reading, records, scores
 from tests.fixtures import runs as fixture
 from tests.scripts import load_script
@@ -95,12 +95,12 @@ def test_the_table_puts_each_measured_run_beside_its_final_return(measured_runs)
     assert data.cell("r2dreamer", "cheetah_run/seed0", "final")["status"] == "ok"
     assert data.cell("r2dreamer", "cheetah_run/seed0", "policy_mean")["status"] == "n/m"
     assert data.cell("dreamerv3", "walker_walk/seed0", "policy_mean")["status"] == "missing"
-    assert "n/m: not measured" in tables.footnote(data)
+    assert "n/m: not measured" in render.footnote(data)
     complete = len(chosen.records)
-    assert f"from the final checkpoint of 1 of the {complete} complete runs" in tables.caption(data)
-    assert "4 episodes acting with the policy's mean" in tables.caption(data)
-    assert "from 4 states of one episode, the model's spread of 15-step" in tables.caption(data)
-    row = next(r for r in tables.markdown_rows(data) if "Cheetah-Run seed 1" in r and "30.0" in r)
+    assert f"from the final checkpoint of 1 of the {complete} complete runs" in render.caption(data)
+    assert "4 episodes acting with the policy's mean" in render.caption(data)
+    assert "from 4 states of one episode, the model's spread of 15-step" in render.caption(data)
+    row = next(r for r in render.markdown_rows(data) if "Cheetah-Run seed 1" in r and "30.0" in r)
     assert "30.0 ± 21.6" in row and "6.0 ± 2.0" in row and "0.25" in row
 
 

@@ -13,7 +13,7 @@ from typing import Any
 import pytest
 from omegaconf import OmegaConf
 
-from phbench.results import readme
+from phbench.report import readme
 from tests.helpers import METHODS, REPO, compose_config
 
 DOCS = REPO / "docs"

@@ -6,7 +6,7 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from phbench.results.figures.energy_return import energy_correlations
+from phbench.report.figures.energy_return import energy_correlations
 
 
 def test_energy_correlations_by_hand() -> None:

@@ -1,6 +1,6 @@
 """Imports point one way between the three sides of phbench: training (agents, loop, build,
-train) writes run folders through `phbench.rundir`, reporting (`phbench.results`) reads them
-through it, and neither `rundir` nor `results` imports training (docs/architecture.md §1)."""
+train) writes run folders through `phbench.rundir`, reporting (`phbench.report`) reads them
+through it, and `report` never imports training (docs/architecture.md §1)."""
 
 from __future__ import annotations
 
@@ -13,7 +13,7 @@ PACKAGE = Path(phbench.__file__).parent
 # What each side may import from phbench (first component after `phbench.`).
 ALLOWED = {
     "rundir": {"rundir", "metrics", "paths"},
-    "results": {"results", "rundir", "metrics", "paths"},
+    "report": {"report", "rundir", "metrics", "paths"},
 }
 
 
@@ -36,7 +36,7 @@ def phbench_imports(path: Path) -> set[str]:
 def test_run_folders_and_reporting_never_import_training() -> None:
     wrong = {}
     for side, allowed in ALLOWED.items():
-        for path in sorted((PACKAGE / side).rglob("*.py")):  # subpackages too (results/figures)
+        for path in sorted((PACKAGE / side).rglob("*.py")):  # subpackages too (report/tables, report/figures)
             if extra := phbench_imports(path) - allowed:
                 wrong[str(path.relative_to(PACKAGE))] = sorted(extra)
     assert wrong == {}
@@ -44,7 +44,7 @@ def test_run_folders_and_reporting_never_import_training() -> None:
 
 def test_training_never_imports_reporting() -> None:
     training = ["agent.py", "build.py", "loop.py", "train.py", "fork.py", "ph_dreamer.py"]
-    wrong = {name: "results" for name in training if "results" in phbench_imports(PACKAGE / name)}
+    wrong = {name: "report" for name in training if "report" in phbench_imports(PACKAGE / name)}
     assert wrong == {}
 
 
@@ -53,7 +53,7 @@ def test_the_check_sees_an_import_of_training(tmp_path) -> None:
     path = tmp_path / "probe.py"
     path.write_text(
         "import phbench.loop\nfrom phbench import build\n"
-        "def f():\n    from phbench.results import x\n",
+        "def f():\n    from phbench.report import x\n",
         encoding="utf-8",
     )
-    assert phbench_imports(path) == {"loop", "build", "results"}
+    assert phbench_imports(path) == {"loop", "build", "report"}

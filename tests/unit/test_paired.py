@@ -11,7 +11,7 @@ import torch
 
 from phbench.metrics.stats import t_interval
 from phbench.ph.constraints import CONSTRAINT_NAMES, DualAscent, action_l2_constraint
-from phbench.results import paired
+from phbench.report import paired
 from tests.helpers import make_agent
 
 
@@ -234,7 +234,7 @@ def test_the_paired_plan_forks_every_arm_from_each_parent_after_it(tmp_path) -> 
     """reproduce/paired.py: per parent, the parent, its gradient check and pair evaluation, then
     six forks (frozen twice) each followed by its evaluation; every fork needs its parent and
     carries its arm's overrides; a parent's jobs come before the next parent's."""
-    from phbench.results import catalog
+    from phbench.report import catalog
     from tests.scripts import load_script
 
     script = load_script("paired")

@@ -9,8 +9,8 @@ from pathlib import Path
 import pandas as pd
 import pytest
 
-from phbench.results import baselines, pilot
-from phbench.results.selection import ScoreRecord, Selection
+from phbench.report import pilot, trivial_policies
+from phbench.report.selection import ScoreRecord, Selection
 from tests.fixtures import runs as fixture
 from tests.scripts import load_script
 
@@ -42,7 +42,7 @@ def _baselines(random: dict[str, list[float]]) -> pd.DataFrame:
         for policy in ("random", "zero")
         for i, value in enumerate(values)
     ]
-    return pd.DataFrame(rows, columns=list(baselines.COLUMNS))
+    return pd.DataFrame(rows, columns=list(trivial_policies.COLUMNS))
 
 
 def _selection(*records: ScoreRecord) -> Selection:
@@ -111,11 +111,13 @@ def test_pilot_script_writes_the_pilot_table_beside_the_pilots_artefacts(tmp_pat
     for task in ("cheetah_run", "walker_walk"):  # reacher_easy not trained yet
         fixture._write_run(runs, "r2dreamer", task, 0, "cpu", complete=True)
     shutil.move(runs / fixture.EXPERIMENT, runs / "cpu_pilot")
-    base_dir = tmp_path / "baselines"
-    baselines.write_baselines(base_dir, "cheetah_run", {"random": [10.0, 30.0], "zero": [5.0]})
-    baselines.write_baselines(base_dir, "walker_walk", {"random": [100.0, 200.0], "zero": [50.0]})
+    base_dir = tmp_path / "trivial_policies"
+    trivial_policies.write_returns(base_dir, "cheetah_run", {"random": [10.0, 30.0], "zero": [5.0]})
+    trivial_policies.write_returns(
+        base_dir, "walker_walk", {"random": [100.0, 200.0], "zero": [50.0]}
+    )
     roots = {name: tmp_path / name for name in ("scores", "tables", "figures")}
-    argv = ["--no-run", "--runs-root", str(runs), "--baselines-dir", str(base_dir)]
+    argv = ["--no-run", "--runs-root", str(runs), "--policies-dir", str(base_dir)]
     for name, root in roots.items():
         argv += [f"--{name}-dir", str(root)]
     path = load_script("pilot").main(argv)
@@ -127,6 +129,6 @@ def test_pilot_script_writes_the_pilot_table_beside_the_pilots_artefacts(tmp_pat
     assert table["chosen"].tolist() == [True, False, False]
     out = capsys.readouterr().out
     assert "second task: cheetah_run (final return 20.00x random's)" in out
-    assert "python reproduce/baseline_policies.py reacher_easy --write" in out
+    assert "python reproduce/trivial_policies.py reacher_easy --write" in out
     assert (roots["tables"] / "cpu_pilot" / "cpu" / "table1_returns.csv").exists()
     assert (roots["figures"] / "cpu_pilot" / "cpu" / "learning_curves.png").exists()

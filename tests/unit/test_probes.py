@@ -7,7 +7,7 @@ import torch
 
 from phbench import probes
 from phbench.nets.rssm import State
-from phbench.results.table_specs import build_table
+from phbench.report.tables import build_table
 from tests.fixtures import runs as fixture
 
 REPO = Path(__file__).resolve().parents[2]

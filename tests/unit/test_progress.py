@@ -9,7 +9,7 @@ from pathlib import Path
 import pytest
 import torch
 
-from phbench.results import catalog, progress
+from phbench.report import catalog, progress
 from phbench.rundir import lock, manifest, records, scores
 from tests.scripts import load_script
 

@@ -1,4 +1,4 @@
-"""Copies of committed tables in a Markdown document (`phbench.results.readme`) and the script
+"""Copies of committed tables in a Markdown document (`phbench.report.readme`) and the script
 that refreshes them (`reproduce/readme_tables.py`)."""
 
 from __future__ import annotations
@@ -7,7 +7,7 @@ from pathlib import Path
 
 import pytest
 
-from phbench.results import readme
+from phbench.report import readme
 from tests.scripts import load_script
 
 TABLE = "Caption of the table.\n\n| a | b |\n|---|---|\n| 1 | 2 |\n\nLegend.\n"

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import pytest
 
-from phbench.results.seeds import FORMS, parse_seeds
+from phbench.seeds import FORMS, parse_seeds
 from tests.scripts import load_script
 
 

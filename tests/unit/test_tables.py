@@ -7,7 +7,7 @@ from pathlib import Path
 import pandas as pd
 import pytest
 
-from phbench.results import catalog, report, tables
+from phbench.report import artefacts, catalog, render
 from phbench.rundir import records
 from tests.fixtures import runs as fixture
 from tests.scripts import load_script
@@ -43,16 +43,16 @@ def _read(csv_text: str) -> pd.DataFrame:
     ],
 )
 def test_table_matches_golden(rendered: dict, tmp_path: Path, name: str) -> None:
-    paths = tables.write_table(rendered[name], tmp_path)
+    paths = render.write_table(rendered[name], tmp_path)
     for path in paths:
         assert path.read_text() == (GOLDEN / path.name).read_text(), path.name
     assert sorted(p.name for p in tmp_path.iterdir()) == sorted(
-        f"{name}.{suffix}" for suffix in tables.FORMATS
+        f"{name}.{suffix}" for suffix in render.FORMATS
     )
 
 
 def test_missing_cells_are_marked_not_averaged(rendered: dict) -> None:
-    table = _read(tables.to_csv(rendered["table1_returns"])).set_index(["id", "statistic"])
+    table = _read(render.to_csv(rendered["table1_returns"])).set_index(["id", "statistic"])
     dreamer = table.loc[("dreamerv3", "ours: best of seeds (the paper's statistic)")]
     assert dreamer["Walker-W"] == "--" and dreamer["Avg"] == "--"
     # hrssm has only a run of another budget: every cell of ours is missing.
@@ -63,18 +63,18 @@ def test_missing_cells_are_marked_not_averaged(rendered: dict) -> None:
     # The incomplete seed 1 of PH-Dreamer on walker_walk is left out: one seed, its return.
     cell = rendered["table1_returns"].cell("ph_dreamer", "best", "walker_walk")
     assert cell["n"] == 1 and cell["value"] == fixture.final_return("ph_dreamer", "walker_walk", 0)
-    tex = tables.to_latex(rendered["table1_returns"])
+    tex = render.to_latex(rendered["table1_returns"])
     assert "DreamerV3 / Walker-W" in tex and "& -- &" in tex
     assert "\\resizebox{\\linewidth}{!}{%\n\\begin{tabular}" in tex and "\\end{tabular}}" in tex
 
 
 def test_fewer_than_three_seeds_print_the_count_not_an_interval(rendered: dict) -> None:
-    table = _read(tables.to_csv(rendered["table1_returns"])).set_index(["id", "statistic"])
+    table = _read(render.to_csv(rendered["table1_returns"])).set_index(["id", "statistic"])
     t = table.loc[("r2dreamer", "ours: mean [95% t CI]")]
     assert t["Cheetah-Run"] == "405.0 (n=2)" and "[" not in "".join(t)
     assert table.loc[("ph_dreamer", "ours: mean [95% t CI]")]["Walker-W"] == "650.0 (n=1)"
     assert not any("IQM" in label for _, label in table.index)  # no cell has 5 seeds
-    three = tables.format_cell(
+    three = render.format_cell(
         {"status": "ok", "value": 1.0, "std": float("nan"), "low": 0.5, "high": 1.5, "n": 3},
         1,
         interval=True,
@@ -84,41 +84,41 @@ def test_fewer_than_three_seeds_print_the_count_not_an_interval(rendered: dict) 
 
 def test_a_value_that_rounds_to_zero_prints_without_a_sign() -> None:
     tiny = {"status": "ok", "value": -1e-12, "std": float("nan"), "low": -0.004, "high": 0.3}
-    assert tables.format_cell({**tiny, "n": 3}, 2) == "0.00 [0.00, 0.30]"
-    assert tables.format_cell({**tiny, "value": -0.006, "n": 3}, 2) == "-0.01 [0.00, 0.30]"
+    assert render.format_cell({**tiny, "n": 3}, 2) == "0.00 [0.00, 0.30]"
+    assert render.format_cell({**tiny, "value": -0.006, "n": 3}, 2) == "-0.01 [0.00, 0.30]"
 
 
 def test_paper_numbers_in_paper_rows(rendered: dict) -> None:
-    table = _read(tables.to_csv(rendered["table1_returns"])).set_index(["id", "statistic"])
+    table = _read(render.to_csv(rendered["table1_returns"])).set_index(["id", "statistic"])
     paper = table.loc[("ph_dreamer", "paper: best of seeds")]
     # Avg: the paper's numbers averaged over this table's two tasks, not its six-task 789.2.
     assert (paper["Cheetah-Run"], paper["Walker-W"], paper["Avg"]) == ("798.6", "967.2", "882.9")
-    imagined = _read(tables.to_csv(rendered["table1_imagined"])).set_index(["id", "statistic"])
+    imagined = _read(render.to_csv(rendered["table1_imagined"])).set_index(["id", "statistic"])
     assert imagined.loc[("r2dreamer", "paper"), "Cheetah-Run"] == "594.8 ± 77.3"
-    energy = _read(tables.to_csv(rendered["table3_energy"])).set_index(["id", "statistic"])
+    energy = _read(render.to_csv(rendered["table3_energy"])).set_index(["id", "statistic"])
     assert energy.loc[("ph_dreamer", "paper"), "TEC vs R2 (%)"] == "-7.80"
-    phase = _read(tables.to_csv(rendered["table2_phase_volume"])).set_index(["id", "statistic"])
+    phase = _read(render.to_csv(rendered["table2_phase_volume"])).set_index(["id", "statistic"])
     assert phase.loc[("cheetah_run", "paper"), "Delta S (%)"] == "7.35"
 
 
 def test_caption_states_what_was_run_and_not_a_reproduction(rendered: dict) -> None:
-    caption = tables.caption(rendered["table1_returns"])
+    caption = render.caption(rendered["table1_returns"])
     assert "budget 'smoke'" in caption and "1,000 env frames" in caption
     assert "model 'tiny'" in caption and "train ratio 16" in caption
     assert "1-2 seed(s) per cell" in caption and "NOT the paper's protocol" in caption
 
 
 def test_best_is_bold_per_column_and_direction(rendered: dict) -> None:
-    assert tables.bold_cells(rendered["table1_returns"]) == {
+    assert render.bold_cells(rendered["table1_returns"]) == {
         ("ph_dreamer", "cheetah_run"),
         ("ph_dreamer", "walker_walk"),
         ("ph_dreamer", "avg"),
     }
-    assert tables.bold_cells(rendered["table2_phase_volume"]) == {
+    assert render.bold_cells(rendered["table2_phase_volume"]) == {
         ("cheetah_run", "ph_dreamer"),
         ("walker_domain", "ph_dreamer"),
     }
-    assert tables.bold_cells(rendered["table3_energy"]) == {
+    assert render.bold_cells(rendered["table3_energy"]) == {
         ("ph_dreamer", "tec"),
         ("ph_dreamer", "msj"),
     }
@@ -146,7 +146,7 @@ def test_corrupt_run_is_named(tmp_path: Path) -> None:
 
 
 def test_figures_written_as_png_and_pdf(chosen, tmp_path: Path) -> None:
-    paths = report.write_figures(chosen, tmp_path, fixture.TASKS)
+    paths = artefacts.write_figures(chosen, tmp_path, fixture.TASKS)
     names = sorted(p.name for p in paths)
     stems = [
         "energy_alignment",
@@ -204,7 +204,7 @@ def test_reproduce_table1_no_run_matches_golden(
 def test_learning_curves_draw_the_baselines_and_where_stage2_begins() -> None:
     """Each panel gets a horizontal line at the random and the zero policy's mean return on its
     task, and panels with PH-Dreamer a vertical line where its stage 2 begins."""
-    from phbench.results.figures.curves import learning_curves_figure
+    from phbench.report.figures.curves import learning_curves_figure
 
     rows = pd.DataFrame(
         [
@@ -225,7 +225,7 @@ def test_learning_curves_draw_the_baselines_and_where_stage2_begins() -> None:
         ("without", "walker_stand", ["dreamerv3"]),
     ]
     fig = learning_curves_figure(
-        rows, panels, "t", baselines=baselines, stage2_frames={"walker_stand": 1600.0}
+        rows, panels, "t", policy_returns=baselines, stage2_frames={"walker_stand": 1600.0}
     )
     with_ph, without = fig.axes[:2]
 

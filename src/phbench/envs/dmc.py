@@ -65,7 +65,7 @@ class DMCEnv:
         time_limit: episode length in env (control) steps.
         camera: camera id; default 0 (quadruped 2, fish 3).
         render: False gives black frames instead of rendered ones (for policies that do not
-            look, e.g. `reproduce/baseline_policies.py`; rendering is most of a step's time).
+            look, e.g. `reproduce/trivial_policies.py`; rendering is most of a step's time).
     """
 
     def __init__(

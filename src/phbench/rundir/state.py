@@ -1,4 +1,4 @@
-"""Where one run stands: the words `phbench-report`, `reproduce/study.py --status` and
+"""Where one run stands: the words `phbench-status`, `reproduce/study.py --status` and
 `reproduce/paired.py --status` use for a run folder or a grid cell, and how they are read.
 
     scored                 its score folder holds score.json (committed, or ready to be)

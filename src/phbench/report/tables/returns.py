@@ -8,8 +8,9 @@ from typing import Any
 import numpy as np
 
 from phbench.metrics import imagination, returns, stats
-from phbench.results import baselines, catalog
-from phbench.results.table_specs.cells import (
+from phbench.report import catalog, trivial_policies
+from phbench.report.tabledata import MIN_CI_SEEDS, cell
+from phbench.report.tables.cells import (
     avg_cell,
     difference_cell,
     final_returns,
@@ -17,8 +18,7 @@ from phbench.results.table_specs.cells import (
     paper_cells,
     seed_values,
 )
-from phbench.results.table_specs.spec import Computed, Context, Stat, TableSpec, TaskColumns
-from phbench.results.tabledata import MIN_CI_SEEDS, cell
+from phbench.report.tables.spec import Computed, Context, Stat, TableSpec, TaskColumns
 from phbench.rundir import score_stats
 
 
@@ -151,8 +151,8 @@ def baselines_sentences(context: Context) -> list[dict[str, str]]:
     out = []
     for task in context.tasks:
         parts = []
-        for policy, text in baselines.POLICIES.items():
-            values = baselines.returns_of(context.baselines, task, policy)
+        for policy, text in trivial_policies.POLICIES.items():
+            values = trivial_policies.returns_of(context.policy_returns, task, policy)
             if values.size:
                 spread = f" ± {values.std(ddof=1):.1f}" if values.size > 1 else ""
                 episodes = f"{values.size} episode{'s' if values.size > 1 else ''}"
@@ -172,8 +172,8 @@ def versus_baselines_cells(context: Context) -> Computed:
     finals = final_returns(context.selection, methods, tasks)
     summary = returns.across_seeds(finals).set_index(["method", "task"])
     policy_returns = {
-        p: {t: baselines.returns_of(context.baselines, t, p) for t in tasks}
-        for p in baselines.POLICIES
+        p: {t: trivial_policies.returns_of(context.policy_returns, t, p) for t in tasks}
+        for p in trivial_policies.POLICIES
     }
     # Each column's tasks: a task's own, and all of them for the average.
     column_tasks = {t: [t] for t in tasks} | ({"avg": list(tasks)} if "avg" in columns else {})
@@ -190,7 +190,7 @@ def versus_baselines_cells(context: Context) -> Computed:
             ]
     single = [
         f"{text} on {catalog.task_label(t)}"
-        for p, text in baselines.POLICIES.items()
+        for p, text in trivial_policies.POLICIES.items()
         for t in tasks
         if policy_returns[p][t].size == 1
     ]
@@ -204,7 +204,10 @@ VERSUS_BASELINES = TableSpec(
     columns=TaskColumns(decimals=1),  # differences to fixed policies: no row is the best
     stats=(
         Stat("mean", "final return: mean ± std"),
-        *(Stat(p, f"minus {text} [Welch t CI]", ci=True) for p, text in baselines.POLICIES.items()),
+        *(
+            Stat(p, f"minus {text} [Welch t CI]", ci=True)
+            for p, text in trivial_policies.POLICIES.items()
+        ),
     ),
     # Nothing is bold; a run-less cell of the bold stat is named in the footnote.
     bold_stat="mean",

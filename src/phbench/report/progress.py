@@ -2,7 +2,7 @@
 
 Each (method, task, seed) cell of the grid is in one of the states of `phbench.rundir.state`
 (scored, complete, checkpointed, checkpoint unreadable, no checkpoint, not started), and a cell
-not finished may be training now. `phbench-report` shows the records of the run folders that
+not finished may be training now. `phbench-status` shows the records of the run folders that
 exist; this is the grid's view, with the cells that have no folder here (scored elsewhere, or
 not started).
 
@@ -23,7 +23,7 @@ from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
-from phbench.results import catalog
+from phbench.report import catalog
 from phbench.rundir import records, scores, state
 
 STATES = state.STATES

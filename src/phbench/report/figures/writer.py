@@ -9,14 +9,14 @@ from pathlib import Path
 import pandas as pd
 
 from phbench.metrics import control
-from phbench.results import catalog
-from phbench.results.catalog import PH_METHOD
-from phbench.results.figures.alignment import energy_alignment_figure
-from phbench.results.figures.curves import curve_panels, learning_curves_figure, stage2_start
-from phbench.results.figures.energy_return import energy_and_returns, energy_vs_return_figure
-from phbench.results.figures.phase_space import phase_space_figure
-from phbench.results.figures.save import save_figure
-from phbench.results.selection import ScoreRecord, Selection
+from phbench.report import catalog
+from phbench.report.catalog import PH_METHOD
+from phbench.report.figures.alignment import energy_alignment_figure
+from phbench.report.figures.curves import curve_panels, learning_curves_figure, stage2_start
+from phbench.report.figures.energy_return import energy_and_returns, energy_vs_return_figure
+from phbench.report.figures.phase_space import phase_space_figure
+from phbench.report.figures.save import save_figure
+from phbench.report.selection import ScoreRecord, Selection
 from phbench.rundir import score_stats
 
 
@@ -32,10 +32,10 @@ def figures_from_selection(
     out_dir: Path | str,
     methods: Sequence[str],
     tasks: Sequence[str],
-    baselines: pd.DataFrame | None = None,
+    policy_returns: pd.DataFrame | None = None,
 ) -> list[Path]:
     """Every figure of a selection of complete runs; figures lacking their inputs are skipped.
-    `baselines`: the random and zero-action returns drawn in the learning curves.
+    `policy_returns`: the random and zero-action returns drawn in the learning curves.
 
     Writes ``learning_curves``, ``phase_space_<task>`` (R2-Dreamer and PH-Dreamer h^phys and
     PH-Dreamer x, lowest seed with stored states) and ``energy_alignment`` (PH-Dreamer, lowest
@@ -56,7 +56,7 @@ def figures_from_selection(
             rows,
             curve_panels(methods, tasks),
             f"Evaluation return; {tag}",
-            baselines=baselines,
+            policy_returns=policy_returns,
             stage2_frames={t: f for t in tasks if (f := stage2_start(selection, t)) is not None},
         )
         paths += save_figure(fig, out_dir, "learning_curves")

@@ -8,7 +8,7 @@ from collections.abc import Mapping
 import numpy as np
 from matplotlib.figure import Figure
 
-from phbench.results.selection import ScoreRecord
+from phbench.report.selection import ScoreRecord
 
 INSET_STEPS = 60  # Figure 3's zoom: agent steps where the true energy varies most
 

@@ -21,8 +21,8 @@ import numpy as np
 import pandas as pd
 
 from phbench.metrics import action_gradient
-from phbench.results import paired
-from phbench.results.figures.save import save_figure
+from phbench.report import paired
+from phbench.report.figures.save import save_figure
 from phbench.rundir import records
 
 MEASURE_LABELS = {"return": "return difference", "tec": "log TEC ratio", "msj": "log MSJ ratio"}

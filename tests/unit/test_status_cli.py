@@ -1,4 +1,4 @@
-"""The installed console scripts, and phbench-report on the fixture runs."""
+"""The installed console scripts, and phbench-status on the fixture runs."""
 
 from __future__ import annotations
 
@@ -31,13 +31,13 @@ def test_pyproject_scripts_are_the_installed_ones() -> None:
     import tomllib
 
     declared = tomllib.loads(Path(__file__).parents[2].joinpath("pyproject.toml").read_text())
-    assert sorted(declared["project"]["scripts"]) == OURS == ["phbench-report", "phbench-train"]
+    assert sorted(declared["project"]["scripts"]) == OURS == ["phbench-status", "phbench-train"]
 
 
 @pytest.mark.parametrize("name", OURS)
 def test_entry_point_loads_and_is_installed(name: str) -> None:
     """The function each console script calls imports (the failure of a script whose module is
-    missing), and pip put the script beside this interpreter. phbench-report runs below;
+    missing), and pip put the script beside this interpreter. phbench-status runs below;
     phbench-train's command runs in the smoke tests (`python -m phbench.train`)."""
     assert callable(SCRIPTS[name].load())
     assert os.access(installed(name), os.X_OK)
@@ -45,10 +45,10 @@ def test_entry_point_loads_and_is_installed(name: str) -> None:
 
 def test_installed_report_script_runs() -> None:
     proc = subprocess.run(
-        [installed("phbench-report"), "--help"], capture_output=True, text=True, timeout=600
+        [installed("phbench-status"), "--help"], capture_output=True, text=True, timeout=600
     )
     assert proc.returncode == 0, proc.stderr[-2000:]
-    assert proc.stdout.startswith("usage: phbench-report")
+    assert proc.stdout.startswith("usage: phbench-status")
 
 
 @pytest.fixture(scope="module")
@@ -62,7 +62,7 @@ def runs_root(tmp_path_factory) -> Path:
 
 def report(*args: str) -> subprocess.CompletedProcess:
     return subprocess.run(
-        [installed("phbench-report"), *args], capture_output=True, text=True, timeout=600
+        [installed("phbench-status"), *args], capture_output=True, text=True, timeout=600
     )
 
 

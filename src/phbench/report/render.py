@@ -18,8 +18,8 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from phbench.results import catalog
-from phbench.results.tabledata import MIN_CI_SEEDS, TableData
+from phbench.report import catalog
+from phbench.report.tabledata import MIN_CI_SEEDS, TableData
 from phbench.rundir import records
 
 # Status of a cell that holds no number -> its mark, and the legend of each mark.
@@ -38,7 +38,7 @@ _LEGEND = {
     "n/a": "does not apply to the run (no energy model; no evaluation before the last)",
     "n/m": "not measured (the run's checkpoint was gone before reproduce/diagnose.py ran)",
     "n/b": "no baseline episodes for the task (for an average: for one of its tasks; "
-    "reproduce/baseline_policies.py <task> --write measures them)",
+    "reproduce/trivial_policies.py <task> --write measures them)",
     "nan": "undefined for the run (e.g. the Pearson r of a constant energy)",
     "n/l": "not in the run's committed records (exported before the column was kept)",
 }

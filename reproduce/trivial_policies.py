@@ -1,13 +1,14 @@
 """Returns of two policies that learn nothing, on a DMC task (the learning check's baselines).
 
-    python reproduce/baseline_policies.py cartpole_balance --episodes 10 [--write]
+    python reproduce/trivial_policies.py cartpole_balance --episodes 10 [--write]
 
 Same env wrapper as training (action repeat 2, time limit 1000 env frames). `random`: uniform
 actions in [-1, 1]. `zero`: the action 0 at every step, i.e. what an untrained actor does in
 evaluation (its mean action starts near 0). On cartpole_balance doing nothing keeps the pole
 up for a while and scores far above random, so a learner must beat both to show it learned.
-`--write` saves the returns to results/baselines/<task>.csv (`phbench.results.baselines`),
-where the learning-curve figures find them. Frames are not rendered: neither policy looks.
+`--write` saves the returns to results/trivial_policies/<task>.csv
+(`phbench.report.trivial_policies`), where the learning-curve figures find them.
+Frames are not rendered: neither policy looks.
 """
 
 from __future__ import annotations
@@ -17,10 +18,10 @@ import argparse
 import numpy as np
 
 from phbench.envs.dmc import DMCEnv
-from phbench.results import baselines
-from phbench.results.baselines import BASELINES_DIR, write_baselines
+from phbench.report import trivial_policies
+from phbench.report.trivial_policies import POLICIES_DIR, write_returns
 
-POLICIES = tuple(baselines.POLICIES)
+POLICIES = tuple(trivial_policies.POLICIES)
 
 
 def baseline_returns(task: str, episodes: int, policy: str, seed: int = 0) -> np.ndarray:
@@ -48,7 +49,7 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("task")
     parser.add_argument("--episodes", type=int, default=10)
-    parser.add_argument("--write", action="store_true", help=f"save to {BASELINES_DIR}/")
+    parser.add_argument("--write", action="store_true", help=f"save to {POLICIES_DIR}/")
     args = parser.parse_args()
     returns = {p: baseline_returns(args.task, args.episodes, p) for p in POLICIES}
     for policy, values in returns.items():
@@ -57,7 +58,7 @@ def main() -> None:
             f"{values.std(ddof=1):.1f} over {len(values)} episodes"
         )
     if args.write:
-        print(f"wrote {write_baselines(BASELINES_DIR, args.task, returns)}")
+        print(f"wrote {write_returns(POLICIES_DIR, args.task, returns)}")
 
 
 if __name__ == "__main__":

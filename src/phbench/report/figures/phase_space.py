@@ -12,7 +12,7 @@ from matplotlib.cm import ScalarMappable
 from matplotlib.colors import Normalize
 from matplotlib.figure import Figure
 
-from phbench.results.selection import ScoreRecord
+from phbench.report.selection import ScoreRecord
 from phbench.rundir import score_stats
 
 TIME_CMAP = "viridis"

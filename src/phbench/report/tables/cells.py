@@ -10,8 +10,8 @@ import numpy as np
 import pandas as pd
 
 from phbench.metrics import control, stats
-from phbench.results.selection import Selection
-from phbench.results.tabledata import MIN_CI_SEEDS, cell
+from phbench.report.selection import Selection
+from phbench.report.tabledata import MIN_CI_SEEDS, cell
 
 MSJ_UNIT = 1e6  # tables print MSJ in millions (walker's is 1e7-1e9)
 MSJ_LABEL = "MSJ (1e6)"

@@ -1,7 +1,7 @@
-"""Returns of two policies that learn nothing, per task: `results/baselines/<task>.csv`.
+"""Returns of two policies that learn nothing, per task: `results/trivial_policies/<task>.csv`.
 
 `random` draws uniform actions in [-1, 1], `zero` sends 0 at every step (what an untrained
-actor executes in evaluation). `reproduce/baseline_policies.py <task> --write` writes a task's
+actor executes in evaluation). `reproduce/trivial_policies.py <task> --write` writes a task's
 file; the learning curves draw both means as horizontal lines, and a method's return is read
 against them. One row per episode: `task, policy, episode, return`.
 """
@@ -16,17 +16,17 @@ import pandas as pd
 
 from phbench.rundir.records import atomic_write_text
 
-BASELINES_DIR = Path("results/baselines")
+POLICIES_DIR = Path("results/trivial_policies")
 COLUMNS = ("task", "policy", "episode", "return")
-# The policies (measured by reproduce/baseline_policies.py), with the label tables print.
+# The policies (measured by reproduce/trivial_policies.py), with the label tables print.
 POLICIES = {"random": "random actions", "zero": "zero action"}
 
 
-def baseline_path(folder: Path | str, task: str) -> Path:
+def returns_path(folder: Path | str, task: str) -> Path:
     return Path(folder) / f"{task}.csv"
 
 
-def write_baselines(folder: Path | str, task: str, returns: Mapping[str, np.ndarray]) -> Path:
+def write_returns(folder: Path | str, task: str, returns: Mapping[str, np.ndarray]) -> Path:
     """Write `returns[policy]` (episodes,) of one task atomically; returns the path."""
     frame = pd.DataFrame(
         [
@@ -36,25 +36,25 @@ def write_baselines(folder: Path | str, task: str, returns: Mapping[str, np.ndar
         ],
         columns=COLUMNS,
     )
-    path = baseline_path(folder, task)
+    path = returns_path(folder, task)
     path.parent.mkdir(parents=True, exist_ok=True)
     atomic_write_text(path, frame.to_csv(index=False, float_format="%.6g"))
     return path
 
 
 def returns_of(frame: pd.DataFrame, task: str, policy: str) -> np.ndarray:
-    """(episodes,) returns of `policy` on `task` in a `load_baselines` frame; empty where the
+    """(episodes,) returns of `policy` on `task` in a `load_returns` frame; empty where the
     policy was not measured there."""
     rows = (frame["task"] == task) & (frame["policy"] == policy)
     return frame.loc[rows, "return"].to_numpy(np.float64)
 
 
-def load_baselines(folder: Path | str | None, tasks: Sequence[str]) -> pd.DataFrame:
+def load_returns(folder: Path | str | None, tasks: Sequence[str]) -> pd.DataFrame:
     """The rows of the tasks that have a file (an empty frame with `COLUMNS` if none does)."""
     frames = [
         pd.read_csv(path)
         for task in tasks
-        if folder is not None and (path := baseline_path(folder, task)).exists()
+        if folder is not None and (path := returns_path(folder, task)).exists()
     ]
     if not frames:
         return pd.DataFrame(columns=list(COLUMNS))

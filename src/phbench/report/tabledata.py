@@ -25,7 +25,7 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
-from phbench.results.selection import Protocol
+from phbench.report.selection import Protocol
 
 CELL_COLUMNS = ["row", "stat", "column", "value", "std", "low", "high", "n", "status"]
 MIN_CI_SEEDS = 3  # fewer seeds in a cell: its seed count is printed instead of an interval

@@ -10,12 +10,12 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
-from phbench.results import catalog
-from phbench.results.selection import Selection
-from phbench.results.table_specs.cells import MSJ_LABEL, MSJ_UNIT, number_cell
-from phbench.results.table_specs.returns import baselines_sentences
-from phbench.results.table_specs.spec import Column, Computed, Context, Stat, TableSpec
-from phbench.results.tabledata import cell
+from phbench.report import catalog
+from phbench.report.selection import Selection
+from phbench.report.tabledata import cell
+from phbench.report.tables.cells import MSJ_LABEL, MSJ_UNIT, number_cell
+from phbench.report.tables.returns import baselines_sentences
+from phbench.report.tables.spec import Column, Computed, Context, Stat, TableSpec
 from phbench.rundir import scores
 
 RUN_COLUMNS = (

@@ -11,10 +11,11 @@ import numpy as np
 import pandas as pd
 
 from phbench.metrics import control, stats
-from phbench.results import catalog
-from phbench.results.catalog import PH_METHOD
-from phbench.results.selection import Selection
-from phbench.results.table_specs.cells import (
+from phbench.report import catalog
+from phbench.report.catalog import PH_METHOD
+from phbench.report.selection import Selection
+from phbench.report.tabledata import MIN_CI_SEEDS, cell
+from phbench.report.tables.cells import (
     MSJ_LABEL,
     MSJ_UNIT,
     avg_cell,
@@ -22,8 +23,7 @@ from phbench.results.table_specs.cells import (
     run_energy,
     seed_values,
 )
-from phbench.results.table_specs.spec import Column, Computed, Context, Stat, TableSpec
-from phbench.results.tabledata import MIN_CI_SEEDS, cell
+from phbench.report.tables.spec import Column, Computed, Context, Stat, TableSpec
 
 SEEDS = "seeds"  # the fewest seeds of a task behind a row's Table 3 numbers
 ENERGY_COLUMNS = (

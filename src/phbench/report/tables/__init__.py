@@ -13,20 +13,20 @@ from pathlib import Path
 import pandas as pd
 
 from phbench.metrics import stats
-from phbench.results.selection import Selection
-from phbench.results.table_specs.compute import COMPUTE
-from phbench.results.table_specs.energy import (
+from phbench.report.selection import Selection
+from phbench.report.tabledata import TableData
+from phbench.report.tables.compute import COMPUTE
+from phbench.report.tables.energy import (
     ABLATIONS,
     DIFFERENCES,
     ENERGY_ALIGNMENT,
     TABLE3_ENERGY,
 )
-from phbench.results.table_specs.per_run import DIAGNOSTICS, RUNS
-from phbench.results.table_specs.phase_volume import TABLE2_PHASE_VOLUME
-from phbench.results.table_specs.returns import TABLE1_IMAGINED, TABLE1_RETURNS, VERSUS_BASELINES
-from phbench.results.table_specs.spec import Context, TableSpec, build
-from phbench.results.table_specs.summary import SUMMARY
-from phbench.results.tabledata import TableData
+from phbench.report.tables.per_run import DIAGNOSTICS, RUNS
+from phbench.report.tables.phase_volume import TABLE2_PHASE_VOLUME
+from phbench.report.tables.returns import TABLE1_IMAGINED, TABLE1_RETURNS, VERSUS_BASELINES
+from phbench.report.tables.spec import Context, TableSpec, build
+from phbench.report.tables.summary import SUMMARY
 
 SPECS: dict[str, TableSpec] = {
     spec.name: spec
@@ -65,7 +65,7 @@ def build_table(
     tasks: Sequence[str],
     *,
     reference: dict[str, pd.DataFrame] | None = None,
-    baselines: pd.DataFrame | None = None,
+    policy_returns: pd.DataFrame | None = None,
     seeds: Sequence[int] = (),
     bootstrap_reps: int = stats.BOOTSTRAP_REPS,
 ) -> TableData:
@@ -82,7 +82,7 @@ def build_table(
         rows=tuple(rows),
         tasks=tuple(tasks),
         reference=reference or {},
-        baselines=baselines,
+        policy_returns=policy_returns,
         seeds=tuple(seeds),
         bootstrap_reps=bootstrap_reps,
     )

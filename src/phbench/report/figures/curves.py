@@ -10,13 +10,13 @@ import pandas as pd
 from matplotlib.figure import Figure
 
 from phbench.metrics import control, returns
-from phbench.results import catalog
-from phbench.results.baselines import POLICIES, returns_of
-from phbench.results.catalog import PH_METHOD
-from phbench.results.selection import Selection
+from phbench.report import catalog
+from phbench.report.catalog import PH_METHOD
+from phbench.report.selection import Selection
+from phbench.report.trivial_policies import POLICIES, returns_of
 
-# Dash patterns of the baseline policies' horizontal lines, in baselines.POLICIES' order (cycled
-# if it grows); "-." is kept for the stage-2 marker.
+# Dash patterns of the trivial policies' horizontal lines, in trivial_policies.POLICIES' order
+# (cycled if it grows); "-." is kept for the stage-2 marker.
 BASELINE_LINESTYLES = ("--", ":", (0, (5, 1, 1, 1, 1, 1)), (0, (1, 3)))
 
 
@@ -35,7 +35,7 @@ def learning_curves_figure(
     title: str,
     grid_points: int = 101,
     seed: int = 0,
-    baselines: pd.DataFrame | None = None,
+    policy_returns: pd.DataFrame | None = None,
     stage2_frames: Mapping[str, float] | None = None,
 ) -> Figure:
     """Evaluation return vs env frames: mean over seeds with a 95% band over seeds.
@@ -53,7 +53,7 @@ def learning_curves_figure(
         title: Figure title (says what was run).
         grid_points: Points of the common env-frame grid.
         seed: Seed of the bootstrap, for reproducible bands.
-        baselines: `phbench.results.baselines` rows (task, policy, episode, return).
+        policy_returns: `phbench.report.trivial_policies` rows (task, policy, episode, return).
         stage2_frames: per task, the env frame at which PH-Dreamer's stage 2 begins.
     """
     max_frames = int(eval_rows["env_frames"].max()) if len(eval_rows) else 0
@@ -67,7 +67,7 @@ def learning_curves_figure(
     axes = fig.subplots(rows, columns, squeeze=False, sharey=len(tasks) == 1).ravel()
     counts = eval_rows[eval_rows["task"].isin(tasks)].groupby(["method", "task"])["seed"].nunique()
     handles: dict[str, object] = {}
-    policies = POLICIES if baselines is not None else ()  # horizontal lines on every panel
+    policies = POLICIES if policy_returns is not None else ()  # horizontal lines on every panel
     for ax, (name, task, methods) in zip(axes, panels, strict=False):
         part = bands[bands["task"] == task]
         if part.empty:
@@ -86,7 +86,7 @@ def learning_curves_figure(
             )
             handles.setdefault(label, line)
         for policy, style in zip(policies, itertools.cycle(BASELINE_LINESTYLES)):
-            values = returns_of(baselines, task, policy)
+            values = returns_of(policy_returns, task, policy)
             if values.size:
                 line = ax.axhline(values.mean(), color="0.4", ls=style, lw=1.0)
                 handles.setdefault(f"{policy} policy (mean of {values.size} episodes)", line)

@@ -10,8 +10,8 @@ from typing import Any
 
 import numpy as np
 
-from phbench.results.table_specs.spec import Column, Computed, Context, Stat, TableSpec, labels
-from phbench.results.tabledata import cell
+from phbench.report.tabledata import cell
+from phbench.report.tables.spec import Column, Computed, Context, Stat, TableSpec, labels
 from phbench.rundir import manifest, records
 
 UNKNOWN_MACHINE = "machine unknown or mixed"

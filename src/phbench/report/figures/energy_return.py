@@ -8,8 +8,8 @@ from collections.abc import Sequence
 import pandas as pd
 from matplotlib.figure import Figure
 
-from phbench.results import catalog
-from phbench.results.selection import Selection
+from phbench.report import catalog
+from phbench.report.selection import Selection
 
 
 def energy_and_returns(

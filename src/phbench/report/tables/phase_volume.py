@@ -8,9 +8,9 @@ from typing import Any
 import numpy as np
 
 from phbench.metrics import control, phase_volume
-from phbench.results.catalog import PH_METHOD
-from phbench.results.table_specs.spec import Column, Computed, Context, TableSpec
-from phbench.results.tabledata import cell
+from phbench.report.catalog import PH_METHOD
+from phbench.report.tabledata import cell
+from phbench.report.tables.spec import Column, Computed, Context, TableSpec
 
 
 def _lpv(record, key: str, source: str) -> tuple[float, str | None]:

@@ -23,15 +23,15 @@ from pathlib import Path
 import pandas as pd
 
 from phbench.paths import FIGURES_ROOT, RUNS_ROOT, SCORES_ROOT, TABLES_ROOT
-from phbench.results import baselines, catalog, selection, tables
-from phbench.results.figures import writer
-from phbench.results.selection import Selection
-from phbench.results.table_specs import SPECS, TABLES, build_table, load_reference
-from phbench.results.tabledata import TableData
+from phbench.report import catalog, render, selection, trivial_policies
+from phbench.report.figures import writer
+from phbench.report.selection import Selection
+from phbench.report.tabledata import TableData
+from phbench.report.tables import SPECS, TABLES, build_table, load_reference
 from phbench.rundir import export
 
 REFERENCE_DIR = Path("results/reference")
-BASELINES_DIR = baselines.BASELINES_DIR
+POLICIES_DIR = trivial_policies.POLICIES_DIR
 
 
 class EmptierTable(RuntimeError):
@@ -99,7 +99,7 @@ def build_tables(
     tasks: Sequence[str] | None = None,
     methods: Sequence[str] | None = None,
     reference_dir: Path | str | None = REFERENCE_DIR,
-    baselines_dir: Path | str | None = BASELINES_DIR,
+    policies_dir: Path | str | None = POLICIES_DIR,
 ) -> list[TableData]:
     """The named tables of a selection; `methods` replaces every table's rows when given. A table
     without rows (energy alignment when no method has an energy model) is left out."""
@@ -108,7 +108,7 @@ def build_tables(
     if unknown:
         raise ValueError(f"unknown table '{unknown[0]}'; valid: {', '.join(TABLES)}")
     reference = load_reference(reference_dir)
-    policies = baselines.load_baselines(baselines_dir, tasks)
+    policies = trivial_policies.load_returns(policies_dir, tasks)
     seeds = grid_seeds(chosen)
     built = [
         build_table(
@@ -117,7 +117,7 @@ def build_tables(
             tuple(methods) if methods else rows(name, chosen.experiment),
             tasks,
             reference=reference,
-            baselines=policies,
+            policy_returns=policies,
             seeds=seeds,
         )
         for name in names
@@ -136,11 +136,11 @@ def grid_seeds(chosen: Selection) -> tuple[int, ...]:
 
 
 def filled_cells(csv_text: str) -> int:
-    """Numbers in our (non-paper) sub-rows of a table CSV written by `tables.to_csv`."""
+    """Numbers in our (non-paper) sub-rows of a table CSV written by `render.to_csv`."""
     frame = pd.read_csv(io.StringIO(csv_text), comment="#", dtype=str, keep_default_na=False)
     ours = frame[~frame["statistic"].str.startswith("paper")]
     body = ours.drop(columns=["id", "row", "statistic"])
-    marks = {*tables.MARKS.values(), ""}
+    marks = {*render.MARKS.values(), ""}
     return int(body.map(lambda text: text not in marks).to_numpy().sum())
 
 
@@ -155,7 +155,7 @@ def write_tables(built: Sequence[TableData], out: Path | str, force: bool = Fals
     for data in built:
         existing = out / f"{data.name}.csv"
         if not force and existing.exists():
-            before, after = filled_cells(existing.read_text()), filled_cells(tables.to_csv(data))
+            before, after = filled_cells(existing.read_text()), filled_cells(render.to_csv(data))
             if after < before:
                 raise EmptierTable(
                     f"{existing} holds {before} numbers, the new {data.name} {after}: not "
@@ -163,7 +163,7 @@ def write_tables(built: Sequence[TableData], out: Path | str, force: bool = Fals
                 )
     paths = []
     for data in built:
-        paths += tables.write_table(data, out)
+        paths += render.write_table(data, out)
     return paths
 
 
@@ -172,17 +172,17 @@ def write_figures(
     out: Path | str,
     tasks: Sequence[str] | None = None,
     methods: Sequence[str] | None = None,
-    baselines_dir: Path | str | None = BASELINES_DIR,
+    policies_dir: Path | str | None = POLICIES_DIR,
 ) -> list[Path]:
     """Learning curves, Figure 2 per task and Figure 3 of a selection, into `out`; `methods`
     (default: Table 1's rows) are the learning curves' methods; the curves show the baseline
-    policies' returns found in `baselines_dir`."""
+    policies' returns found in `policies_dir`."""
     tasks = tuple(tasks or columns(chosen.experiment, chosen))
     methods = tuple(methods or rows("table1_returns", chosen.experiment))
     present = [m for m in methods if any(chosen.cell(m, t) for t in tasks)]
     order = catalog.method_order()  # figures list methods in the paper's order
     present.sort(key=lambda m: order.index(m) if m in order else len(order))
-    base = baselines.load_baselines(baselines_dir, tasks)
+    base = trivial_policies.load_returns(policies_dir, tasks)
     return writer.figures_from_selection(chosen, out, present, tasks, base)
 
 
@@ -196,13 +196,13 @@ def report(
     figures_root: Path | str = FIGURES_ROOT,
     reference_dir: Path | str | None = REFERENCE_DIR,
     force: bool = False,
-    baselines_dir: Path | str | None = BASELINES_DIR,
+    policies_dir: Path | str | None = POLICIES_DIR,
 ) -> list[Path]:
     """Every table and figure of one experiment folder and budget; returns the paths written."""
     chosen = collect(experiment, budget, grid_tasks(experiment), seeds, runs_root, scores_root)
-    built = build_tables(chosen, reference_dir=reference_dir, baselines_dir=baselines_dir)
+    built = build_tables(chosen, reference_dir=reference_dir, policies_dir=policies_dir)
     paths = write_tables(built, out_dir(tables_root, experiment, chosen.budget), force)
     paths += write_figures(
-        chosen, out_dir(figures_root, experiment, chosen.budget), baselines_dir=baselines_dir
+        chosen, out_dir(figures_root, experiment, chosen.budget), policies_dir=policies_dir
     )
     return paths

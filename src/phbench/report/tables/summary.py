@@ -8,11 +8,11 @@ from typing import Any
 import numpy as np
 
 from phbench.metrics import stats
-from phbench.results import baselines
-from phbench.results.table_specs.cells import difference_cell, final_returns, seed_values
-from phbench.results.table_specs.energy import energy_cells
-from phbench.results.table_specs.spec import Column, Computed, Context, Stat, TableSpec
-from phbench.results.tabledata import MIN_CI_SEEDS, cell
+from phbench.report import trivial_policies
+from phbench.report.tabledata import MIN_CI_SEEDS, cell
+from phbench.report.tables.cells import difference_cell, final_returns, seed_values
+from phbench.report.tables.energy import energy_cells
+from phbench.report.tables.spec import Column, Computed, Context, Stat, TableSpec
 
 
 def summary_cells(context: Context) -> Computed:
@@ -21,7 +21,7 @@ def summary_cells(context: Context) -> Computed:
     averaged over the tasks where there are several."""
     selection, methods, tasks = context.selection, context.rows, context.tasks
     finals = final_returns(selection, methods, tasks)
-    random = [baselines.returns_of(context.baselines, t, "random") for t in tasks]
+    random = [trivial_policies.returns_of(context.policy_returns, t, "random") for t in tasks]
     energy = {
         (c["row"], c["column"]): c
         for c in energy_cells(selection, methods, tasks, None)

@@ -18,10 +18,10 @@ from typing import Any
 import pandas as pd
 
 from phbench.metrics import control, stats
-from phbench.results import catalog
-from phbench.results.catalog import PH_METHOD
-from phbench.results.selection import Selection
-from phbench.results.tabledata import MIN_CI_SEEDS, TableData
+from phbench.report import catalog
+from phbench.report.catalog import PH_METHOD
+from phbench.report.selection import Selection
+from phbench.report.tabledata import MIN_CI_SEEDS, TableData
 
 CAPTIONS_FILE = Path(__file__).with_name("captions.toml")
 
@@ -70,13 +70,13 @@ OURS_PAPER = (Stat("ours", "ours"), Stat("paper", "paper"))
 class Context:
     """What every table is built from: the runs' compact scores, the rows (methods, in the
     experiment's order), the tasks, and what some tables read besides: the paper's numbers
-    (by file stem), the baseline policies' returns, the grid's seeds."""
+    (by file stem), the trivial policies' returns, the grid's seeds."""
 
     selection: Selection
     rows: tuple[str, ...]
     tasks: tuple[str, ...]
     reference: Mapping[str, pd.DataFrame] = field(default_factory=dict)
-    baselines: pd.DataFrame | None = None
+    policy_returns: pd.DataFrame | None = None
     seeds: tuple[int, ...] = ()
     bootstrap_reps: int = stats.BOOTSTRAP_REPS
     paper: pd.DataFrame | None = None  # the spec's own reference numbers, set by `build`
@@ -165,7 +165,7 @@ def build(spec: TableSpec, context: Context) -> TableData:
     caption = captions()[spec.name]
     return TableData(
         name=spec.name,
-        title=render(caption["title"], facts),
+        title=caption_text(caption["title"], facts),
         protocol=context.selection.protocol(
             context.rows if computed.protocol_methods is None else computed.protocol_methods
         ),
@@ -184,7 +184,7 @@ def build(spec: TableSpec, context: Context) -> TableData:
         bold_axis=spec.bold_axis,
         ci_stats=tuple(s.id for s in shown if s.ci),
         missing=missing,
-        notes=[note for entry in caption.get("notes", []) if (note := render(entry, facts))],
+        notes=[note for entry in caption.get("notes", []) if (note := caption_text(entry, facts))],
         sparse=spec.sparse,
     )
 
@@ -196,7 +196,7 @@ def captions() -> dict[str, Any]:
         return tomllib.load(f)
 
 
-def render(entry: str | Mapping[str, Any], facts: Mapping[str, Any]) -> str:
+def caption_text(entry: str | Mapping[str, Any], facts: Mapping[str, Any]) -> str:
     """The text of one caption entry: a string template, or a table with ``text`` (a template)
     or ``parts`` (entries joined without a separator), kept only ``when`` a fact is true or
     ``unless`` it is, with ``each`` repeated over a list of fact dicts (joined by spaces), or
@@ -204,14 +204,14 @@ def render(entry: str | Mapping[str, Any], facts: Mapping[str, Any]) -> str:
     if isinstance(entry, str):
         return entry.format_map(facts)
     if "use" in entry:
-        return render(captions()["shared"][entry["use"]], facts)
+        return caption_text(captions()["shared"][entry["use"]], facts)
     if "when" in entry and not facts[entry["when"]]:
         return ""
     if "unless" in entry and facts[entry["unless"]]:
         return ""
     if "each" in entry:
         body = {k: v for k, v in entry.items() if k != "each"}
-        return " ".join(render(body, {**facts, **item}) for item in facts[entry["each"]])
+        return " ".join(caption_text(body, {**facts, **item}) for item in facts[entry["each"]])
     if "parts" in entry:
-        return "".join(render(part, facts) for part in entry["parts"])
+        return "".join(caption_text(part, facts) for part in entry["parts"])
     return entry["text"].format_map(facts)

@@ -3,10 +3,10 @@
 The pilot (`configs/experiment/cpu_pilot.yaml`) trains one R2-Dreamer seed per candidate task at
 budget=cpu. Each task's multiple is the run's final return (the mean over its final evaluation's
 episodes) divided by the random policy's mean return on the same task
-(`results/baselines/<task>.csv`, same env wrapper). The task with the largest multiple is chosen
-if that multiple is at least `MIN_MULTIPLE`; otherwise none is. A task whose random policy scores
-0 or less on average has no multiple (it would be infinite or meaningless), so it is never chosen;
-nor is a task without a complete run or without baseline returns.
+(`results/trivial_policies/<task>.csv`, same env wrapper). The task with the largest multiple is
+chosen if that multiple is at least `MIN_MULTIPLE`; otherwise none is. A task whose random policy
+scores 0 or less on average has no multiple (it would be infinite or meaningless), so it is never
+chosen; nor is a task without a complete run or without trivial-policy returns.
 """
 
 from __future__ import annotations
@@ -17,8 +17,8 @@ from collections.abc import Sequence
 import pandas as pd
 
 from phbench.metrics import returns
-from phbench.results.baselines import returns_of
-from phbench.results.selection import Selection
+from phbench.report.selection import Selection
+from phbench.report.trivial_policies import returns_of
 
 MIN_MULTIPLE = 2.0
 COLUMNS = (
@@ -36,13 +36,13 @@ COLUMNS = (
 )
 
 
-def _policy_mean(baselines: pd.DataFrame, task: str, policy: str) -> float:
-    values = returns_of(baselines, task, policy)
+def _policy_mean(policy_returns: pd.DataFrame, task: str, policy: str) -> float:
+    values = returns_of(policy_returns, task, policy)
     return float(values.mean()) if values.size else math.nan
 
 
 def pilot_table(
-    chosen: Selection, baselines: pd.DataFrame, tasks: Sequence[str], method: str = "r2dreamer"
+    chosen: Selection, policy_returns: pd.DataFrame, tasks: Sequence[str], method: str = "r2dreamer"
 ) -> pd.DataFrame:
     """One row per task (in `tasks` order) with the first seed of `method` there; `chosen` is
     True on the row of the second task, if any (`choice`). NaN where a number is missing."""
@@ -62,8 +62,8 @@ def pilot_table(
                 "final_std": float(episodes.std(ddof=1)) if len(episodes) > 1 else math.nan,
                 "episodes": int(final["episodes"]),
             }
-        row["random_return"] = _policy_mean(baselines, task, "random")
-        row["zero_return"] = _policy_mean(baselines, task, "zero")
+        row["random_return"] = _policy_mean(policy_returns, task, "random")
+        row["zero_return"] = _policy_mean(policy_returns, task, "zero")
         if row["random_return"] > 0 and not math.isnan(row["final_return"]):
             row["multiple"] = row["final_return"] / row["random_return"]
         rows.append(row)
