@@ -1,7 +1,7 @@
 """Learning check: each method's eval-return curve on one task beside policies that learn nothing.
 
     python reproduce/learning_check.py                      # runs under results/runs/cpu_check
-    python reproduce/learning_check.py --runs results/runs/cpu_check --baseline-episodes 10
+    python reproduce/learning_check.py --runs results/runs/cpu_check --policy-episodes 10
 
 Reads every complete-or-running run folder below --runs for --task, and writes
 results/scores/learning_check_<budget>_<task>.csv (one row per method and evaluation, with the
@@ -21,9 +21,9 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-import baseline_policies
 import numpy as np
 import pandas as pd
+import trivial_policies
 
 from phbench.metrics.action_effects import summarize as summarize_action_effects
 from phbench.metrics.alignment import alignment_metrics
@@ -120,7 +120,7 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--runs", type=Path, default=REPO / "results/runs/cpu_check")
     parser.add_argument("--task", default="walker_stand")
-    parser.add_argument("--baseline-episodes", type=int, default=10)
+    parser.add_argument("--policy-episodes", type=int, default=10)
     parser.add_argument("--scores", type=Path, default=REPO / "results/scores")
     args = parser.parse_args()
 
@@ -134,8 +134,8 @@ def main() -> None:
     budget = budgets.pop()
 
     policy_returns = {
-        policy: baseline_policies.baseline_returns(args.task, args.baseline_episodes, policy)
-        for policy in baseline_policies.POLICIES
+        policy: trivial_policies.measure_returns(args.task, args.policy_episodes, policy)
+        for policy in trivial_policies.POLICIES
     }
     curves = pd.concat([eval_curve(run) for run in runs], ignore_index=True)
     baseline_rows = pd.DataFrame(

@@ -167,7 +167,7 @@ def estimates(
 ) -> dict[tuple[str, str, int], float]:
     """Training seconds each run of the grid still needs (`progress.seconds_left`: its frames left
     at its method's recorded seconds per frame; nan where no run has a rate)."""
-    cells = progress.cells(experiment, args.runs_root, args.scores_dir)
+    cells = progress.grid_runs(experiment, args.runs_root, args.scores_dir)
     method_rates = progress.rates(cells, this_machine(args))
     return {(c.method, c.task, c.seed): progress.seconds_left(c, method_rates)[0] for c in cells}
 
@@ -417,10 +417,10 @@ def run(args: argparse.Namespace) -> list[Path]:
         raise SystemExit(f"study.py: {error}") from None
     if args.status:
         try:
-            cells = progress.cells(experiment, args.runs_root, args.scores_dir)
+            cells = progress.grid_runs(experiment, args.runs_root, args.scores_dir)
         except (ValueError, records.RecordError) as error:
             raise SystemExit(f"study.py: {error}") from None
-        print(progress.render(experiment, cells, this_machine(args)))
+        print(progress.status_text(experiment, cells, this_machine(args)))
         return []
     failed = [] if args.no_run else train(args, experiment)
     try:

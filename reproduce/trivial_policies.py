@@ -24,7 +24,7 @@ from phbench.report.trivial_policies import POLICIES_DIR, write_returns
 POLICIES = tuple(trivial_policies.POLICIES)
 
 
-def baseline_returns(task: str, episodes: int, policy: str, seed: int = 0) -> np.ndarray:
+def measure_returns(task: str, episodes: int, policy: str, seed: int = 0) -> np.ndarray:
     """Episode returns (episodes,) of `policy` (one of POLICIES) from env seeds 10_000 + i."""
     if policy not in POLICIES:
         raise ValueError(f"unknown baseline policy {policy!r}; valid choices: {POLICIES}")
@@ -51,7 +51,7 @@ def main() -> None:
     parser.add_argument("--episodes", type=int, default=10)
     parser.add_argument("--write", action="store_true", help=f"save to {POLICIES_DIR}/")
     args = parser.parse_args()
-    returns = {p: baseline_returns(args.task, args.episodes, p) for p in POLICIES}
+    returns = {p: measure_returns(args.task, args.episodes, p) for p in POLICIES}
     for policy, values in returns.items():
         print(
             f"{args.task}: {policy} policy return {values.mean():.1f} +- "

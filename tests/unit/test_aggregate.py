@@ -234,7 +234,7 @@ def test_lpv_that_cannot_be_computed_names_the_run(runs_root, tmp_path) -> None:
     run = _run(runs, "ph_dreamer", "cheetah_run", 1)
     np.savez(run / "probes.npz", deter_phys=np.zeros((12, 1)))  # one unit: 1 component < 2
     chosen = fixture.fixture_selection(runs, tmp_path / "scores")
-    entry = chosen.cell("ph_dreamer", "cheetah_run")[1].score["lpv"]["own"]["deter_phys"]
+    entry = chosen.runs("ph_dreamer", "cheetah_run")[1].score["lpv"]["own"]["deter_phys"]
     assert entry["value"] is None and "1 component(s)" in entry["error"]
     data = build_table("table2_phase_volume", chosen, (), list(fixture.TASKS))
     caption = render.caption(data)
@@ -344,8 +344,8 @@ def test_report_without_records_exits_nonzero_and_writes_nothing(tmp_path, budge
 
 def test_phase_space_panels_of_one_task_share_one_basis_and_limits(scores_root) -> None:
     chosen = selection.load(scores_root, fixture.EXPERIMENT, "smoke")
-    r2 = chosen.cell("r2dreamer", "cheetah_run")[0]
-    ph = chosen.cell("ph_dreamer", "cheetah_run")[0]
+    r2 = chosen.runs("r2dreamer", "cheetah_run")[0]
+    ph = chosen.runs("ph_dreamer", "cheetah_run")[0]
     panels = {"R2": (r2, "deter_phys"), "PH": (ph, "deter_phys"), "PH x": (ph, "ph_x")}
     projected, bases, limits = project_panels(panels)
     np.testing.assert_array_equal(bases["R2"][1], bases["PH"][1])  # one projection matrix
@@ -711,7 +711,7 @@ def test_differences_to_r2dreamer_with_welch_cis_and_bootstrap_from_five_seeds(t
         m: np.mean(
             [
                 r.eval[r.eval["env_frames"] == r.eval["env_frames"].max()]["msj"].mean()
-                for r in chosen.cell(m, "cheetah_run")
+                for r in chosen.runs(m, "cheetah_run")
             ]
         )
         for m in ("ph_dreamer", "r2dreamer")
@@ -873,7 +873,7 @@ def test_runs_table_holds_every_run_of_the_grid_and_names_the_untrained(scores_r
     assert msj == pytest.approx(8.4 / MSJ_UNIT)
     # Energy r only where there is an energy model, and then the run's own.
     assert data.cell("r2dreamer", "cheetah_run/seed1", "r_next")["status"] == "n/a"
-    ph = next(r for r in chosen.cell("ph_dreamer", "cheetah_run") if r.seed == 0)
+    ph = next(r for r in chosen.runs("ph_dreamer", "cheetah_run") if r.seed == 0)
     got = data.cell("ph_dreamer", "cheetah_run/seed0", "r_next")["value"]
     assert got == pytest.approx(ph.score["alignment"]["r_next"])
     # Runs that are not complete are --, and the caption names them.
@@ -892,9 +892,9 @@ def test_runs_table_holds_every_run_of_the_grid_and_names_the_untrained(scores_r
 
 def test_runs_table_marks_what_a_run_lacks_apart_from_what_is_undefined(scores_root) -> None:
     chosen = selection.load(scores_root, fixture.EXPERIMENT, "smoke")  # its own copies: edited
-    ph = next(r for r in chosen.cell("ph_dreamer", "cheetah_run") if r.seed == 0)
+    ph = next(r for r in chosen.runs("ph_dreamer", "cheetah_run") if r.seed == 0)
     ph.score["alignment"] = {**ph.score["alignment"], "r_next": None}  # a constant energy's r
-    one = next(r for r in chosen.cell("r2dreamer", "cheetah_run") if r.seed == 0)
+    one = next(r for r in chosen.runs("r2dreamer", "cheetah_run") if r.seed == 0)
     one.eval = one.eval[one.eval["env_frames"] == one.eval["env_frames"].max()]
     no_baselines = pd.DataFrame(columns=["task", "policy", "episode", "return"])
     data = build_table(

@@ -36,7 +36,7 @@ def phbench_imports(path: Path) -> set[str]:
 def test_run_folders_and_reporting_never_import_training() -> None:
     wrong = {}
     for side, allowed in ALLOWED.items():
-        for path in sorted((PACKAGE / side).rglob("*.py")):  # subpackages too (report/tables, report/figures)
+        for path in sorted((PACKAGE / side).rglob("*.py")):  # subpackages too
             if extra := phbench_imports(path) - allowed:
                 wrong[str(path.relative_to(PACKAGE))] = sorted(extra)
     assert wrong == {}

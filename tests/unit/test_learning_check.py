@@ -13,7 +13,7 @@ from tests.scripts import load_script
 REPO = Path(__file__).resolve().parents[2]
 
 
-learning_check = load_script("learning_check")  # it imports its sibling baseline_policies
+learning_check = load_script("learning_check")  # it imports its sibling trivial_policies
 
 
 @pytest.fixture(scope="module")

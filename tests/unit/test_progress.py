@@ -63,46 +63,46 @@ def roots(tmp_path: Path) -> Iterator[dict[str, Path]]:
     held.release()
 
 
-def _cells(roots) -> dict[tuple[str, str, int], progress.Cell]:
-    found = progress.cells(EXPERIMENT, roots["runs"], roots["scores"])
+def _cells(roots) -> dict[tuple[str, str, int], progress.GridRun]:
+    found = progress.grid_runs(EXPERIMENT, roots["runs"], roots["scores"])
     assert [(c.method, c.task, c.seed) for c in found] == progress.grid(EXPERIMENT)
     return {(c.method, c.task, c.seed): c for c in found}
 
 
 def test_each_run_is_found_in_its_state_with_its_frames_and_training_time(roots) -> None:
-    cells = _cells(roots)
-    assert len(cells) == 30
-    assert cells["r2dreamer", WALKER, 0] == progress.Cell(
+    runs = _cells(roots)
+    assert len(runs) == 30
+    assert runs["r2dreamer", WALKER, 0] == progress.GridRun(
         "r2dreamer", WALKER, 0, "scored", TARGET, TARGET, 4000.0
     )
-    assert cells["dreamerv3", WALKER, 0].state == "complete"
-    assert cells["dreamerv3", WALKER, 0].wall_s == 10000.0
-    assert cells["hrssm", WALKER, 0] == progress.Cell(
+    assert runs["dreamerv3", WALKER, 0].state == "complete"
+    assert runs["dreamerv3", WALKER, 0].wall_s == 10000.0
+    assert runs["hrssm", WALKER, 0] == progress.GridRun(
         "hrssm", WALKER, 0, "checkpointed", 5000, TARGET, 2500.0
     )
-    assert cells["hrssm", WALKER, 1] == progress.Cell(
+    assert runs["hrssm", WALKER, 1] == progress.GridRun(
         "hrssm", WALKER, 1, "no checkpoint", 0, TARGET, 0.0, training=True
     )
-    assert cells["hrssm", WALKER, 2].state == "checkpoint unreadable"
-    assert not cells["hrssm", WALKER, 2].training
-    assert cells["r2dreamer", "cheetah_run", 0].state == "not started"
+    assert runs["hrssm", WALKER, 2].state == "checkpoint unreadable"
+    assert not runs["hrssm", WALKER, 2].training
+    assert runs["r2dreamer", "cheetah_run", 0].state == "not started"
 
 
 def test_the_time_left_uses_the_method_then_its_base_then_the_median_rate(roots) -> None:
-    cells = _cells(roots)
-    rates = progress.rates(cells.values())
+    runs = _cells(roots)
+    rates = progress.rates(runs.values())
     # s per frame: R2 (4000 + 6000) / 40k, V3 10000 / 20k, PH 2000 / 20k, HRSSM 2500 / 5k
     expected = {"r2dreamer": 0.25, "dreamerv3": 0.5, "ph_dreamer": 0.1, "hrssm": 0.5}
     assert rates == pytest.approx(expected)
-    left = {key: progress.seconds_left(c, rates) for key, c in cells.items()}
+    left = {key: progress.seconds_left(c, rates) for key, c in runs.items()}
     assert left["r2dreamer", WALKER, 0] == (0.0, "")
     assert left["hrssm", WALKER, 0] == (pytest.approx(15_000 * 0.5), "hrssm")
     assert left["ph_dreamer_wo_implicit", "cheetah_run", 2] == (pytest.approx(2000), "ph_dreamer")
-    _, source = progress.seconds_left(cells["hrssm", WALKER, 0], {"dreamerv3": 0.1, "r2": 0.4})
+    _, source = progress.seconds_left(runs["hrssm", WALKER, 0], {"dreamerv3": 0.1, "r2": 0.4})
     assert source == "median"  # neither HRSSM nor a config it builds on has a rate
     # By hand, walker_stand: R2 s2 5000; V3 s1-2 20000; HRSSM s0 7500, s1-2 20000; PH s1-2
     # 4000; the variant 3 x 2000. cheetah_run: 3 x (5000 + 10000 + 10000 + 2000 + 2000).
-    text = progress.render(EXPERIMENT, list(cells.values()))
+    text = progress.status_text(EXPERIMENT, list(runs.values()))
     counts = (
         "3 scored, 1 complete, 1 checkpointed, 1 checkpoint unreadable, 1 no checkpoint, "
         "23 not started"
@@ -112,7 +112,7 @@ def test_the_time_left_uses_the_method_then_its_base_then_the_median_rate(roots)
 
 
 def test_no_rate_at_all_leaves_the_time_unknown(tmp_path) -> None:
-    text = progress.render(EXPERIMENT, progress.cells(EXPERIMENT, tmp_path, tmp_path))
+    text = progress.status_text(EXPERIMENT, progress.grid_runs(EXPERIMENT, tmp_path, tmp_path))
     assert "left: unknown (no run has trained yet)" in text
 
 
@@ -159,12 +159,14 @@ def test_a_run_is_trained_on_the_processor_every_start_names(
 
 
 def test_rates_prefer_runs_trained_on_this_machine(tmp_path) -> None:
-    def run(method, state, frames, wall_s, machine) -> progress.Cell:
-        return progress.Cell(method, WALKER, 0, state, frames, TARGET, wall_s, trained_on=machine)
+    def run(method, state, frames, wall_s, machine) -> progress.GridRun:
+        return progress.GridRun(
+            method, WALKER, 0, state, frames, TARGET, wall_s, trained_on=machine
+        )
 
     xeon = "cpu (Intel Xeon)"
     quarter = TARGET // 4
-    cells = [
+    runs = [
         run("r2dreamer", "scored", TARGET, 0.1 * TARGET, xeon),
         run("r2dreamer", "scored", TARGET, 0.3 * TARGET, EPYC),
         run("r2dreamer", "checkpointed", quarter, 0.9 * quarter, EPYC),  # finished here come first
@@ -176,11 +178,11 @@ def test_rates_prefer_runs_trained_on_this_machine(tmp_path) -> None:
         run("ph_dreamer", "checkpointed", 1000, 200.0, None),
     ]
     expected = {"r2dreamer": 0.3, "dreamerv3": 0.3, "hrssm": 0.1, "ph_dreamer": 0.2}
-    assert progress.rates(cells, EPYC) == pytest.approx(expected)
+    assert progress.rates(runs, EPYC) == pytest.approx(expected)
     anywhere = {"r2dreamer": 0.2, "dreamerv3": 0.1, "hrssm": 0.1, "ph_dreamer": 0.2}
-    assert progress.rates(cells) == pytest.approx(anywhere)
-    assert "on this machine (cpu (AMD EPYC))" in progress.render(EXPERIMENT, cells, EPYC)
-    assert "on this machine" not in progress.render(EXPERIMENT, cells)
+    assert progress.rates(runs) == pytest.approx(anywhere)
+    assert "on this machine (cpu (AMD EPYC))" in progress.status_text(EXPERIMENT, runs, EPYC)
+    assert "on this machine" not in progress.status_text(EXPERIMENT, runs)
 
 
 def test_a_cell_reads_its_machine_from_the_folder_its_state_comes_from(tmp_path) -> None:
@@ -198,7 +200,7 @@ def test_a_cell_reads_its_machine_from_the_folder_its_state_comes_from(tmp_path)
     _checkpoint(started, {"env_frames": 5000, "wall_s": 2500.0})
     _manifest(started, [f"{EPYC}, emulated bf16 kernels"])
     found = {
-        (m, seed): progress.cell(
+        (m, seed): progress.grid_run(
             m,
             WALKER,
             seed,

@@ -179,7 +179,7 @@ def write_figures(
     policies' returns found in `policies_dir`."""
     tasks = tuple(tasks or columns(chosen.experiment, chosen))
     methods = tuple(methods or rows("table1_returns", chosen.experiment))
-    present = [m for m in methods if any(chosen.cell(m, t) for t in tasks)]
+    present = [m for m in methods if any(chosen.runs(m, t) for t in tasks)]
     order = catalog.method_order()  # figures list methods in the paper's order
     present.sort(key=lambda m: order.index(m) if m in order else len(order))
     base = trivial_policies.load_returns(policies_dir, tasks)

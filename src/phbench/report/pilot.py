@@ -48,7 +48,7 @@ def pilot_table(
     True on the row of the second task, if any (`choice`). NaN where a number is missing."""
     rows = []
     for task in tasks:
-        runs = chosen.cell(method, task)
+        runs = chosen.runs(method, task)
         row = dict.fromkeys(COLUMNS, math.nan) | {"task": task, "method": method}
         if runs:
             run = runs[0]

@@ -1,12 +1,12 @@
 """Where an experiment's grid stands, and the compute it still needs.
 
-Each (method, task, seed) cell of the grid is in one of the states of `phbench.rundir.state`
-(scored, complete, checkpointed, checkpoint unreadable, no checkpoint, not started), and a cell
+Each (method, task, seed) run of the grid is in one of the states of `phbench.rundir.state`
+(scored, complete, checkpointed, checkpoint unreadable, no checkpoint, not started), and a run
 not finished may be training now. `phbench-status` shows the records of the run folders that
-exist; this is the grid's view, with the cells that have no folder here (scored elsewhere, or
+exist; this is the grid's view, with the runs that have no folder here (scored elsewhere, or
 not started).
 
-The time a cell still needs is its frames left times a rate in seconds per env frame: the
+The time a run still needs is its frames left times a rate in seconds per env frame: the
 method's recorded training time over frames (``wall_s``, summed over every segment of a run) in
 this experiment's finished runs, or while none has finished, in its checkpointed runs (the
 checkpoint's ``wall_s`` and frames so far), those trained on this machine first (`rates`);
@@ -30,7 +30,7 @@ STATES = state.STATES
 
 
 @dataclass(frozen=True)
-class Cell:
+class GridRun:
     """One run of the grid.
 
     Attributes:
@@ -69,10 +69,12 @@ def grid(experiment: catalog.Experiment) -> list[tuple[str, str, int]]:
     ]
 
 
-def cell(method: str, task: str, seed: int, run_dir: Path, score_dir: Path, target: int) -> Cell:
+def grid_run(
+    method: str, task: str, seed: int, run_dir: Path, score_dir: Path, target: int
+) -> GridRun:
     """The state of one run from its run folder and its score folder (`state.of_run`)."""
     found = state.of_run(run_dir, score_dir)
-    return Cell(
+    return GridRun(
         method,
         task,
         seed,
@@ -85,7 +87,7 @@ def cell(method: str, task: str, seed: int, run_dir: Path, score_dir: Path, targ
     )
 
 
-def cells(experiment: catalog.Experiment, runs_root: Path, scores_root: Path) -> list[Cell]:
+def grid_runs(experiment: catalog.Experiment, runs_root: Path, scores_root: Path) -> list[GridRun]:
     """Every run of the experiment's grid (`grid` order).
 
     Raises:
@@ -100,7 +102,7 @@ def cells(experiment: catalog.Experiment, runs_root: Path, scores_root: Path) ->
     runs_dir = Path(runs_root) / experiment.experiment_name
     scored = scores.budget_folder(scores_root, experiment.experiment_name, experiment.budget)
     return [
-        cell(
+        grid_run(
             m,
             t,
             s,
@@ -117,15 +119,15 @@ def cells(experiment: catalog.Experiment, runs_root: Path, scores_root: Path) ->
 STARTED_SHARE_HERE = 0.1
 
 
-def rates(cells: Iterable[Cell], here: str | None = None) -> dict[str, float]:
+def rates(runs: Iterable[GridRun], here: str | None = None) -> dict[str, float]:
     """Seconds per env frame of each method that has trained: its training time over frames in
     the first of these pools that holds a run of it: the finished runs trained on machine
     `here` (this one's, as `manifest.machine_of` names it), its checkpointed runs there past
     `STARTED_SHARE_HERE` of their frames, the finished runs of any machine, the checkpointed ones.
     Machines differ by up to ~2x at the cpu budget (a Xeon's bf16 kernels against an AVX2 EPYC's
     emulated ones), so a rate measured here is preferred to a longer record from elsewhere."""
-    cells = list(cells)
-    local = [c for c in cells if here is not None and c.trained_on == here]
+    runs = list(runs)
+    local = [c for c in runs if here is not None and c.trained_on == here]
     pools = (
         [c for c in local if c.finished],
         [
@@ -133,8 +135,8 @@ def rates(cells: Iterable[Cell], here: str | None = None) -> dict[str, float]:
             for c in local
             if c.state == state.CHECKPOINTED and c.frames >= STARTED_SHARE_HERE * c.target
         ],
-        [c for c in cells if c.finished],
-        [c for c in cells if c.state == state.CHECKPOINTED],
+        [c for c in runs if c.finished],
+        [c for c in runs if c.state == state.CHECKPOINTED],
     )
     rate: dict[str, float] = {}
     for pool in pools:
@@ -145,10 +147,10 @@ def rates(cells: Iterable[Cell], here: str | None = None) -> dict[str, float]:
     return rate
 
 
-def seconds_left(c: Cell, method_rates: dict[str, float]) -> tuple[float, str]:
-    """Training seconds the cell still needs and whose rate gave it: the method's, that of the
+def seconds_left(c: GridRun, method_rates: dict[str, float]) -> tuple[float, str]:
+    """Training seconds the run still needs and whose rate gave it: the method's, that of the
     config it builds on (an ablation's base, e.g. "ph_dreamer") or the "median" method's; (0, "")
-    for a finished cell, (nan, "") when no rate is known at all."""
+    for a finished run, (nan, "") when no rate is known at all."""
     if c.finished:
         return 0.0, ""
     left = max(c.target - c.frames, 0)
@@ -165,18 +167,20 @@ def hours_text(seconds: float) -> str:
     return "?" if math.isnan(seconds) else f"{seconds / 3600:.2f}"
 
 
-def render(experiment: catalog.Experiment, cells: Sequence[Cell], here: str | None = None) -> str:
+def status_text(
+    experiment: catalog.Experiment, runs: Sequence[GridRun], here: str | None = None
+) -> str:
     """The grid as a text table, then the count of each state and the hours of training left;
     rates as `rates` finds them for machine `here`."""
-    method_rates = rates(cells, here)
-    width = max([len("method"), *(len(c.method) for c in cells)])
-    state_width = max([len("state"), *(len(c.state) for c in cells)])
+    method_rates = rates(runs, here)
+    width = max([len("method"), *(len(c.method) for c in runs)])
+    state_width = max([len("state"), *(len(c.state) for c in runs)])
     lines = [
         f"{'method':<{width}}  {'task':<14} seed  {'state':<{state_width}} {'frames':>13}  "
         f"{'trained h':>9}  {'left h':>6}  {'rate of':<{width}}  now"
     ]
     total = 0.0
-    for c in cells:
+    for c in runs:
         left, source = seconds_left(c, method_rates)
         total += left
         lines.append(
@@ -184,11 +188,11 @@ def render(experiment: catalog.Experiment, cells: Sequence[Cell], here: str | No
             f"{c.frames:>6}/{c.target:<6}  {c.wall_s / 3600:>9.2f}  {hours_text(left):>6}  "
             f"{source:<{width}}  {'training' if c.training else ''}".rstrip()
         )
-    counts = state.counts_text((c.state for c in cells), sum(c.training for c in cells))
+    counts = state.counts_text((c.state for c in runs), sum(c.training for c in runs))
     known = "" if math.isnan(total) else f"{total / 3600:.1f} h"
     lines += [
         "",
-        f"{experiment.name} at budget {experiment.budget}: {len(cells)} runs: {counts}",
+        f"{experiment.name} at budget {experiment.budget}: {len(runs)} runs: {counts}",
         f"left: {known or 'unknown (no run has trained yet)'} of training for one job at a time "
         "(divide by the jobs run at once)",
         "(s per env frame: the recorded training time of the method's finished runs "

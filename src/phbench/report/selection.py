@@ -120,7 +120,7 @@ class Selection:
     root: Path
     seeds: tuple[int, ...] | None = None  # the seeds asked for (None: every seed found)
 
-    def cell(self, method: str, task: str) -> list[ScoreRecord]:
+    def runs(self, method: str, task: str) -> list[ScoreRecord]:
         """Runs of one (method, task), by seed."""
         return sorted(
             (r for r in self.records if (r.method, r.task) == (method, task)),

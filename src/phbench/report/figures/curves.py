@@ -120,7 +120,7 @@ def _is_ph(method: str) -> bool:
 
 def stage2_start(selection: Selection, task: str) -> float | None:
     """Env frame where PH-Dreamer's stage 2 begins on `task` (its lowest seed's config)."""
-    for record in selection.cell(PH_METHOD, task):
+    for record in selection.runs(PH_METHOD, task):
         config = record.score.get("config", {})
         fraction = config.get("method", {}).get("stage2_fraction")
         if fraction is not None:

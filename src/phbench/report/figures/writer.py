@@ -21,7 +21,7 @@ from phbench.rundir import score_stats
 
 
 def _lowest_seed(selection: Selection, method: str, task: str, keys: Sequence[str]):
-    for record in selection.cell(method, task):
+    for record in selection.runs(method, task):
         if all(k in record.arrays for k in keys):
             return record
     return None

@@ -221,7 +221,7 @@ def run_quantities(selection: Selection, method: str, task: str) -> dict[str, np
     """Per run of one cell: final return, and TEC work, TEC heat, MSJ of its final evaluation
     (mean over episodes), as arrays over seeds."""
     out: dict[str, list[float]] = {c: [] for c in DIFFERENCE_COLUMNS}
-    for record in selection.cell(method, task):
+    for record in selection.runs(method, task):
         rows = record.eval[record.eval["env_frames"] == record.eval["env_frames"].max()]
         out["return"].append(float(rows["return"].mean()))
         for column in ("tec_work", "tec_heat", "msj"):

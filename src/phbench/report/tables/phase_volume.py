@@ -29,7 +29,7 @@ def phase_volume_cells(context: Context) -> Computed:
     run whose LPV cannot be computed is left out of its cell and named in the caption."""
     selection, tasks = context.selection, context.tasks
     baseline, method = control.REFERENCE_METHOD, PH_METHOD
-    compared = [r for t in tasks for m in (baseline, method) for r in selection.cell(m, t)]
+    compared = [r for t in tasks for m in (baseline, method) for r in selection.runs(m, t)]
     # One source for the whole table: the shared trajectories of docs/metrics.md §3 once any run
     # has them (runs without are then missing), else each run's own final-evaluation episode.
     source = "shared" if any("shared" in r.score["lpv"] for r in compared) else "own"
@@ -44,7 +44,7 @@ def phase_volume_cells(context: Context) -> Computed:
             ("ph_x", "ph_x", method),
         ):
             values = []
-            for record in selection.cell(runs_of, task):
+            for record in selection.runs(runs_of, task):
                 value, problem = _lpv(record, key, source)
                 if problem:
                     problems.append(problem)

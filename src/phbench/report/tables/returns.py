@@ -108,7 +108,7 @@ def imagined_cells(context: Context) -> Computed:
     for method in context.rows:
         means: dict[str, list[float]] = {"imagined": [], "training": [], "gap": []}
         for task in context.tasks:
-            runs = context.selection.cell(method, task)
+            runs = context.selection.runs(method, task)
             for stat, key in (("imagined", "imagined"), ("training", "training_returns")):
                 mean, spread, count = score_stats.pooled(r.score[key] for r in runs)
                 seeds = sum(1 for r in runs if r.score[key]["n"])

@@ -158,7 +158,7 @@ def build(spec: TableSpec, context: Context) -> TableData:
     )
     rows = list(context.rows) if computed.rows is None else computed.rows
     missing = (
-        [(m, t) for m in context.rows for t in context.tasks if not context.selection.cell(m, t)]
+        [(m, t) for m in context.rows for t in context.tasks if not context.selection.runs(m, t)]
         if spec.missing == "runless"
         else []
     )
