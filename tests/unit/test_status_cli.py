@@ -43,7 +43,7 @@ def test_entry_point_loads_and_is_installed(name: str) -> None:
     assert os.access(installed(name), os.X_OK)
 
 
-def test_installed_report_script_runs() -> None:
+def test_installed_status_script_runs() -> None:
     proc = subprocess.run(
         [installed("phbench-status"), "--help"], capture_output=True, text=True, timeout=600
     )
@@ -66,7 +66,7 @@ def report(*args: str) -> subprocess.CompletedProcess:
     )
 
 
-def test_report_of_a_complete_run(runs_root: Path) -> None:
+def test_status_of_a_complete_run(runs_root: Path) -> None:
     run = runs_root / EXPERIMENT / "r2dreamer" / "walker_walk" / "seed1"
     proc = report(str(run))
     assert proc.returncode == 0, proc.stderr
@@ -82,7 +82,7 @@ def test_report_of_a_complete_run(runs_root: Path) -> None:
     assert fields["tables"] == f"{tables} (table1_returns.csv)"
 
 
-def test_report_of_an_experiment_by_name(runs_root: Path) -> None:
+def test_status_of_an_experiment_by_name(runs_root: Path) -> None:
     proc = report(EXPERIMENT, "--runs-root", str(runs_root))
     assert proc.returncode == 0, proc.stderr
     lines = proc.stdout.splitlines()
@@ -96,7 +96,7 @@ def test_report_of_an_experiment_by_name(runs_root: Path) -> None:
     assert any(line.startswith(f"tables ({EXPERIMENT}, cpu): ") for line in lines)
 
 
-def test_report_of_an_unknown_target_fails_in_one_line(runs_root: Path) -> None:
+def test_status_of_an_unknown_target_fails_in_one_line(runs_root: Path) -> None:
     proc = report("no_such_experiment", "--runs-root", str(runs_root))
     assert proc.returncode != 0
     lines = proc.stderr.strip().splitlines()
@@ -105,7 +105,7 @@ def test_report_of_an_unknown_target_fails_in_one_line(runs_root: Path) -> None:
     assert f"experiments: {EXPERIMENT}" in lines[0]
 
 
-def test_report_names_the_process_training_a_run(runs_root: Path) -> None:
+def test_status_names_the_process_training_a_run(runs_root: Path) -> None:
     """A run whose run.lock a live process holds reads as training now, with that process; once
     the lock is released it reads as its state alone again."""
     from phbench.rundir.lock import acquire
