@@ -120,8 +120,9 @@ paired: install
 
 # Does each method learn at all on a small budget? Trains every comparison method on
 # LEARNING_TASK (walker_stand) at budget=cpu (complete runs are skipped, interrupted ones resume), measures
-# whether each world model knows what actions do (reproduce/action_effects.py) and prints final
-# returns beside those of a random and a zero-action policy.
+# each complete run's final checkpoint into its run folder (reproduce/diagnose.py --no-export: the
+# policy's mean vs samples and whether its world model knows what actions do; measured runs are
+# skipped) and prints final returns beside those of a random and a zero-action policy.
 LEARNING_METHODS ?= r2dreamer dreamerv3 dreamer_infonce dreamer_pro hrssm ph_dreamer
 LEARNING_EXPERIMENT ?= cpu_check
 LEARNING_TASK ?= walker_stand
@@ -130,7 +131,7 @@ learning-check: install
 	  OMP_NUM_THREADS=$(THREADS) $(BIN)/phbench-train method=$$method env.task=$(LEARNING_TASK) \
 	    budget=cpu torch_threads=$(THREADS) experiment_name=$(LEARNING_EXPERIMENT) || exit 1; \
 	done
-	$(BIN)/python reproduce/action_effects.py --all results/runs/$(LEARNING_EXPERIMENT)
+	$(BIN)/python reproduce/diagnose.py --all --no-export results/runs/$(LEARNING_EXPERIMENT)
 	$(BIN)/python reproduce/learning_check.py --runs results/runs/$(LEARNING_EXPERIMENT) \
 	  --task $(LEARNING_TASK)
 

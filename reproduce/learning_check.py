@@ -9,9 +9,9 @@ run's status, mean and std of the episode returns, TEC and MSJ; one row per base
 and prints a markdown summary: final return, the returns of a random and of a zero-action
 policy on the same env wrapper (`trivial_policies.py`), TEC/MSJ of the final evaluation, for
 methods with an energy probe (PH-Dreamer) the Pearson r of predicted vs MuJoCo energy on the
-final evaluation episode, and, where `reproduce/action_effects.py` has measured the run,
-whether its world model knows what actions do (model / MuJoCo spread of 15-step returns over
-constant actions, rank correlation).
+final evaluation episode, and, where `reproduce/diagnose.py` has measured the run (its
+diagnostics.json in the run folder), whether its world model knows what actions do (model /
+MuJoCo spread of H-step returns over constant actions, rank correlation).
 A cpu-budget number is a cpu-budget number: it says whether a method learns on a small
 budget, not what it scores under the paper's protocol.
 """
@@ -25,7 +25,6 @@ import numpy as np
 import pandas as pd
 import trivial_policies
 
-from phbench.metrics.action_effects import summarize as summarize_action_effects
 from phbench.metrics.alignment import alignment_metrics
 from phbench.rundir import reading, records
 
@@ -76,10 +75,23 @@ def energy_alignment(run: reading.RunRecord) -> dict[str, float]:
         return alignment_metrics(probes)
 
 
-def action_effect_summary(run: reading.RunRecord) -> dict[str, float]:
-    """The run's action_effects.csv summarised, or {} if it was not measured."""
-    path = run.path / records.ACTION_EFFECTS_FILE
-    return summarize_action_effects(pd.read_csv(path)) if path.exists() else {}
+def action_effect_summary(run: reading.RunRecord) -> dict[str, float | None]:
+    """The action-effects summary of the run's diagnostics.json (None where undefined), or {}
+    where it has none of this run (`reading.read_diagnostics`)."""
+    found = reading.read_diagnostics(run.path)
+    return found["action_effects"] if found else {}
+
+
+def number_text(value: float | None) -> str:
+    return "nan" if value is None else f"{value:.2f}"  # diagnostics.json stores NaN as null
+
+
+def action_effect_cell(effect: dict[str, float | None]) -> str:
+    """The summary table's cell: model / MuJoCo spread, rank rho; - where not measured."""
+    if not effect:
+        return "-"
+    spreads = f"{number_text(effect['model_spread'])} / {number_text(effect['real_spread'])}"
+    return f"{spreads}, {number_text(effect['rank_rho'])}"
 
 
 def summary_table(runs: list[reading.RunRecord], policy_returns: dict[str, np.ndarray]) -> str:
@@ -97,12 +109,7 @@ def summary_table(runs: list[reading.RunRecord], policy_returns: dict[str, np.nd
         updates = (run.summary or {}).get("updates", "")
         align = energy_alignment(run)
         r = f"{align['r_current']:.3f} / {align['r_next']:.3f}" if align else "-"
-        effect = action_effect_summary(run)
-        effect_cell = (
-            f"{effect['model_spread']:.2f} / {effect['real_spread']:.2f}, {effect['rank_rho']:.2f}"
-            if effect
-            else "-"
-        )
+        effect_cell = action_effect_cell(action_effect_summary(run))
         lines.append(
             f"| {curve.method.iloc[0]} | {status} | {int(last.env_frames)} | {updates} | "
             f"{last.return_mean:.1f} +- {last.return_std:.1f} ({int(last.episodes)} eps) | "

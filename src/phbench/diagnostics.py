@@ -13,7 +13,8 @@ final checkpoint, what a low or surprising final return needs to be read, and wr
   that split into high and low episodes say the policy depends on where an episode starts.
 - **action effects** (`metrics.action_effects`): does the world model know what actions do?
   Real and model reward sums of constant actions from a few start states of one episode; their
-  spread over actions and rank correlation (`action_effects.summarize`).
+  spread over actions and rank correlation (`action_effects.summarize`); `measure` also returns
+  the rows, which `reproduce/diagnose.py --print` shows and diagnostics.json does not keep.
 
     diagnostics.json  {"format", "summary_sha256" (of the run's summary.json: which run was
                        measured), "checkpoint_frames", "episodes", "policy_mean_returns",
@@ -71,30 +72,28 @@ def policy_returns(run_dir: Path | str, episodes: int) -> dict[str, np.ndarray]:
 def action_effect_rows(
     run_dir: Path | str, horizon: int = HORIZON, starts: Sequence[int] = STARTS
 ) -> pd.DataFrame:
-    """The run's `action_effects` rows (one per start state and constant action), also written
-    to ``<run>/action_effects.csv``."""
+    """The run's `action_effects` rows (one per start state and constant action; diagnostics.json
+    keeps their `summarize`, `reproduce/diagnose.py --print` shows them)."""
     loaded = load_run(run_dir)  # its probe env is in-process, so its physics can be restored
     try:
         torch.manual_seed(0)  # the prior's samples
-        rows = action_effects(loaded.agent, loaded.env.local_env(), starts=starts, horizon=horizon)
+        return action_effects(loaded.agent, loaded.env.local_env(), starts=starts, horizon=horizon)
     finally:
         loaded.env.close()
-    records.atomic_write_text(Path(run_dir) / records.ACTION_EFFECTS_FILE, rows.to_csv(index=False))
-    return rows
 
 
 def _finite(value: float) -> float | None:
     return float(value) if math.isfinite(value) else None  # JSON has no NaN
 
 
-def diagnose(
+def measure(
     run_dir: Path | str,
     episodes: int = EPISODES,
     horizon: int = HORIZON,
     starts: Sequence[int] = STARTS,
-) -> dict[str, Any]:
-    """Measure a run's final checkpoint (module docstring) and write ``<run>/diagnostics.json``
-    (atomically); returns what it wrote.
+) -> tuple[dict[str, Any], pd.DataFrame]:
+    """Measure a run's final checkpoint (module docstring), writing nothing: what
+    diagnostics.json holds for it, and the action-effect rows its summary comes from.
 
     Raises:
         FileNotFoundError: If the folder is no run folder or has no checkpoint.
@@ -105,7 +104,7 @@ def diagnose(
     run_dir = Path(run_dir)
     frames = int(records.loop_counters(run_dir / records.CHECKPOINT_FILE).get("env_frames", 0))
     returns = policy_returns(run_dir, episodes)
-    effects = summarize(action_effect_rows(run_dir, horizon, starts))
+    rows = action_effect_rows(run_dir, horizon, starts)
     content = {
         "format": records.DIAGNOSTICS_FORMAT,
         "summary_sha256": reading.summary_sha256(run_dir),  # the run measured
@@ -113,9 +112,26 @@ def diagnose(
         "episodes": episodes,
         "policy_mean_returns": [round(float(x), 4) for x in returns["mean"]],
         "policy_sample_returns": [round(float(x), 4) for x in returns["sampled"]],
-        "action_effects": {k: _finite(v) for k, v in sorted(effects.items())},
+        "action_effects": {k: _finite(v) for k, v in sorted(summarize(rows).items())},
         "action_effects_setup": {"horizon": horizon, "starts": list(starts)},
     }
+    return content, rows
+
+
+def write(run_dir: Path | str, content: dict[str, Any]) -> None:
+    """Write `measure`'s content to ``<run>/diagnostics.json`` (atomically)."""
     text = json.dumps(content, indent=1, sort_keys=True) + "\n"
-    records.atomic_write_text(run_dir / records.DIAGNOSTICS_FILE, text)
+    records.atomic_write_text(Path(run_dir) / records.DIAGNOSTICS_FILE, text)
+
+
+def diagnose(
+    run_dir: Path | str,
+    episodes: int = EPISODES,
+    horizon: int = HORIZON,
+    starts: Sequence[int] = STARTS,
+) -> dict[str, Any]:
+    """`measure` the run and `write` its diagnostics.json; returns what it wrote (raises as
+    `measure`)."""
+    content, _ = measure(run_dir, episodes, horizon, starts)
+    write(run_dir, content)
     return content

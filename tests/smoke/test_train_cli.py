@@ -384,7 +384,6 @@ def test_diagnose_measures_a_complete_run_and_puts_it_beside_its_score(
     and its action effects, written in the run and exported beside its score."""
     import shutil
 
-    from phbench.metrics.action_effects import summarize
     from phbench.rundir import reading, records
 
     run = tmp_path / "run"
@@ -402,13 +401,12 @@ def test_diagnose_measures_a_complete_run_and_puts_it_beside_its_score(
     assert found["episodes"] == 2 and found["checkpoint_frames"] == fixture_frames("ph_dreamer")
     for key in ("policy_mean_returns", "policy_sample_returns"):
         assert len(found[key]) == 2 and all(0 <= r <= 200 for r in found[key]), found[key]
-    rows = pd.read_csv(run / records.ACTION_EFFECTS_FILE)
-    assert sorted(rows["start"].unique()) == [10, 30, 50, 70]
-    expected = summarize(rows)
-    assert sorted(found["action_effects"]) == sorted(expected)
-    for key, value in expected.items():  # NaN is stored as null
-        stored = found["action_effects"][key]
-        assert stored is None if np.isnan(value) else stored == pytest.approx(value)
+    assert found["action_effects_setup"] == {"horizon": 15, "starts": [10, 30, 50, 70]}
+    effects = found["action_effects"]
+    assert sorted(effects) == ["model_spread", "rank_rho", "real_spread", "spread_ratio"]
+    if effects["spread_ratio"] is not None:  # null where MuJoCo's spread is 0 (NaN)
+        ratio = effects["model_spread"] / effects["real_spread"]
+        assert effects["spread_ratio"] == pytest.approx(ratio)
     score = tmp_path / "scores" / "diagnosed" / "smoke" / "ph_dreamer" / "walker_walk" / "seed0"
     assert (score / records.DIAGNOSTICS_FILE).read_bytes() == (
         run / records.DIAGNOSTICS_FILE

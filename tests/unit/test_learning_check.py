@@ -1,12 +1,16 @@
-"""reproduce/learning_check.py on the fixture runs: curves, final rows and the energy probe."""
+"""reproduce/learning_check.py on the fixture runs: curves, final rows, the energy probe and the
+action effects of diagnostics.json."""
 
+import json
+import shutil
 from pathlib import Path
 
 import numpy as np
 import pytest
 
+from phbench import diagnostics
 from phbench.metrics.alignment import alignment_metrics
-from phbench.rundir import reading
+from phbench.rundir import reading, records
 from tests.fixtures import runs as fixture
 from tests.scripts import load_script
 
@@ -56,24 +60,30 @@ def test_summary_table_lists_final_returns_beside_the_baseline_policies(runs: di
     assert lines[-1].startswith("| zero policy |") and "6.0 +- 1.4 (2 eps)" in lines[-1]
 
 
-def test_summary_table_shows_action_effects_where_measured(runs: dict, tmp_path: Path) -> None:
-    import shutil
-
-    import pandas as pd
-
+def test_summary_table_shows_the_action_effects_of_this_runs_diagnostics(
+    runs: dict, tmp_path: Path
+) -> None:
     run = runs["r2dreamer", "walker_walk", "seed0"]
     copy = tmp_path / "seed0"
     shutil.copytree(run.path, copy)
-    pd.DataFrame(
-        {
-            "start": [0, 0, 0],
-            "action": [-1.0, 0.0, 1.0],
-            "real_return": [1.0, 2.0, 5.0],
-            "model_return": [2.0, 2.5, 3.0],
-        }
-    ).to_csv(copy / "action_effects.csv", index=False)
+    effects = {"model_spread": 1.0, "rank_rho": 0.5, "real_spread": 4.0, "spread_ratio": 0.25}
+    measured = {
+        "format": records.DIAGNOSTICS_FORMAT,
+        "summary_sha256": reading.summary_sha256(copy),
+        "action_effects": effects,
+    }
+    diagnostics.write(copy, measured)
     baselines = {"random": np.array([1.0, 2.0])}
-    measured = learning_check.summary_table([reading.read_run(copy)], baselines)
-    assert measured.splitlines()[2].endswith("| 1.00 / 4.00, 1.00 |")
-    plain = learning_check.summary_table([run], baselines)
-    assert plain.splitlines()[2].endswith("| - |")
+
+    def effect_cell(folder: Path) -> str:
+        row = learning_check.summary_table([reading.read_run(folder)], baselines).splitlines()[2]
+        return row.rsplit("|", 2)[-2].strip()
+
+    assert effect_cell(copy) == "1.00 / 4.00, 0.50"
+    diagnostics.write(copy, measured | {"action_effects": effects | {"rank_rho": None}})
+    assert effect_cell(copy) == "1.00 / 4.00, nan"  # undefined (a constant series): null
+    assert effect_cell(run.path) == "-"  # never measured
+    # Trained again since it was measured: the diagnostics are of another run.
+    summary = json.loads((copy / records.SUMMARY_FILE).read_text())
+    (copy / records.SUMMARY_FILE).write_text(json.dumps(summary | {"wall_s": 1.0}))
+    assert effect_cell(copy) == "-"

@@ -8,9 +8,9 @@ that has learned the action's effect predicts the real *spread* over actions (ma
 ranks the actions as MuJoCo does (Spearman rank correlation near 1); a model that only knows
 how much reward a state earns predicts about the same sum for every action.
 
-`make learning-check` reports it (through `reproduce/action_effects.py`) beside each run's
-returns, to tell a world model that has not learned what actions do from a policy that fails
-with a world model that has.
+`reproduce/diagnose.py` measures it (`phbench.diagnostics`, into diagnostics.json); the
+diagnostics table and `make learning-check` report it beside each run's returns, to tell a world
+model that has not learned what actions do from a policy that fails with a world model that has.
 """
 
 from __future__ import annotations

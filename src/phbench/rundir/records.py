@@ -12,7 +12,8 @@ A run folder is ``results/runs/<experiment>/<method>/<task>/seed<k>/`` with::
     eval_episode.gif     the final evaluation's first episode as an animation (path only)
     phase_probes.npz     states along the experiment's shared probe trajectories, added after
                          training by phbench.probes (path only; Table 2 prefers it)
-    action_effects.csv   counterfactual action probe, added after training (path only)
+    diagnostics.json     the final checkpoint's diagnostics, added after training by
+                         phbench.diagnostics (read by `reading.read_diagnostics`)
     scores/              the run's compact scores, written at completion (phbench.rundir.scores)
     summary.json         written last (`write_summary`); its presence marks the run complete
     discarded/<time>/    an earlier attempt's records, moved aside by a start from frame 0
@@ -79,7 +80,6 @@ SUMMARY_FILE = "summary.json"
 MANIFEST_FILE = "manifest.json"
 PROBES_FILE = "probes.npz"
 PHASE_PROBES_FILE = "phase_probes.npz"
-ACTION_EFFECTS_FILE = "action_effects.csv"  # added after training (phbench.diagnostics)
 DIAGNOSTICS_FILE = "diagnostics.json"  # added after training (phbench.diagnostics.diagnose)
 DIAGNOSTICS_FORMAT = 1
 EVAL_ANIMATION_FILE = "eval_episode.gif"  # phbench.animation
@@ -316,7 +316,6 @@ ATTEMPT_RECORDS = (
     SUMMARY_FILE,
     PROBES_FILE,
     PHASE_PROBES_FILE,
-    ACTION_EFFECTS_FILE,
     DIAGNOSTICS_FILE,
     EVAL_ANIMATION_FILE,
     "checkpoints",
