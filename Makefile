@@ -46,8 +46,9 @@ lint: install
 # Paper artefacts: train the experiment's sweep at BUDGET (complete runs are skipped, preempted
 # ones resume), export the complete runs' compact scores to results/scores/<experiment_name>/
 # <budget>/, and build results/tables|figures/<experiment_name>/<budget>/ from those scores.
-# LAUNCHER=basic|submitit_local|submitit_slurm|slurm; ARGS: more script options or Hydra
-# overrides, e.g. ARGS="--seeds 0,1" or ARGS="hydra.launcher.partition=gpu".
+# LAUNCHER=basic (local jobs, ARGS="--jobs N" at a time)|submitit_local|submitit_slurm|slurm;
+# ARGS: more script options or Hydra overrides, e.g. ARGS="--seeds 0,1" or
+# ARGS="hydra.launcher.partition=gpu".
 # THREADS: torch intra-op threads per training job (docs/protocol.md §1); raise it on a large
 # idle CPU host.
 LAUNCHER ?= basic
@@ -55,7 +56,7 @@ ARGS ?=
 THREADS ?= 1
 EXPERIMENT ?=
 REPRODUCE = OMP_NUM_THREADS=$(THREADS) $(BIN)/python reproduce/$(1).py $(if $(BUDGET),--budget $(BUDGET)) \
-  $(if $(EXPERIMENT),--experiment $(EXPERIMENT)) $(2) $(ARGS)
+  $(if $(EXPERIMENT),--experiment $(EXPERIMENT)) --threads $(THREADS) $(2) $(ARGS)
 
 table1: install
 	$(call REPRODUCE,table1,--launcher $(LAUNCHER))

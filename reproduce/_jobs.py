@@ -1,32 +1,84 @@
-"""The job runner of reproduce/study.py and reproduce/paired.py: subprocesses, a few at a time,
-each with its log file, until the plan has nothing left to start.
+"""The job runner of reproduce/study.py, reproduce/paired.py and the reproduce scripts' local
+sweeps (reproduce/_sweep.py): subprocesses, a few at a time, each with its log file, until
+nothing is left to start.
 
 `Pool` runs what the caller's `next_job` hands it while a slot is free and reports each exit
 to the caller's `ended`. SIGTERM, or the deadline of ``--hours``, is passed on to the jobs in
 progress (a training run checkpoints and exits 143, `records.STOPPED_EXIT`) and no job starts
-after it; `Pool.stopped` tells such an exit from a failure. `Plan` is the plain dependency order
-of a fixed list of jobs (paired.py's): a job starts once the jobs it needs are done, a job done
-before is not run again, and a job whose need failed is skipped.
+after it; `Pool.stopped` tells such an exit from a failure. `Schedule` is the plain dependency
+order of a fixed list of jobs (paired.py's, a local sweep's): a job starts once the jobs it needs
+are done, a job done before is not run again, and a job whose need failed is skipped.
+`train_command` is the one phbench-train command line of a grid run that study.py and
+_sweep.py start.
 """
 
 from __future__ import annotations
 
+import argparse
 import signal
 import subprocess
+import sys
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 
 from phbench.rundir import records
 
 
+def positive_jobs(text: str) -> int:
+    """--jobs: a whole number of at least 1."""
+    try:
+        value = int(text)
+    except ValueError:
+        value = 0
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"--jobs must be a positive whole number, got {text!r}")
+    return value
+
+
+def train_entry() -> list[str]:
+    """The phbench-train console script beside this Python, else ``python -m phbench.train``."""
+    script = Path(sys.executable).with_name("phbench-train")
+    # The console script imports phbench.train as a module, so submitit can pickle its task
+    # function by reference; `python -m` would make it __main__.
+    return [str(script)] if script.exists() else [sys.executable, "-m", "phbench.train"]
+
+
+def train_command(
+    experiment: str, run: tuple[str, str, int], runs_dir: Path, overrides: Sequence[str] = ()
+) -> list[str]:
+    """phbench-train of one (method, task, seed) run of an experiment's grid, `overrides` after
+    the grid keys, in the folder a multirun of the grid gives it: ``<runs_dir>/<method>/<task>/
+    seed<k>`` (`records.run_folder`, train.yaml's ``hydra.sweep.dir``/``subdir``)."""
+    method, task, seed = run
+    runs_dir = Path(runs_dir).resolve()
+    return [
+        *train_entry(),
+        f"experiment={experiment}",
+        f"method={method}",
+        f"env.task={task}",
+        f"seed={seed}",
+        *overrides,
+        # The experiment configs are multiruns of their grid; this is one run of it.
+        "hydra.mode=RUN",
+        f"hydra.run.dir={records.run_folder(runs_dir, *run)}",
+        # The folder up to which phbench-train removes the empty folders of a refused config.
+        f"hydra.sweep.dir={runs_dir}",
+    ]
+
+
+def job_name(run: tuple[str, str, int]) -> str:
+    """A grid run's job and log name: ``<method>_<task>_seed<k>``."""
+    return f"{run[0]}_{run[1]}_seed{run[2]}"
+
+
 @dataclass
 class Job:
-    """One subprocess of a plan.
+    """One subprocess of a schedule.
 
     Attributes:
-        name: What the messages call it (unique in its plan).
+        name: What the messages call it (unique in its schedule).
         command: The argv it runs.
         log: The file its stdout and stderr are appended to.
         needs: Names of the jobs that must be done before it starts.
@@ -126,7 +178,7 @@ class Pool:
             process.send_signal(signal.SIGTERM)
 
 
-class Plan:
+class Schedule:
     """A fixed list of jobs in their order of preference, each started once what it needs is
     done. `after_done` runs after each job that ends done (e.g. to rewrite the tables)."""
 
@@ -169,5 +221,5 @@ class Plan:
             print(f"{self.prog}: {job.name}: failed (exit {returncode}; log {job.log})", flush=True)
 
     def run(self, pool: Pool) -> str | None:
-        """Run the plan on `pool`; the cause of a stop, or None."""
+        """Run the schedule on `pool`; the cause of a stop, or None."""
         return pool.run(self.next_job, lambda job, code: self.ended(pool, job, code))

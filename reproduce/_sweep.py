@@ -5,11 +5,17 @@ Every script is ``python reproduce/<artefact>.py [--budget B] [--no-run] [--laun
 1. the experiment (``configs/experiment/<name>.yaml``) gives the grid (methods x tasks x seeds)
    and its runs folder (``experiment_name``); methods without a ``configs/method/<id>.yaml``
    are left out of the sweep and reported, their rows stay missing;
-2. unless ``--no-run``: ``phbench-train -m experiment=<name> budget=<B> method=... env.task=...
-   seed=... hydra.sweep.dir=<runs-root>/<experiment_name>`` (a Hydra multirun on the chosen
-   launcher; complete runs are skipped and preempted ones resume; nothing is launched when
-   every run of the grid is complete). Without --budget, training uses the experiment's own
-   budget, else smoke;
+2. unless ``--no-run``, the grid's runs without summary.json are trained (preempted ones
+   resume; nothing is launched when every run is complete) into
+   ``<runs-root>/<experiment_name>/<method>/<task>/seed<k>``. With ``--launcher basic`` (the
+   default) each is one job, ``phbench-train experiment=<name> budget=<B> method=<m>
+   env.task=<t> seed=<s> ...`` (`_jobs.train_command`, as reproduce/study.py trains), --jobs at
+   a time, logging to ``<runs-root>/<experiment_name>/logs/``: a failed job is reported and the
+   artefact is still written from what is complete, with exit status 1; SIGTERM is passed on to
+   the jobs (they checkpoint), nothing is written, and the script exits 143 (the same command
+   resumes). The cluster launchers get one Hydra multirun of the grid, ``phbench-train -m ...
+   hydra.sweep.dir=<runs-root>/<experiment_name> hydra/launcher=<L>``. Without --budget,
+   training uses the experiment's own budget, else smoke;
 3. the complete runs under ``<runs-root>/<experiment_name>`` are exported to compact scores in
    ``<scores-dir>/<experiment_name>/<budget>/`` and the artefact is built from those scores
    (`phbench.report.artefacts`): the committed scores alone rebuild it on a fresh clone. Without
@@ -22,12 +28,16 @@ The paper experiments share one runs folder, so a run that two tables need train
 from __future__ import annotations
 
 import argparse
+import functools
 import itertools
+import os
 import subprocess
 import sys
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
+
+from _jobs import Job, Pool, Schedule, job_name, positive_jobs, train_command, train_entry
 
 from phbench import paths
 from phbench.report import artefacts, catalog
@@ -60,8 +70,17 @@ def parser(description: str, experiment: str) -> argparse.ArgumentParser:
         "--launcher",
         default="basic",
         choices=LAUNCHERS,
-        help="hydra/launcher: basic (sequential), submitit_local, submitit_slurm or slurm "
-        "(configs/hydra/launcher/slurm.yaml)",
+        help="basic (local jobs, --jobs at a time), or a Hydra multirun on hydra/launcher "
+        "submitit_local, submitit_slurm or slurm (configs/hydra/launcher/slurm.yaml)",
+    )
+    p.add_argument(
+        "--jobs", type=positive_jobs, default=1, help="runs at once with --launcher basic"
+    )
+    p.add_argument(
+        "--threads",
+        type=int,
+        default=1,
+        help="torch threads (torch_threads, OMP_NUM_THREADS) per run with --launcher basic",
     )
     p.add_argument("--runs-root", type=Path, default=Path("results/runs"))
     p.add_argument("--scores-dir", type=Path, default=Path("results/scores"))
@@ -135,16 +154,20 @@ class Plan:
         """The methods that are launched (those with a config)."""
         return tuple(m for m in self.methods if m not in self.missing_methods)
 
-    def run_dirs(self) -> list[Path]:
-        """Run folders of every job of the sweep (the train.yaml ``run_name`` layout)."""
-        return [
-            records.run_folder(self.runs_dir, method, task, seed)
-            for method, task, seed in itertools.product(self.swept_methods, self.tasks, self.seeds)
-        ]
+    def runs(self) -> list[tuple[str, str, int]]:
+        """(method, task, seed) of every run of the sweep, method by method."""
+        return list(itertools.product(self.swept_methods, self.tasks, self.seeds))
 
-    def incomplete(self) -> list[Path]:
-        """Run folders of the grid without summary.json (to train or to resume)."""
-        return [path for path in self.run_dirs() if not records.is_complete(path)]
+    def run_dirs(self) -> list[Path]:
+        """Run folders of every run of the sweep (the train.yaml ``run_name`` layout)."""
+        return [records.run_folder(self.runs_dir, *run) for run in self.runs()]
+
+    def incomplete(self) -> list[tuple[str, str, int]]:
+        """The runs without summary.json in their folder (to train or to resume)."""
+        return [run for run in self.runs() if not records.is_complete(self.run_folder(run))]
+
+    def run_folder(self, run: tuple[str, str, int]) -> Path:
+        return records.run_folder(self.runs_dir, *run)
 
 
 def make_plan(
@@ -213,14 +236,10 @@ def make_plan(
     )
 
 
-def train_command(plan: Plan, launcher: str = "basic") -> list[str]:
+def multirun_command(plan: Plan, launcher: str) -> list[str]:
     """The Hydra multirun that trains every run of the plan that has a method config."""
-    script = Path(sys.executable).with_name("phbench-train")
-    # The console script imports phbench.train as a module, so submitit can pickle its task
-    # function by reference; `python -m` would make it __main__.
-    entry = [str(script)] if script.exists() else [sys.executable, "-m", "phbench.train"]
     command = [
-        *entry,
+        *train_entry(),
         "-m",
         f"experiment={plan.experiment}",
         f"budget={plan.budget}",
@@ -233,6 +252,40 @@ def train_command(plan: Plan, launcher: str = "basic") -> list[str]:
     if launcher != "basic":
         command.append(f"hydra/launcher={launcher}")
     return [*command, *plan.overrides]
+
+
+def local_jobs(plan: Plan, threads: int) -> list[Job]:
+    """One job for each incomplete run of the plan, trained in its run folder; logs in
+    ``<runs_dir>/logs/<method>_<task>_seed<k>.log`` (as reproduce/study.py's)."""
+    settings = [
+        f"budget={plan.budget}",
+        f"experiment_name={plan.experiment_name}",
+        f"torch_threads={threads}",
+        *plan.overrides,
+    ]
+    return [
+        Job(
+            job_name(run),
+            train_command(plan.experiment, run, plan.runs_dir, settings),
+            plan.runs_dir / "logs" / f"{job_name(run)}.log",
+            done=functools.partial(records.is_complete, plan.run_folder(run)),
+            key=run,
+        )
+        for run in plan.incomplete()
+    ]
+
+
+def train_locally(plan: Plan, jobs: int, threads: int) -> list[str]:
+    """Train the plan's incomplete runs, `jobs` at a time; the names of those that failed.
+    A stop (SIGTERM) exits 143 once the jobs in progress have checkpointed."""
+    prog = Path(sys.argv[0]).name
+    env = os.environ | {"OMP_NUM_THREADS": str(threads)}
+    schedule = Schedule(local_jobs(plan, threads), prog)
+    cause = schedule.run(Pool(prog, jobs, env))
+    if cause is not None:
+        print(f"{prog}: stopped by {cause}; the same command resumes", file=sys.stderr, flush=True)
+        raise SystemExit(records.STOPPED_EXIT)
+    return sorted(schedule.failed)
 
 
 def report_plan(plan: Plan) -> None:
@@ -249,22 +302,26 @@ def report_plan(plan: Plan) -> None:
         )
 
 
-def run_sweep(args: argparse.Namespace, plan: Plan) -> None:
-    """Launch the sweep unless --no-run; a failed sweep stops the script before aggregation."""
+def run_sweep(args: argparse.Namespace, plan: Plan) -> list[str]:
+    """Train the plan's incomplete runs unless --no-run; the runs that failed (basic launcher).
+    A failed multirun stops the script before aggregation."""
     report_plan(plan)
     if args.no_run:
-        return
+        return []
     if not plan.swept_methods:
         print("nothing to train: no method of the experiment has a config", flush=True)
-        return
+        return []
     todo = plan.incomplete()
     if not todo:
         print(f"all {len(plan.run_dirs())} runs complete; nothing to train", flush=True)
-        return
+        return []
     print(f"{len(todo)} of {len(plan.run_dirs())} runs to train or resume", flush=True)
-    command = train_command(plan, args.launcher)
+    if args.launcher == "basic":
+        return train_locally(plan, args.jobs, args.threads)
+    command = multirun_command(plan, args.launcher)
     print("+", " ".join(command), flush=True)
     subprocess.run(command, check=True)
+    return []
 
 
 def load(args: argparse.Namespace, plan: Plan) -> Selection:
@@ -337,8 +394,20 @@ def main(
     argv: list[str] | None,
     default_methods: Sequence[str] | None = None,
 ) -> list:
-    """Parse, plan, sweep, load; then `build(selection, args, plan)` writes the artefact."""
+    """Parse, plan, sweep, load; then `build(selection, args, plan)` writes the artefact. Runs
+    that failed are named at the end (exit status 1), after the artefact of the others."""
     args = parser(description, experiment).parse_args(argv)
     plan = make_plan(args, default_methods=default_methods)
-    run_sweep(args, plan)
-    return build(load(args, plan), args, plan)
+    failed = run_sweep(args, plan)
+    try:
+        written = build(load(args, plan), args, plan)
+    finally:
+        if failed:
+            print(
+                f"{Path(sys.argv[0]).name}: failed runs: {', '.join(failed)}",
+                file=sys.stderr,
+                flush=True,
+            )
+    if failed:
+        raise SystemExit(1)
+    return written

@@ -6,7 +6,7 @@ report.
     python reproduce/paired.py --status             # what is done, what is left, runs' states
     python reproduce/paired.py --report             # tables and figures from the scores only
 
-Jobs, each a subprocess, `--jobs` at a time (`_jobs.Plan`), in this order of preference (a job
+Jobs, each a subprocess, `--jobs` at a time (`_jobs.Schedule`), in this order of preference (a job
 starts once what it needs is done, so a parent's forks and evaluations go before the next
 parent's training):
 
@@ -32,7 +32,7 @@ import sys
 from dataclasses import dataclass
 from pathlib import Path
 
-from _jobs import Job, Plan, Pool
+from _jobs import Job, Pool, Schedule
 
 from phbench.loop import KEPT_CHECKPOINT, kept_pair_dir
 from phbench.paths import FIGURES_ROOT, RUNS_ROOT, SCORES_ROOT, TABLES_ROOT
@@ -227,15 +227,15 @@ def jobs(layout: Layout, parents: list[int], episodes: int, threads: int) -> lis
 
 
 def run_jobs(queue: list[Job], slots: int, report) -> int:
-    """Run the queue, `slots` at a time (`_jobs.Plan`); the number of failed jobs, or exit 143
+    """Run the queue, `slots` at a time (`_jobs.Schedule`); the number of failed jobs, or exit 143
     when SIGTERM stopped it (the jobs in progress checkpoint; the same command resumes)."""
-    plan = Plan(queue, "paired.py", after_done=report)
+    schedule = Schedule(queue, "paired.py", after_done=report)
     env = {**os.environ, "OMP_NUM_THREADS": os.environ.get("OMP_NUM_THREADS", "1")}
-    cause = plan.run(Pool("paired.py", slots, env=env, cwd=REPO))
+    cause = schedule.run(Pool("paired.py", slots, env=env, cwd=REPO))
     if cause is not None:
         print(f"paired.py: stopped by {cause}; the same command resumes", file=sys.stderr)
         raise SystemExit(records.STOPPED_EXIT)
-    return len(plan.failed)
+    return len(schedule.failed)
 
 
 def status_text(queue: list[Job]) -> str:

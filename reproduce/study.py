@@ -8,8 +8,9 @@ python reproduce/study.py --hours 2.5                     # stop (checkpointed) 
 python reproduce/study.py --hours 2.5 --fit               # start only runs that end within it
 
 Every run of the grid without summary.json is trained with ``phbench-train
-experiment=<name> method=<m> env.task=<t> seed=<s> torch_threads=<threads>`` (complete runs are
-skipped, interrupted ones resume from their last checkpoint), at most --jobs at once; each job's
+experiment=<name> method=<m> env.task=<t> seed=<s> torch_threads=<threads>`` in its run folder
+(`_jobs.train_command`; complete runs are skipped, interrupted ones resume from their last
+checkpoint), at most --jobs at once; each job's
 output goes to ``<runs-root>/<experiment_name>/logs/``. As soon as a run completes its score
 folder (compact scores, manifest, summary, train trace) is written to results/scores (ready to
 commit), and its final checkpoint is measured by ``reproduce/diagnose.py`` (its policy on more
@@ -41,7 +42,7 @@ import sys
 import time
 from pathlib import Path
 
-from _jobs import Job, Pool, stopped_exit
+from _jobs import Job, Pool, job_name, positive_jobs, stopped_exit, train_command
 
 from phbench import paths
 from phbench.report import artefacts, catalog, progress
@@ -63,16 +64,6 @@ def positive_hours(text: str) -> float:
     if not hours > 0:  # NaN too
         raise argparse.ArgumentTypeError(f"--hours must be a positive number, got {text!r}")
     return hours
-
-
-def positive_jobs(text: str) -> int:
-    try:
-        value = int(text)
-    except ValueError:
-        value = 0
-    if value < 1:
-        raise argparse.ArgumentTypeError(f"--jobs must be a positive whole number, got {text!r}")
-    return value
 
 
 def parser() -> argparse.ArgumentParser:
@@ -228,28 +219,16 @@ def diagnose_command(args: argparse.Namespace, experiment: catalog.Experiment, j
 
 
 def command(args: argparse.Namespace, experiment: catalog.Experiment, job) -> list[str]:
-    method, task, seed = job
-    script = Path(sys.executable).with_name("phbench-train")
-    entry = [str(script)] if script.exists() else [sys.executable, "-m", "phbench.train"]
-    return [
-        *entry,
-        f"experiment={experiment.name}",
-        f"method={method}",
-        f"env.task={task}",
-        f"seed={seed}",
-        f"torch_threads={args.threads}",
-        f"hydra.sweep.dir={(args.runs_root / experiment.experiment_name).resolve()}",
-        *args.overrides,
-    ]
+    """The training of one run of the grid (`_jobs.train_command`), with --threads."""
+    runs_dir = args.runs_root / experiment.experiment_name
+    return train_command(
+        experiment.name, job, runs_dir, [f"torch_threads={args.threads}", *args.overrides]
+    )
 
 
 def log_path(logs: Path, kind: str, job) -> Path:
     """A job's log: ``<method>_<task>_seed<k>.log``, ``..._diagnose.log`` for its diagnosis."""
     return logs / f"{job_name(job)}{'' if kind == 'train' else '_diagnose'}.log"
-
-
-def job_name(job) -> str:
-    return f"{job[0]}_{job[1]}_seed{job[2]}"
 
 
 def train(args: argparse.Namespace, experiment: catalog.Experiment) -> list[str]:

@@ -2,12 +2,14 @@
 
 Two methods x two tasks x one seed (configs/experiment/ci_smoke.yaml) through the
 submitit_local launcher, with the smoke budget cut further so the whole test takes minutes on two
-cores. Everything is written below tmp_path (the runs root is the sweep's hydra.sweep.dir).
+cores; one run, removed, is trained again by the default launcher (one local job per run).
+Everything is written below tmp_path (the runs root is the sweep's hydra.sweep.dir).
 """
 
 from __future__ import annotations
 
 import os
+import shutil
 import subprocess
 import sys
 from pathlib import Path
@@ -118,6 +120,17 @@ def test_reduced_table1_through_submitit_local(swept: dict) -> None:
             frame = pd.read_csv(folder / "evaluations.csv")
             assert set(frame["env_frames"]) == {0, 200}
             assert not frame.duplicated(["env_frames", "episode"]).any()
+
+    # The default launcher trains a missing run as one job, in the folder the multirun gave it.
+    lost = sweep_dir / METHODS[1] / TASKS[1] / "seed0"
+    shutil.rmtree(lost)
+    local = _script("table1", *common, "--out", tables, *TINY)
+    assert "1 of 4 runs to train or resume" in local
+    assert (lost / "summary.json").exists() and (lost / "checkpoints" / "last.ckpt").exists()
+    assert all(name.endswith(".log") for name in {p.name for p in lost.iterdir()} - RUN_FILES)
+    assert [p.name for p in (sweep_dir / "logs").iterdir()] == [
+        f"{METHODS[1]}_{TASKS[1]}_seed0.log"
+    ]
 
     # Relaunching a finished sweep trains nothing.
     again = _script("table1", *common, "--out", tables, *TINY, timeout=120)

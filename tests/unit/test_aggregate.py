@@ -399,7 +399,12 @@ def test_study_trains_only_what_is_not_complete(tmp_path) -> None:
         "seed=2",
         "torch_threads=1",
     ]
-    assert command[6] == f"hydra.sweep.dir={runs_dir.resolve()}"
+    # One run of the experiment's multirun grid, in the folder that multirun gives it.
+    assert command[6:] == [
+        "hydra.mode=RUN",
+        f"hydra.run.dir={runs_dir.resolve() / 'ph_dreamer' / 'walker_stand' / 'seed2'}",
+        f"hydra.sweep.dir={runs_dir.resolve()}",
+    ]
     # a fresh clone: no run folders, but the committed scores of a run finished elsewhere
     scored = tmp_path / "scores" / experiment.experiment_name / experiment.budget
     (scored / "ph_dreamer" / "walker_stand" / "seed0").mkdir(parents=True)

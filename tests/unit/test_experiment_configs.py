@@ -1,5 +1,6 @@
 """Experiment configs compose with every budget, and the reproduce scripts sweep what exists."""
 
+import sys
 from argparse import Namespace
 from pathlib import Path
 
@@ -89,7 +90,7 @@ def test_sweep_grid_names_known_methods_and_tasks(sweep, experiment: str) -> Non
     on_disk = {p.stem for p in (CONFIGS / "method").glob("*.yaml")}
     assert set(plan.missing_methods) == set(plan.methods) - on_disk
     assert set(plan.swept_methods) == set(plan.methods) & on_disk
-    command = sweep.train_command(plan)
+    command = sweep.multirun_command(plan, "submitit_slurm")
     method_arg = next(a for a in command if a.startswith("method="))
     assert method_arg == "method=" + ",".join(plan.swept_methods)
     assert all(m not in method_arg.split("=")[1].split(",") for m in plan.missing_methods)
@@ -134,14 +135,11 @@ def test_smoke_default_is_one_seed_and_cli_replaces_axes(sweep) -> None:
     assert sweep.make_plan(_args("table1", "smoke", seeds=(2,))).seeds == (2,)
 
 
-def test_train_command_writes_into_the_runs_root(sweep, tmp_path: Path) -> None:
+def test_multirun_command_writes_into_the_runs_root(sweep, tmp_path: Path) -> None:
     plan = sweep.make_plan(_args("ci_smoke", "smoke", runs_root=tmp_path))
-    command = sweep.train_command(plan, "submitit_local")
+    command = sweep.multirun_command(plan, "submitit_local")
     assert f"hydra.sweep.dir={(tmp_path / 'ci_smoke').resolve()}" in command
     assert "hydra/launcher=submitit_local" in command and "budget=smoke" in command
-    assert sweep.train_command(plan, "basic") == [
-        a for a in command if a != "hydra/launcher=submitit_local"
-    ]
     expected = {
         tmp_path / "ci_smoke" / m / t / "seed0" for m in plan.swept_methods for t in plan.tasks
     }
@@ -150,10 +148,82 @@ def test_train_command_writes_into_the_runs_root(sweep, tmp_path: Path) -> None:
 
 def test_complete_runs_are_not_relaunched(sweep, tmp_path: Path) -> None:
     plan = sweep.make_plan(_args("ci_smoke", "smoke", runs_root=tmp_path))
-    first = plan.run_dirs()[0]
-    first.mkdir(parents=True)
-    (first / "summary.json").write_text('{"status": "complete"}')
+    first = plan.runs()[0]
+    _complete(plan.run_folder(first))
     assert first not in plan.incomplete() and len(plan.incomplete()) == len(plan.run_dirs()) - 1
+
+
+def _complete(run_dir: Path) -> None:
+    run_dir.mkdir(parents=True, exist_ok=True)
+    (run_dir / "summary.json").write_text('{"status": "complete"}')
+
+
+def test_basic_launcher_trains_each_incomplete_run_in_its_multirun_folder(
+    sweep, tmp_path: Path
+) -> None:
+    overrides = ["budget.env_frames=100"]
+    plan = sweep.make_plan(_args("ci_smoke", "smoke", runs_root=tmp_path, overrides=overrides))
+    done, *todo = plan.runs()
+    _complete(plan.run_folder(done))
+    jobs = sweep.local_jobs(plan, threads=2)
+    assert [job.key for job in jobs] == todo and len(todo) == 3  # the complete run is skipped
+    entry = len(sweep.train_entry())
+    for job, (method, task, seed) in zip(jobs, todo, strict=True):
+        assert job.log == plan.runs_dir / "logs" / f"{method}_{task}_seed{seed}.log"
+        cfg = _compose(job.command[entry:])
+        assert cfg.hydra.mode.name == "RUN"
+        assert (cfg.method.name, cfg.env.task, cfg.seed) == (method, task, seed)
+        assert cfg.budget.name == "smoke" and cfg.budget.env_frames == 100
+        assert cfg.torch_threads == 2 and cfg.experiment_name == "ci_smoke"
+        # The folder the grid's multirun gives this run, and the one its jobs are judged by.
+        multirun = _compose(
+            [
+                "experiment=ci_smoke",
+                "budget=smoke",
+                f"method={method}",
+                f"env.task={task}",
+                f"seed={seed}",
+                f"hydra.sweep.dir={plan.runs_dir.resolve()}",
+            ]
+        )
+        folder = Path(multirun.hydra.sweep.dir) / multirun.hydra.sweep.subdir
+        assert Path(cfg.hydra.run.dir) == folder == plan.run_folder((method, task, seed)).resolve()
+        assert not job.done()
+        _complete(folder)
+        assert job.done()
+
+
+def test_basic_launcher_reports_a_failed_run_and_still_builds_the_artefact(
+    sweep, tmp_path: Path, monkeypatch, capsys
+) -> None:
+    """Stand-in trainings: one fails, the others write a complete summary into their folder."""
+    plan = sweep.make_plan(_args("ci_smoke", "smoke", runs_root=tmp_path))
+    broken = plan.runs()[1]
+
+    def fake_train(experiment, run, runs_dir, overrides):
+        folder = plan.run_folder(run)
+        code = (
+            "raise SystemExit(3)"
+            if run == broken
+            else f"import pathlib; p = pathlib.Path({str(folder)!r}); p.mkdir(parents=True); "
+            "(p / 'summary.json').write_text('{\"status\": \"complete\"}')"
+        )
+        return [sys.executable, "-c", code]
+
+    monkeypatch.setattr(sweep, "train_command", fake_train)
+    monkeypatch.setattr(sweep, "load", lambda args, plan: "selection")
+    built = []
+    argv = ["--experiment", "ci_smoke", "--budget", "smoke", "--runs-root", str(tmp_path)]
+    with pytest.raises(SystemExit) as failed:
+        sweep.main("", "ci_smoke", lambda *given: built.append(given), [*argv, "--jobs", "2"])
+    assert failed.value.code == 1
+    assert len(built) == 1 and built[0][0] == "selection"  # the artefact, from what is complete
+    assert plan.incomplete() == [broken]
+    assert sorted(p.name for p in (plan.runs_dir / "logs").iterdir()) == sorted(
+        f"{sweep.job_name(run)}.log" for run in plan.runs()
+    )
+    err = capsys.readouterr().err
+    assert f"failed runs: {sweep.job_name(broken)}" in err
 
 
 @pytest.mark.parametrize("launcher", ["submitit_local", "submitit_slurm", "slurm"])

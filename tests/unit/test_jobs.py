@@ -1,4 +1,4 @@
-"""reproduce/_jobs.py: a plan's jobs start once their needs are done, a job done before is not
+"""reproduce/_jobs.py: a schedule's jobs start once their needs are done, a job done before is not
 run again, a failed need skips what hangs on it, and SIGTERM stops the pool's jobs."""
 
 from __future__ import annotations
@@ -27,7 +27,7 @@ def _job(jobs, tmp_path: Path, name: str, code: str, needs=(), exported=None):
     )
 
 
-def test_a_plan_runs_in_dependency_order_and_skips_what_a_failure_blocks(tmp_path) -> None:
+def test_a_schedule_runs_in_dependency_order_and_skips_what_a_failure_blocks(tmp_path) -> None:
     jobs = load_script("_jobs")
     exported: list[str] = []
     (tmp_path / "before.out").write_text("")  # done by an earlier start
@@ -39,10 +39,10 @@ def test_a_plan_runs_in_dependency_order_and_skips_what_a_failure_blocks(tmp_pat
         _job(jobs, tmp_path, "last", "", ["after"], exported),
     ]
     rewrites = []
-    plan = jobs.Plan(queue, "test", after_done=lambda: rewrites.append(1))
-    assert plan.run(jobs.Pool("test", 1, poll_s=0.05)) is None
+    schedule = jobs.Schedule(queue, "test", after_done=lambda: rewrites.append(1))
+    assert schedule.run(jobs.Pool("test", 1, poll_s=0.05)) is None
     assert exported == ["before", "after", "last"]  # 'before' exported, not run again
-    assert plan.failed == {"broken", "blocked"} and not (tmp_path / "blocked.out").exists()
+    assert schedule.failed == {"broken", "blocked"} and not (tmp_path / "blocked.out").exists()
     assert len(rewrites) == 2  # after each job that ran and ended done
     assert (tmp_path / "logs" / "broken.log").exists()
 
@@ -56,7 +56,7 @@ def test_sigterm_stops_the_jobs_in_progress_and_starts_no_other(tmp_path) -> Non
         "time.sleep(120)"
     )
     queue = [_job(jobs, tmp_path, "long", wait), _job(jobs, tmp_path, "next", "", ["long"])]
-    plan = jobs.Plan(queue, "test")
+    schedule = jobs.Schedule(queue, "test")
 
     def term_once_started() -> None:
         deadline = time.monotonic() + 60
@@ -68,16 +68,16 @@ def test_sigterm_stops_the_jobs_in_progress_and_starts_no_other(tmp_path) -> Non
     sender = threading.Thread(target=term_once_started)
     sender.start()
     start = time.monotonic()
-    assert plan.run(jobs.Pool("test", 2, poll_s=0.05)) == "SIGTERM"
+    assert schedule.run(jobs.Pool("test", 2, poll_s=0.05)) == "SIGTERM"
     sender.join()
     assert time.monotonic() - start < 60  # the job was stopped, not waited for
-    assert plan.stopped == ["long"] and not plan.failed  # stopped, not failed: it resumes
-    assert [job.name for job in plan.pending] == ["next"]
+    assert schedule.stopped == ["long"] and not schedule.failed  # stopped, not failed: it resumes
+    assert [job.name for job in schedule.pending] == ["next"]
     assert signal.getsignal(signal.SIGTERM) == before
 
 
 def test_a_job_exiting_143_unasked_has_failed(tmp_path) -> None:
     jobs = load_script("_jobs")
-    plan = jobs.Plan([_job(jobs, tmp_path, "odd", "raise SystemExit(143)")], "test")
-    assert plan.run(jobs.Pool("test", 1, poll_s=0.05)) is None
-    assert plan.failed == {"odd"} and plan.stopped == []
+    schedule = jobs.Schedule([_job(jobs, tmp_path, "odd", "raise SystemExit(143)")], "test")
+    assert schedule.run(jobs.Pool("test", 1, poll_s=0.05)) is None
+    assert schedule.failed == {"odd"} and schedule.stopped == []

@@ -196,7 +196,7 @@ def test_reproduce_table1_no_run_matches_golden(
     plan = sweep.make_plan(
         sweep.parser("", "table1").parse_args(["--budget", "paper", "--runs-root", str(tmp_path)])
     )
-    command = sweep.train_command(plan, "submitit_slurm")
+    command = sweep.multirun_command(plan, "submitit_slurm")
     assert command[command.index("-m") :][:3] == ["-m", "experiment=table1", "budget=paper"]
     assert command[-1] == "hydra/launcher=submitit_slurm"
 
