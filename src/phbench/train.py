@@ -12,7 +12,7 @@ from __future__ import annotations
 import os
 import sys
 from pathlib import Path
-from typing import Any, NamedTuple, NoReturn
+from typing import NoReturn
 
 os.environ.setdefault("MUJOCO_GL", "egl")  # before anything imports mujoco's GL backends
 
@@ -33,23 +33,12 @@ from phbench.console import quiet_third_party_output
 from phbench.deviations import run_deviations
 from phbench.loop import CheckpointError, FrameLimitReached
 from phbench.paths import CONFIG_DIR
+from phbench.resume import Refused, check_same_run, checkpoint_to_resume, resume_from
 from phbench.rundir.export import write_in_run
 from phbench.rundir.lock import RunLocked, describe_holder
 from phbench.rundir.lock import acquire as lock_run_dir
-from phbench.rundir.manifest import (
-    config_changes,
-    recorded_config,
-    write_manifest,
-    write_run_config,
-)
-from phbench.rundir.records import (
-    CHECKPOINT_FILE,
-    STOPPED_EXIT,
-    RecordError,
-    is_complete,
-    loop_counters,
-    set_aside_attempt,
-)
+from phbench.rundir.manifest import write_manifest, write_run_config
+from phbench.rundir.records import STOPPED_EXIT, RecordError, is_complete, set_aside_attempt
 from phbench.runtime import retain_freed_memory
 
 
@@ -77,51 +66,6 @@ def refuse_bad_config(cfg: DictConfig, run_dir: Path) -> None:
     fail(problem)
 
 
-class Resume(NamedTuple):
-    """The checkpoint a run resumes from and its loop counters (`records.loop_counters`)."""
-
-    checkpoint: Path
-    counters: dict[str, Any]
-
-
-def checkpoint_to_resume(run_dir: Path, resume: bool) -> Resume | None:
-    """The run's last checkpoint if it should be resumed; exits naming it if it is corrupt."""
-    path = run_dir / CHECKPOINT_FILE
-    if not (resume and path.exists()):
-        return None
-    return resume_from(
-        path,
-        "it was left untouched - move it away, or pass resume=false to start this run over "
-        "(the old records then go to discarded/)",
-    )
-
-
-def resume_from(path: Path, advice: str) -> Resume:
-    """`path` and its loop counters; exits naming the file and `advice` if it is corrupt (a
-    run's own last checkpoint, or the parent's kept pair a fork starts from)."""
-    try:
-        return Resume(path, loop_counters(path))
-    except RecordError as error:
-        sys.exit(f"phbench-train: corrupt checkpoint {error}; {advice}")
-
-
-def check_same_run(run_dir: Path, config: dict) -> None:
-    """Refuse to resume (or call complete) a run dir whose records came from another config."""
-    try:
-        previous = recorded_config(run_dir)
-    except RecordError as error:
-        sys.exit(f"phbench-train: {error}; move the run dir away to start it over")
-    changes = config_changes(previous, config) if previous is not None else []
-    if changes:
-        shown = "; ".join(changes[:8])
-        more = f"; ... ({len(changes)} keys in all)" if len(changes) > 8 else ""
-        sys.exit(
-            f"phbench-train: {run_dir} holds a run with a different config ({shown}{more}); "
-            "use another experiment_name (or hydra.run.dir=) for the new config, or move "
-            "the run dir away to start it over"
-        )
-
-
 def train(cfg: DictConfig, run_dir: Path | None = None) -> Path:
     """Train and evaluate one run; return its run dir (Hydra's, unless given: a fork's). The
     config is checked first, and the run dir is locked for this process while it trains
@@ -144,7 +88,10 @@ def train(cfg: DictConfig, run_dir: Path | None = None) -> Path:
             "which is no longer running"
         )
     with lock:
-        return train_locked(cfg, run_dir)
+        try:
+            return train_locked(cfg, run_dir)
+        except Refused as refusal:
+            sys.exit(f"phbench-train: {refusal}")
 
 
 def train_locked(cfg: DictConfig, run_dir: Path) -> Path:
