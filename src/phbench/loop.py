@@ -1,32 +1,6 @@
-"""OnlineLoop: environment interaction around Lightning's training loop (docs/architecture.md §3).
-
-Before each update it steps the training envs with the agent until the replayed-to-collected
-ratio reaches `train_ratio`; it evaluates every `eval_every_frames`, checkpoints every
-`checkpoint_every_frames` (with the replay beside the checkpoint) and stops the Trainer once the
-env-frame budget is reached, after a final evaluation. Frames, not `global_step`, count.
-
-SIGTERM (`kill`, a batch scheduler's notice) stops a run at the next update boundary with a
-checkpoint of that moment: Lightning's handler, installed for `Trainer.fit`, only sets
-`trainer.received_sigterm`, and its epoch loop raises `SIGTERMException` after the update's
-callbacks, so the state saved is as consistent as a scheduled checkpoint's and a rerun of the
-command loses no frames. The stop waits for the update in progress (a signal during the initial
-collection: for update 0) and any evaluation due in its collection; before `fit` starts and after
-it ends SIGTERM ends the process as usual.
-
-Order of events. Lightning's data fetcher draws each batch one step ahead (it fetches batch n+1
-before it runs update n), so the order is::
-
-    initial collection (ensure_ready), sample batch 0, sample batch 1,
-    collect for update 0 (on_train_batch_start), update 0 on batch 0, write back its latents
-    (on_train_batch_end), sample batch 2, collect for update 1, update 1 on batch 1, write back,
-    sample batch 3, ...
-
-Batch n (n >= 2) is thus drawn right after update n-2's write-back: it does not contain the
-steps collected for updates n-1 and n (2 B T / train_ratio agent steps) and reads the latents
-update n-1 has not yet written back. The reference collects, samples, updates and writes back in
-that order (batch n after update n-1's write-back and update n's collection), i.e. one update
-fresher. Every run of this code uses the order above, which tests/unit/test_replay_alignment.py
-pins.
+"""OnlineLoop: environment interaction around Lightning's training loop: collection at the train
+ratio before each update, evaluations, checkpoints with their replay, the env-frame budget, and a
+SIGTERM stop at the next update boundary (docs/architecture.md §3 gives the order of events).
 """
 
 from __future__ import annotations

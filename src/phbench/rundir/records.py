@@ -1,28 +1,7 @@
-"""Run records: the files one training run leaves in its folder, their atomic writes, the eval
-log and summary, and the checkpoint counters; `phbench.rundir.manifest` writes the provenance and
-config, `phbench.rundir.reading` reads whole folders back.
-
-A run folder is ``results/runs/<experiment>/<method>/<task>/seed<k>/`` with::
-
-    .hydra/config.yaml   the resolved config (`manifest.write_run_config`, after the checks)
-    manifest.json        provenance, written at start (`manifest.write_manifest`)
-    eval.csv             one row per evaluation episode (`EvalLog`, columns `EVAL_COLUMNS`)
-    train.csv            the logger's metrics (read only)
-    probes.npz           arrays of the final evaluation (path only; see the metrics modules)
-    eval_episode.gif     the final evaluation's first episode as an animation (path only)
-    phase_probes.npz     states along the experiment's shared probe trajectories, added after
-                         training by phbench.probes (path only; Table 2 prefers it)
-    diagnostics.json     the final checkpoint's diagnostics, added after training by
-                         phbench.diagnostics (read by `reading.read_diagnostics`)
-    scores/              the run's compact scores, written at completion (phbench.rundir.scores)
-    summary.json         written last (`write_summary`); its presence marks the run complete
-    discarded/<time>/    an earlier attempt's records, moved aside by a start from frame 0
-                         (`set_aside_attempt`)
-
-Every write goes through `atomic_write_text`: a crash or preemption leaves either the old file or
-the new one, never a truncated file, so a resumed run and the aggregation can always trust what
-they read. Nothing here imports torch at import time: records are read on machines that never
-train (only `loop_counters`, which opens a checkpoint, needs it).
+"""Run records: the files one training run leaves in its folder (docs/protocol.md §4 lists them),
+their atomic writes (a crash leaves the old file or the new, never a truncated one), the eval log
+and summary, and the checkpoint counters. Imports no torch at import time: records are read on
+machines that never train. `manifest` writes the provenance and config, `reading` reads folders.
 """
 
 from __future__ import annotations
