@@ -7,31 +7,10 @@ python reproduce/study.py --status                        # each run's state, co
 python reproduce/study.py --hours 2.5                     # stop (checkpointed) after 2.5 h
 python reproduce/study.py --hours 2.5 --fit               # start only runs that end within it
 
-Every run of the grid without summary.json is trained with ``phbench-train
-experiment=<name> method=<m> env.task=<t> seed=<s> torch_threads=<threads>`` in its run folder
-(`_jobs.train_command`; complete runs are skipped, interrupted ones resume from their last
-checkpoint), at most --jobs at once; each job's
-output goes to ``<runs-root>/<experiment_name>/logs/``. As soon as a run completes its score
-folder (compact scores, manifest, summary, train trace) is written to results/scores (ready to
-commit), and its final checkpoint is measured by ``reproduce/diagnose.py`` (its policy on more
-episodes from shared starts, its world model's action effects: `phbench.diagnostics`), which
-adds diagnostics.json to that score folder; a complete run found here without one is measured
-first (--no-diagnose: never). After each run's score folder and each diagnosis the study's
-tables and figures are rewritten, so what a stopped study leaves matches its scores and can be
-committed with them. Checkpoints are not committed, so this is the one chance to measure
-a run on a machine that keeps nothing. At the end every table and figure of the experiment is
-written (reproduce/report.py); a failed run or diagnosis is reported and the artefacts are
-written from what is complete, with exit status 1. SIGTERM is passed on to the runs in progress,
-which checkpoint where they are (phbench.loop); no new run starts, the final write is skipped
-(a run that completes meanwhile still gets its score folder and tables), and the script exits
-with status 143: the same command resumes. ``--hours H`` does the same by itself after H hours,
-for a machine or allocation that ends at a known time (it then kills what runs; a checkpoint every
-`budget.checkpoint_every_frames` would lose up to that much of each run). With ``--fit`` a run
-starts only if its training left, at its method's recorded rate (`phbench.report.progress`),
-ends before that deadline with `DIAGNOSE_S` to spare for its diagnosis (a diagnosis starts
-only with that much time left), the longest such run first (`next_job`); the others are skipped
-and named at the end. For a machine that keeps nothing past the deadline but what is
-committed, where a run cut off there is lost rather than resumed.
+Trains the grid's missing runs through the shared job pool (`_jobs`), exports each completed
+run's score folder and measures its final checkpoint (reproduce/diagnose.py) as it finishes,
+rewrites the tables after each, and writes every artefact at the end; docs/protocol.md §6 says
+what SIGTERM, --hours and --fit do.
 """
 
 from __future__ import annotations
