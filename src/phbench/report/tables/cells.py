@@ -119,6 +119,17 @@ def mean_cells(
     return cells
 
 
+def tasks_mean_cell(row: str, stat: str, column: str, per_task: list[np.ndarray]) -> dict[str, Any]:
+    """The mean over tasks of the seed means (`stats.mean`) with its Welch-Satterthwaite t
+    interval from `MIN_CI_SEEDS` seeds a task (the seed count below); ``missing`` where a task
+    has no run."""
+    fewest = min((v.size for v in per_task), default=0)
+    if fewest == 0:
+        return cell(row, stat, column, status="missing")
+    low, high = stats.tasks_mean_interval(per_task) if fewest >= MIN_CI_SEEDS else (np.nan,) * 2
+    return cell(row, stat, column, stats.mean(per_task), low=low, high=high, n=fewest)
+
+
 def number_cell(row: str, stat: str, column: str, value: float | None, **extra):
     """A run's quantity: ``n/a`` if the run has none (None), ``nan`` if it is not finite."""
     if value is None:

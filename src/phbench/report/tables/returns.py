@@ -17,6 +17,7 @@ from phbench.report.tables.cells import (
     mean_cells,
     paper_cells,
     seed_values,
+    tasks_mean_cell,
 )
 from phbench.report.tables.spec import Computed, Context, Stat, TableSpec, TaskColumns
 from phbench.rundir import score_stats
@@ -62,16 +63,10 @@ def final_return_cells(context: Context) -> Computed:
             cells.append(
                 avg_cell(method, "best", [v.max() if v.size else np.nan for v in per_task])
             )
+            cells.append(tasks_mean_cell(method, "t", "avg", per_task))
             if fewest == 0:
-                cells += [cell(method, s, "avg", status="missing") for s in ("t", "iqm")]
+                cells.append(cell(method, "iqm", "avg", status="missing"))
             else:
-                low, high = (
-                    stats.tasks_mean_interval(per_task)
-                    if fewest >= MIN_CI_SEEDS
-                    else (np.nan, np.nan)
-                )
-                point = stats.mean(per_task)
-                cells.append(cell(method, "t", "avg", point, low=low, high=high, n=fewest))
                 cells.append(iqm_cell(method, "avg", per_task, context.bootstrap_reps))
     cells += paper_cells(context.paper, methods, columns)
     return Computed(cells)

@@ -5,12 +5,14 @@ from __future__ import annotations
 
 from typing import Any
 
-import numpy as np
-
-from phbench.metrics import stats
 from phbench.report import trivial_policies
-from phbench.report.tabledata import MIN_CI_SEEDS, cell
-from phbench.report.tables.cells import difference_cell, final_returns, seed_values
+from phbench.report.tabledata import cell
+from phbench.report.tables.cells import (
+    difference_cell,
+    final_returns,
+    seed_values,
+    tasks_mean_cell,
+)
 from phbench.report.tables.energy import energy_cells
 from phbench.report.tables.spec import Column, Computed, Context, Stat, TableSpec
 
@@ -30,14 +32,7 @@ def summary_cells(context: Context) -> Computed:
     cells: list[dict[str, Any]] = []
     for method in methods:
         per_task = [seed_values(finals, method, t) for t in tasks]
-        n = min(v.size for v in per_task)
-        if n == 0:
-            cells.append(cell(method, "ours", "return"))
-        else:
-            low, high = stats.tasks_mean_interval(per_task) if n >= MIN_CI_SEEDS else (np.nan,) * 2
-            cells.append(
-                cell(method, "ours", "return", stats.mean(per_task), low=low, high=high, n=n)
-            )
+        cells.append(tasks_mean_cell(method, "ours", "return", per_task))
         versus = difference_cell(method, "random", "vs_random", per_task, random)
         cells.append(versus | {"stat": "ours"})
         for column in ("tec", "msj"):
