@@ -144,6 +144,51 @@ def test_a_detection_needs_the_interval_and_every_parent() -> None:
     assert not bool(table["detected"].iloc[0]) and not bool(table["same_sign"].iloc[0])
 
 
+def test_a_primary_contrast_is_pending_until_every_planned_parent_is_in() -> None:
+    """Three parents that agree and whose interval excludes 0 are not a detection when the plan
+    has four; the fourth makes it one."""
+    rows = []
+    for p, factor in enumerate((0.50, 0.52, 0.48, 0.51)):
+        rows += [
+            frame("frozen", 0, p, [100, 100], [10.0, 10.0]),
+            frame("frozen", 1, p, [100, 100], [10.0, 10.0]),
+            frame("strong", 0, p, [100, 100], [10 * factor, 10 * factor]),
+        ]
+    contrast = [paired.Contrast("strong", "frozen", ("tec",), True)]
+    three = paired.episode_measures(pd.concat(rows[:9], ignore_index=True))
+    row = paired.contrast_rows(three, contrast, "frozen", parents_planned=4).iloc[0]
+    assert row["parents"] == 3 and row["high"] < 0 and row["same_sign"]
+    assert not row["complete"] and not row["detected"]
+    four = paired.episode_measures(pd.concat(rows, ignore_index=True))
+    row = paired.contrast_rows(four, contrast, "frozen", parents_planned=4).iloc[0]
+    assert row["complete"] and row["detected"]
+
+
+def test_the_plans_contrasts_cover_every_measure_of_each_pair_once() -> None:
+    """strong vs frozen is primary on TEC and exploratory on return and MSJ; paper vs
+    r2_continue primary on TEC and return, and no other arm pair is primary."""
+    plan = {
+        "reference": "frozen",
+        "arms": {"frozen": {}, "paper": {}, "strong": {}, "action_l2": {}, "r2_continue": {}},
+        "primary": [
+            {"arm": "strong", "against": "frozen", "measures": ["tec"]},
+            {"arm": "paper", "against": "r2_continue", "measures": ["tec", "return"]},
+        ],
+    }
+    found = {
+        (c.arm, c.against, m): c.primary for c in paired.contrasts_of(plan) for m in c.measures
+    }
+    assert len(found) == sum(1 for c in paired.contrasts_of(plan) for _ in c.measures)  # once
+    assert {k for k, primary in found.items() if primary} == {
+        ("strong", "frozen", "tec"),
+        ("paper", "r2_continue", "tec"),
+        ("paper", "r2_continue", "return"),
+    }
+    for arm in ("paper", "strong", "action_l2", "r2_continue"):
+        assert all((arm, "frozen", m) in found for m in paired.MEASURES)
+    assert all(("action_l2", "strong", m) in found for m in paired.MEASURES)
+
+
 def test_runs_from_different_start_states_are_refused() -> None:
     a = frame("frozen", 0, 0, [1.0, 2.0], [1.0, 1.0])
     b = frame("strong", 0, 0, [1.0, 2.0], [1.0, 1.0]).assign(start_state=["s0", "other"])

@@ -12,8 +12,9 @@ where an arm with several fork seeds enters as the mean of its seeds' values per
 mean of the logs for TEC and MSJ). Across parents: the mean of d_p and its Student-t 95%
 interval (n - 1 df). Beside each contrast the A/A null, the reference arm's fork seed 1 minus
 seed 0 on the same scale, and the contrast in units of the A/A's root mean square. A primary
-contrast is detected when its interval excludes 0 and every parent's d_p has the same sign;
-"at equal return" holds when a return interval lies within +/-10% of the reference's mean return.
+contrast is detected when all the planned parents are in, its interval excludes 0 and every
+parent's d_p has the same sign; before that it is pending, whatever its parents so far show.
+"At equal return" holds when a return interval lies within +/-10% of the reference's mean return.
 """
 
 from __future__ import annotations
@@ -123,12 +124,16 @@ def aa_null(episodes: pd.DataFrame, reference: str, measure: str) -> dict[int, f
 
 
 def contrast_rows(
-    episodes: pd.DataFrame, contrasts: Sequence[Contrast], reference: str
+    episodes: pd.DataFrame,
+    contrasts: Sequence[Contrast],
+    reference: str,
+    parents_planned: int | None = None,
 ) -> pd.DataFrame:
     """One row per (contrast, measure): per-parent d_p, mean, t interval, parents agreeing in
-    sign, the A/A null's mean and interval, the contrast in A/A units, and for primary
-    contrasts whether it was detected; for return, whether it lies within +/-10% of the
-    reference's mean return."""
+    sign, the A/A null's mean and interval, the contrast in A/A units, whether all
+    `parents_planned` parents are in (`complete`; always, when None), and for primary contrasts
+    whether it was detected; for return, whether it lies within +/-10% of the reference's
+    mean return."""
     reference_return = float(
         episodes[episodes["arm"] == reference].groupby("parent_seed")["return"].mean().mean()
     )
@@ -161,7 +166,10 @@ def contrast_rows(
                 "in_aa_units": mean / aa_rms if aa_rms > 0 else float("nan"),
             }
             excludes_zero = bool(np.isfinite(low) and (low > 0 or high < 0))
-            row["detected"] = bool(contrast.primary and excludes_zero and row["same_sign"])
+            row["complete"] = parents_planned is None or len(values) >= parents_planned
+            row["detected"] = bool(
+                contrast.primary and row["complete"] and excludes_zero and row["same_sign"]
+            )
             if measure == "return":
                 bound = EQUAL_RETURN_FRACTION * abs(reference_return)
                 row["equal_return"] = bool(np.isfinite(low) and -bound <= low and high <= bound)
@@ -170,21 +178,25 @@ def contrast_rows(
 
 
 def contrasts_of(plan: Mapping) -> list[Contrast]:
-    """The primary contrasts of the experiment's plan, then every arm against the reference
-    and strong's control (exploratory)."""
+    """The primary contrasts of the experiment's plan, then (exploratory) every arm against the
+    reference and strong's control, on the measures no primary contrast of the pair holds (so
+    `strong` vs `frozen` is primary on TEC, exploratory on return and MSJ)."""
     reference = plan["reference"]
     primary = [
         Contrast(c["arm"], c["against"], tuple(c["measures"]), primary=True)
         for c in plan["primary"]
     ]
-    taken = {(c.arm, c.against) for c in primary}
-    exploratory = [
-        Contrast(arm, reference, MEASURES)
-        for arm in plan["arms"]
-        if arm != reference and (arm, reference) not in taken
-    ]
+    taken: dict[tuple[str, str], set[str]] = {}
+    for c in primary:
+        taken.setdefault((c.arm, c.against), set()).update(c.measures)
+    pairs = [(arm, reference) for arm in plan["arms"] if arm != reference]
     if "action_l2" in plan["arms"] and "strong" in plan["arms"]:
-        exploratory.append(Contrast("action_l2", "strong", MEASURES))
+        pairs.append(("action_l2", "strong"))
+    exploratory = []
+    for arm, against in pairs:
+        left = tuple(m for m in MEASURES if m not in taken.get((arm, against), set()))
+        if left:
+            exploratory.append(Contrast(arm, against, left))
     return [*primary, *exploratory]
 
 

@@ -33,12 +33,28 @@ def _number(value: float, decimals: int = 3) -> str:
 
 
 def _with_interval(row: pd.Series, prefix: str, decimals: int) -> str:
-    """`mean [low, high]` of a contrast row's columns `<prefix>mean|low|high`."""
+    """`mean [low, high]` of a contrast row's columns `<prefix>mean|low|high`; `mean [n/a]`
+    where there is no interval (one parent)."""
     mean, low, high = (_number(row[f"{prefix}{k}"], decimals) for k in ("mean", "low", "high"))
-    return f"{mean} [{low}, {high}]"
+    return f"{mean} [{low}, {high}]" if low and high else f"{mean} [n/a]"
 
 
-def contrasts_markdown(table: pd.DataFrame, parents: list[int]) -> str:
+def rule_text(row: pd.Series, parents_planned: int) -> str:
+    """The rule's verdict: detected / not detected for a primary contrast once every planned
+    parent is in, pending (k of n parents) before; exploratory otherwise; and for a return
+    difference whose interval lies within +/-10% of the reference's return, equal return."""
+    if not row["primary"]:
+        text = "exploratory"
+    elif not row["complete"]:
+        text = f"pending ({row['parents']} of {parents_planned} parents)"
+    else:
+        text = "detected" if row["detected"] else "not detected"
+    if row["measure"] == "return" and row.get("equal_return") is True:
+        text += "; equal return"
+    return text
+
+
+def contrasts_markdown(table: pd.DataFrame, parents: list[int], parents_planned: int) -> str:
     head = [
         "contrast",
         "measure",
@@ -51,11 +67,7 @@ def contrasts_markdown(table: pd.DataFrame, parents: list[int]) -> str:
     lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
     for _, row in table.iterrows():
         decimals = 1 if row["measure"] == "return" else 3
-        rule = (
-            ("detected" if row["detected"] else "not detected") if row["primary"] else "exploratory"
-        )
-        if row["measure"] == "return" and row.get("equal_return") is True:
-            rule += "; equal return"
+        rule = rule_text(row, parents_planned)
         cells = [
             f"{row['arm']} vs {row['against']}",
             MEASURE_LABELS[row["measure"]],
@@ -69,7 +81,7 @@ def contrasts_markdown(table: pd.DataFrame, parents: list[int]) -> str:
     return "\n".join(lines) + "\n"
 
 
-def contrasts_latex(table: pd.DataFrame) -> str:
+def contrasts_latex(table: pd.DataFrame, parents_planned: int) -> str:
     lines = [
         r"\begin{tabular}{llrrrl}",
         r"\toprule",
@@ -78,9 +90,7 @@ def contrasts_latex(table: pd.DataFrame) -> str:
     ]
     for _, row in table.iterrows():
         d = 1 if row["measure"] == "return" else 3
-        rule = (
-            ("detected" if row["detected"] else "not detected") if row["primary"] else "exploratory"
-        )
+        rule = rule_text(row, parents_planned)
         name = f"{row['arm']} vs {row['against']}".replace("_", r"\_")
         lines.append(
             f"{name} & {MEASURE_LABELS[row['measure']]} & {_number(row['mean'], d)} & "
@@ -177,15 +187,16 @@ def write(
         if {c.arm, c.against} <= set(episodes["arm"]) and reference in set(episodes["arm"])
     ]
     if contrasts:
-        table = paired.contrast_rows(episodes, contrasts, reference)
+        planned = len(experiment.seeds)
+        table = paired.contrast_rows(episodes, contrasts, reference, parents_planned=planned)
         parents = sorted(int(p) for p in episodes["parent_seed"].unique())
         records.atomic_write_text(
             tables / "paired_contrasts.csv", table.to_csv(index=False, float_format="%.6g")
         )
         records.atomic_write_text(
-            tables / "paired_contrasts.md", contrasts_markdown(table, parents)
+            tables / "paired_contrasts.md", contrasts_markdown(table, parents, planned)
         )
-        records.atomic_write_text(tables / "paired_contrasts.tex", contrasts_latex(table))
+        records.atomic_write_text(tables / "paired_contrasts.tex", contrasts_latex(table, planned))
         written += [tables / f"paired_contrasts.{s}" for s in ("csv", "md", "tex")]
     forks = means[means["arm"] != paired.PARENT_ARM]
     if reference in set(forks["arm"]):
