@@ -4,18 +4,19 @@
     phbench-status cpu_study                                           # every run of an experiment
     phbench-status results/runs/cpu_study                              # the same, by path
 
-For each run: its state (`phbench.rundir.state`: complete, checkpointed, checkpoint
-unreadable or no checkpoint; and while a live process holds its run.lock, "training now" with
-that process), env frames reached out of the budget, updates, the last evaluation (frame, mean
-return over its episodes) and where the experiment's tables are. Reads the records only (no
-torch, no lock taken, nothing written), so it is safe beside runs in progress.
+For each run: what it is (method, task, seed, budget; for a fork of a kept pair its arm, fork
+seed and the frame it forked at), its state (`phbench.rundir.state`: complete, checkpointed,
+checkpoint unreadable or no checkpoint; and while a live process holds its run.lock, "training
+now" with that process), env frames reached out of the budget, updates, the last evaluation
+(frame, mean return over its episodes) and where the experiment's tables are. Reads the records
+only (no torch, no lock taken, nothing written), so it is safe beside runs in progress.
 """
 
 from __future__ import annotations
 
 import argparse
 import sys
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import pandas as pd
@@ -50,6 +51,7 @@ class RunReport:
     eval_frames: int | None
     eval_return: float | None
     eval_episodes: int
+    fork: dict = field(default_factory=dict)  # a fork's config node (parent, frames, arm, seed)
     warning: str | None = None  # e.g. a collapsed posterior (phbench.metrics.collapse)
 
 
@@ -102,6 +104,13 @@ def _collapse(run_dir: Path, config: dict) -> str | None:
     return collapse.collapse_line(frame, float(config.get("kl_free", 1.0)))
 
 
+def fork_label(fork: dict) -> str:
+    """What tells a fork from its siblings in a table: arm, fork seed, the frame it forked at."""
+    if not fork:
+        return "-"
+    return f"{fork.get('arm', '?')} fork_seed{fork.get('seed', '?')} at {fork.get('frames', '?')}"
+
+
 def read_run(run_dir: Path) -> RunReport:
     """Read one run folder's records into a `RunReport` (an unreadable eval.csv is a warning)."""
     run_dir = Path(run_dir)
@@ -142,6 +151,7 @@ def read_run(run_dir: Path) -> RunReport:
         eval_frames=eval_frames,
         eval_return=eval_return,
         eval_episodes=episodes,
+        fork=dict(config.get("fork") or {}),
         warning="; ".join(warnings) or None,
     )
 
@@ -170,6 +180,13 @@ def _count(value: int | None, total: int | None = None) -> str:
     return f"{value} / {total} ({100 * value / total:.0f}%)"
 
 
+def fork_text(fork: dict) -> str:
+    return (
+        f"arm {fork.get('arm', '?')}, fork seed {fork.get('seed', '?')}, from the pair its parent "
+        f"kept at {fork.get('frames', '?')} env frames ({fork.get('parent', '?')})"
+    )
+
+
 def format_run(run: RunReport) -> str:
     last = "none yet"
     if run.eval_frames is not None:
@@ -180,6 +197,7 @@ def format_run(run: RunReport) -> str:
     lines = [
         ("run", str(run.path)),
         ("identity", f"{run.method} on {run.task}, seed {run.seed}, budget {run.budget}"),
+        *([("fork", fork_text(run.fork))] if run.fork else []),
         ("state", run.state.text()),
         ("frames", _count(run.frames, run.budget_frames)),
         ("updates", _count(run.updates)),
@@ -198,6 +216,7 @@ def format_experiment(root: Path, runs: list[RunReport]) -> str:
             "task": [r.task for r in runs],
             "seed": [r.seed for r in runs],
             "budget": [r.budget for r in runs],
+            "fork": [fork_label(r.fork) for r in runs],
             "state": [r.state.text() for r in runs],
             "frames": [_count(r.frames, r.budget_frames) for r in runs],
             "updates": [_count(r.updates) for r in runs],
@@ -205,6 +224,8 @@ def format_experiment(root: Path, runs: list[RunReport]) -> str:
             "eval_return": ["?" if r.eval_return is None else f"{r.eval_return:.1f}" for r in runs],
         }
     )
+    if not any(r.fork for r in runs):
+        rows = rows.drop(columns="fork")
     counts = state.counts_text((r.state.state for r in runs), sum(r.state.training for r in runs))
     lines = [f"experiment {root}: {len(runs)} runs ({counts})", rows.to_string(index=False)]
     lines += [f"warning: {r.method}/{r.task}/seed{r.seed}: {r.warning}" for r in runs if r.warning]

@@ -118,3 +118,40 @@ def test_status_names_the_process_training_a_run(runs_root: Path) -> None:
     assert held_state.startswith(f"no checkpoint, training now (pid {os.getpid()} on ")
     after = dict(line.split(None, 1) for line in released.stdout.splitlines())["state"]
     assert after == "no checkpoint"
+
+
+def test_status_tells_forks_apart_by_arm_and_fork_seed(runs_root: Path, tmp_path: Path) -> None:
+    """Forks share their parent's method, task and seed: the experiment view adds a fork column
+    (arm, fork seed, frame forked at; "-" for a run that is no fork) and the run view a line."""
+    experiment = tmp_path / "paired"
+    parent = runs_root / EXPERIMENT / "r2dreamer" / "walker_walk" / "seed0"
+    shutil.copytree(parent, experiment / "r2dreamer" / "walker_walk" / "seed0")
+    for arm, seed in (("frozen", 0), ("frozen", 1)):
+        fork = experiment / "forks" / "r2dreamer" / "walker_walk" / "seed0" / arm / f"seed{seed}"
+        shutil.copytree(parent, fork)
+        config = fork / ".hydra" / "config.yaml"
+        config.write_text(
+            config.read_text()
+            + f"fork:\n  parent: {parent}\n  frames: 500\n  seed: {seed}\n  arm: {arm}\n"
+        )
+    proc = report(str(experiment))
+    assert proc.returncode == 0, proc.stderr
+    header, *rows = proc.stdout.splitlines()[1:5]
+    assert header.split()[4] == "fork" and len(rows) == 3
+    forks = [row.split()[4:8] for row in rows]
+    assert sorted(forks, key=str) == [
+        ["-", "complete", "1000", "/"],
+        ["frozen", "fork_seed0", "at", "500"],
+        ["frozen", "fork_seed1", "at", "500"],
+    ]
+    one = report(
+        str(experiment / "forks" / "r2dreamer" / "walker_walk" / "seed0" / "frozen" / "seed1")
+    )
+    fields = dict(line.split(None, 1) for line in one.stdout.splitlines())
+    assert fields["fork"] == (
+        f"arm frozen, fork seed 1, from the pair its parent kept at 500 env frames ({parent})"
+    )
+    plain = report(str(parent))
+    assert "fork" not in dict(line.split(None, 1) for line in plain.stdout.splitlines())
+    listed = report(EXPERIMENT, "--runs-root", str(runs_root)).stdout.splitlines()[1]
+    assert "fork" not in listed.split()  # no fork in the experiment: no column
