@@ -180,7 +180,9 @@ class Pool:
 
 class Schedule:
     """A fixed list of jobs in their order of preference, each started once what it needs is
-    done. `after_done` runs after each job that ends done (e.g. to rewrite the tables)."""
+    done, unless it is found done by then (`done` is asked again when its turn comes: a job it
+    needs may have made or retired its output). `after_done` runs after each job that ends
+    done (e.g. to rewrite the tables)."""
 
     def __init__(
         self, jobs: list[Job], prog: str, after_done: Callable[[], object] = lambda: None
@@ -203,6 +205,11 @@ class Schedule:
                 print(f"{self.prog}: {job.name}: skipped, a job it needs failed", flush=True)
             elif all(need in self.finished for need in job.needs):
                 self.pending.remove(job)
+                if job.done():  # its output came in meanwhile, or a job it needs made it valid
+                    job.export()
+                    self.finished.add(job.name)
+                    print(f"{self.prog}: {job.name}: done already", flush=True)
+                    continue
                 print(f"{self.prog}: {job.name}: started (log {job.log})", flush=True)
                 return job
         return None

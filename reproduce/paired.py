@@ -18,22 +18,34 @@ parent's training):
 
 A job is done when its output exists, so the same command resumes (an interrupted training job
 resumes from its checkpoint); SIGTERM is passed on to the jobs in progress, no other starts, and
-the script exits 143. As each job ends, its compact records go to
-``results/scores/<experiment>/<budget>/`` (parents/, forks/, paired_eval/, action_gradient/),
-the files to commit; the tables and figures are rebuilt from those alone
-(`phbench.report.paired`), so `--report` on a fresh clone gives the same files.
+the script exits 143.
+
+A parent and what hangs on it form a family, bound to the parent's kept pair (`Family`): runs
+live on one machine, the committed records outlive it. A family whose committed records are
+complete is done wherever the queue runs. An incomplete family whose parent is gone is trained
+again by the same command; on the same CPU type that gives the same pair and only the missing
+jobs run, on another its committed records descend from a different pair, so they are retired
+(removed from the scores folder, kept in git's history) and the whole family is redone.
+
+As each job ends, its compact records go to ``results/scores/<experiment>/<budget>/``
+(parents/, forks/, paired_eval/, action_gradient/), the files to commit; the tables and figures
+are rebuilt from those alone (`phbench.report.paired`), so `--report` on a fresh clone gives the
+same files.
 """
 
 from __future__ import annotations
 
 import argparse
 import os
+import shutil
 import sys
 from dataclasses import dataclass
+from functools import cache
 from pathlib import Path
 
 from _jobs import Job, Pool, Schedule
 
+from phbench.fork import pair_digest
 from phbench.loop import KEPT_CHECKPOINT, kept_pair_dir
 from phbench.paths import FIGURES_ROOT, RUNS_ROOT, SCORES_ROOT, TABLES_ROOT
 from phbench.report import catalog, paired
@@ -97,6 +109,131 @@ class Layout:
         return self.scores / "action_gradient" / f"seed{seed}.csv"
 
 
+@cache
+def cached_pair_digest(checkpoint: Path, mtime_ns: int, size: int) -> str:
+    """`pair_digest`, once per file version (a kept checkpoint is tens of MB)."""
+    return pair_digest(checkpoint)
+
+
+@dataclass(frozen=True)
+class Family:
+    """Parent `seed`'s family: its kept pair on this machine and its committed records (the
+    parent's evaluation and action-gradient check, each fork's records and evaluation)."""
+
+    layout: Layout
+    seed: int
+
+    @property
+    def pair_path(self) -> Path:
+        return kept_pair_dir(self.layout.parent(self.seed), self.layout.frames) / KEPT_CHECKPOINT
+
+    def here(self) -> bool:
+        """Whether this machine holds the parent's kept pair."""
+        return self.pair_path.exists()
+
+    def pair(self) -> str:
+        stat = self.pair_path.stat()
+        return cached_pair_digest(self.pair_path, stat.st_mtime_ns, stat.st_size)
+
+    def forks(self) -> list[tuple[str, int]]:
+        return [
+            (arm, k) for arm, spec in self.layout.plan["arms"].items() for k in spec["fork_seeds"]
+        ]
+
+    def fork_scores(self, arm: str, fork_seed: int) -> Path:
+        return self.layout.scores / "forks" / f"seed{self.seed}" / arm / f"fork_seed{fork_seed}"
+
+    def evaluations(self) -> list[Path]:
+        return [self.layout.evaluation(self.seed, paired.PARENT_ARM)] + [
+            self.layout.evaluation(self.seed, arm, k) for arm, k in self.forks()
+        ]
+
+    def committed_pairs(self) -> set[str]:
+        """The pair digests the committed records name: evaluations' `pair` column, forks'
+        manifests."""
+        found: set[str] = set()
+        for path in self.evaluations():
+            if path.exists():
+                found.update(paired.read_pairs(path))
+        for arm, k in self.forks():
+            manifest = self.fork_scores(arm, k) / records.MANIFEST_FILE
+            if manifest.exists():
+                fork = (records.read_json_object(manifest).get("config") or {}).get("fork") or {}
+                found.add(str(fork.get("pair_sha256", "unknown")))
+        return found
+
+    def complete(self) -> bool:
+        """Every committed record of the family exists, all descending from one pair."""
+        outputs = [*self.evaluations(), self.layout.gradient(self.seed)]
+        return (
+            all(path.exists() for path in outputs)
+            and all(records.is_complete(self.fork_scores(arm, k)) for arm, k in self.forks())
+            and len(self.committed_pairs()) == 1
+        )
+
+    def foreign(self) -> bool:
+        """The parent here is not the one the committed records descend from."""
+        if not self.here():
+            return False
+        committed = self.committed_pairs()
+        return bool(committed) and self.pair() not in committed
+
+    def stale(self) -> bool:
+        """Committed records of an incomplete family that the parent here supersedes."""
+        return self.foreign() and not self.complete()
+
+    def done(self, output_ok) -> bool:
+        """Whether a job below the parent is done: the family is complete, or the parent is here,
+        the committed records are its own, and the job's output exists."""
+        return self.complete() or (self.here() and not self.stale() and output_ok())
+
+    def retire(self) -> list[Path]:
+        """Remove the family's committed records (git's history keeps them)."""
+        scores = self.layout.scores
+        removed = [
+            path
+            for path in (
+                scores / "paired_eval" / f"seed{self.seed}",
+                scores / "forks" / f"seed{self.seed}",
+                scores / "parents" / f"seed{self.seed}",
+                self.layout.gradient(self.seed),
+            )
+            if path.exists()
+        ]
+        for path in removed:
+            shutil.rmtree(path) if path.is_dir() else path.unlink()
+        return removed
+
+    def note(self) -> str | None:
+        """A line on a parent here that the committed records do not descend from, or None."""
+        if not self.foreign():
+            return None
+        committed = ", ".join(sorted(self.committed_pairs()))
+        if self.complete():
+            return (
+                f"parent {self.seed}: its committed family is complete (pair {committed}); "
+                f"the parent here (pair {self.pair()}) is not used"
+            )
+        return (
+            f"parent {self.seed}: the parent here (pair {self.pair()}) supersedes the committed "
+            f"records of pair {committed}: they are retired and the family is redone"
+        )
+
+    def export_parent(self) -> None:
+        """The parent's records, once it is done; first the records it supersedes are retired.
+        A complete committed family keeps its records."""
+        if self.foreign():
+            if self.complete():
+                print(f"paired.py: {self.note()}", flush=True)
+                return
+            print(f"paired.py: {self.note()}", flush=True)
+            for path in self.retire():
+                print(f"paired.py: retired {path}", flush=True)
+        export_records(
+            self.layout.parent(self.seed), self.layout.scores / "parents" / f"seed{self.seed}"
+        )
+
+
 def python(script: str, *args: object) -> list[str]:
     return [sys.executable, str(REPO / "reproduce" / script), *map(str, args)]
 
@@ -124,8 +261,8 @@ def jobs(layout: Layout, parents: list[int], episodes: int, threads: int) -> lis
         return Job(name, command, log, list(needs), done, export, key=run_dir)
 
     for p in parents:
+        family = Family(layout, p)
         parent_dir = layout.parent(p)
-        pair = kept_pair_dir(parent_dir, n) / KEPT_CHECKPOINT
         parent_name = f"parent {p}"
         out.append(
             job(
@@ -137,13 +274,12 @@ def jobs(layout: Layout, parents: list[int], episodes: int, threads: int) -> lis
                     f"torch_threads={threads}",
                     f"hydra.sweep.dir={layout.runs.resolve()}",
                 ],
-                pair.exists,
-                export=lambda d=parent_dir, p=p: export_records(
-                    d, layout.scores / "parents" / f"seed{p}"
-                ),
+                lambda f=family: f.here() or f.complete(),
+                export=family.export_parent,
                 run_dir=parent_dir,
             )
         )
+        gradient = layout.gradient(p)
         out.append(
             job(
                 f"gradient {p}",
@@ -153,14 +289,15 @@ def jobs(layout: Layout, parents: list[int], episodes: int, threads: int) -> lis
                     "--kept",
                     n,
                     "--out",
-                    layout.gradient(p),
+                    gradient,
                     "--threads",
                     threads,
                 ),
-                layout.gradient(p).exists,
+                lambda f=family, out=gradient: f.done(out.exists),
                 [parent_name],
             )
         )
+        target = layout.evaluation(p, paired.PARENT_ARM)
         out.append(
             job(
                 f"evaluate parent {p}",
@@ -172,57 +309,62 @@ def jobs(layout: Layout, parents: list[int], episodes: int, threads: int) -> lis
                     "--episodes",
                     episodes,
                     "--out",
-                    layout.evaluation(p, paired.PARENT_ARM),
+                    target,
                     "--threads",
                     threads,
                 ),
-                layout.evaluation(p, paired.PARENT_ARM).exists,
+                lambda f=family, out=target: f.done(out.exists),
                 [parent_name],
             )
         )
-        for arm, spec in plan["arms"].items():
-            for k in spec["fork_seeds"]:
-                run_dir = layout.fork(p, arm, k)
-                fork_name = f"fork {p} {arm} {k}"
-                out.append(
-                    job(
-                        fork_name,
-                        [
-                            *train,
-                            f"fork.parent={parent_dir}",
-                            f"fork.frames={n}",
-                            f"fork.seed={k}",
-                            f"fork.arm={arm}",
-                            *spec["overrides"],
-                            f"torch_threads={threads}",
-                            f"hydra.run.dir={run_dir}",
-                        ],
-                        lambda d=run_dir: records.is_complete(d),
-                        [parent_name],
-                        export=lambda d=run_dir, p=p, arm=arm, k=k: export_records(
-                            d, layout.scores / "forks" / f"seed{p}" / arm / f"fork_seed{k}"
-                        ),
-                        run_dir=run_dir,
-                    )
+        for arm, k in family.forks():
+            run_dir = layout.fork(p, arm, k)
+            fork_name = f"fork {p} {arm} {k}"
+            target = layout.evaluation(p, arm, k)
+            committed = family.fork_scores(arm, k)
+
+            def fork_ok(run_dir=run_dir, committed=committed, target=target) -> bool:
+                # trained here, or trained and evaluated before (its run is not needed again)
+                return records.is_complete(run_dir) or (
+                    records.is_complete(committed) and target.exists()
                 )
-                target = layout.evaluation(p, arm, k)
-                out.append(
-                    job(
-                        f"evaluate {p} {arm} {k}",
-                        python(
-                            "paired_eval.py",
-                            run_dir,
-                            "--episodes",
-                            episodes,
-                            "--out",
-                            target,
-                            "--threads",
-                            threads,
-                        ),
-                        target.exists,
-                        [fork_name],
-                    )
+
+            out.append(
+                job(
+                    fork_name,
+                    [
+                        *train,
+                        f"fork.parent={parent_dir}",
+                        f"fork.frames={n}",
+                        f"fork.seed={k}",
+                        f"fork.arm={arm}",
+                        *plan["arms"][arm]["overrides"],
+                        f"torch_threads={threads}",
+                        f"hydra.run.dir={run_dir}",
+                    ],
+                    lambda f=family, ok=fork_ok: f.done(ok),
+                    [parent_name],
+                    export=lambda d=run_dir, folder=committed: export_records(d, folder),
+                    run_dir=run_dir,
                 )
+            )
+            out.append(
+                job(
+                    f"evaluate {p} {arm} {k}",
+                    python(
+                        "paired_eval.py",
+                        run_dir,
+                        "--episodes",
+                        episodes,
+                        "--out",
+                        target,
+                        "--threads",
+                        threads,
+                    ),
+                    lambda f=family, out=target: f.done(out.exists),
+                    [fork_name],
+                )
+            )
     return out
 
 
@@ -238,14 +380,16 @@ def run_jobs(queue: list[Job], slots: int, report) -> int:
     return len(schedule.failed)
 
 
-def status_text(queue: list[Job]) -> str:
-    """One line a job: done or todo, and a training job's run state (`phbench.rundir.state`)."""
+def status_text(queue: list[Job], families: list[Family] = ()) -> str:
+    """One line a job: done or todo, and a training job's run state (`phbench.rundir.state`);
+    then a line on each parent here that its committed records do not descend from."""
     lines = []
     for job in queue:
         line = f"{'done' if job.done() else 'todo'}  {job.name}"
         if job.key is not None:  # a training job: its run folder
             line += f"  ({state.of_run(job.key, counters=False).text()})"
         lines.append(line)
+    lines += [note for family in families if (note := family.note())]
     return "\n".join(lines)
 
 
@@ -307,7 +451,7 @@ def main(argv: list[str] | None = None) -> int:
         )
     queue = jobs(layout, parents, int(experiment.paired["eval_episodes"]), args.threads)
     if args.status:
-        print(status_text(queue))
+        print(status_text(queue, [Family(layout, p) for p in parents]))
         return 0
     return 1 if run_jobs(queue, args.jobs, report) else 0
 

@@ -237,6 +237,11 @@ def load_evaluations(folder: Path | str) -> pd.DataFrame:
     return pd.concat(frames, ignore_index=True)
 
 
+def read_pairs(path: Path | str) -> set[str]:
+    """The kept pairs a paired-evaluation CSV's rows descend from (one, unless mixed)."""
+    return set(pd.read_csv(path, usecols=["pair"], dtype=str)["pair"])
+
+
 def evaluation_path(folder: Path | str, parent_seed: int, arm: str, fork_seed: int | None) -> Path:
     """Where a run's paired evaluation is filed below the experiment's `paired_eval/` folder."""
     name = PARENT_ARM if arm == PARENT_ARM else f"{arm}-fork_seed{int(fork_seed)}"
