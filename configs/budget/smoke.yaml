@@ -12,6 +12,8 @@ budget:
   train_start_frames: 0           # updates begin once the replay holds one window
 env:
   time_limit: 200                 # short episodes (env frames) so evaluations take seconds
+  shadows: false                  # plainer frames, ~4x cheaper to render in software GL
+  antialias: false
 train:
   batch_size: 4
   batch_length: 16

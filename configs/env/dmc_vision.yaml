@@ -4,3 +4,5 @@ image_size: 64
 action_repeat: 2                  # env frames per agent step
 time_limit: 1000                  # env frames per episode
 camera: null                      # null: 0 (quadruped 2, fish 3)
+shadows: true                     # MuJoCo's shadow maps, as dm_control renders
+antialias: true                   # multisample anti-aliasing, as dm_control renders

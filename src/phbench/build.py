@@ -27,7 +27,7 @@ from phbench import fork as forks
 from phbench.compiled import compile_update
 from phbench.data.datamodule import ReplayDataModule, ReplayStream
 from phbench.data.replay import Replay
-from phbench.envs import VectorEnv
+from phbench.envs import VectorEnv, env_arguments
 from phbench.loggers import TrainCSVLogger, wandb_logger
 from phbench.loop import LoopSettings, OnlineLoop
 from phbench.nets.layers import compile_channel_norms
@@ -112,12 +112,7 @@ def build_envs(cfg: DictConfig, in_process: bool = False) -> tuple[VectorEnv, Ve
     fork evaluates from its parent's start states). `in_process`: every env stepped in this
     process (the same results as worker processes, without their start-up)."""
     train_seed = train_stream_seed(cfg)
-    env_kwargs = dict(
-        image_size=cfg.env.image_size,
-        action_repeat=cfg.env.action_repeat,
-        time_limit=cfg.env.time_limit,
-        camera=cfg.env.camera,
-    )
+    env_kwargs = env_arguments(cfg.env)
     train = VectorEnv(
         cfg.env.task,
         [env_seed(train_seed, i, "train") for i in range(cfg.train.env_num)],

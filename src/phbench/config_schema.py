@@ -208,6 +208,8 @@ SCHEMA: dict[str, Rule] = {
     "env.action_repeat": POSITIVE,
     "env.time_limit": POSITIVE,
     "env.camera": integer(0, nullable=True),
+    "env.shadows": flag(),
+    "env.antialias": flag(),
     # model
     "model.name": text(),
     "model.units": POSITIVE,

@@ -32,7 +32,7 @@ from omegaconf import DictConfig, OmegaConf
 from phbench.config_schema import MAX_SEED
 from phbench.loop import KEPT_CHECKPOINT, KEPT_DIR, kept_pair_dir
 from phbench.paths import RUNS_ROOT
-from phbench.rundir.manifest import RUNTIME_KEYS, config_hash
+from phbench.rundir.manifest import RUNTIME_KEYS, config_hash, fill_added_keys
 from phbench.rundir.records import HYDRA_CONFIG, MANIFEST_FILE
 
 FORK_KEYS = ("parent", "frames", "seed", "arm")
@@ -160,7 +160,7 @@ def fork_config(command: ForkCommand) -> tuple[DictConfig, Path]:
             f"(kept at: {listed}); a run keeps pairs at keep_checkpoints and at its method's "
             "stage starts"
         )
-    cfg = OmegaConf.load(config_path)
+    cfg = fill_added_keys(OmegaConf.load(config_path))
     if "fork" in cfg:
         raise ForkError(f"fork.parent={parent} is itself a fork; fork from its parent instead")
     cfg.stop_after_frames = None  # where the parent's process ended is no part of the fork

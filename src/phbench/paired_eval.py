@@ -27,7 +27,7 @@ import numpy as np
 import pandas as pd
 import torch
 
-from phbench.envs import VectorEnv
+from phbench.envs import ENV_ARGUMENTS, VectorEnv
 from phbench.fork import pair_digest
 from phbench.metrics.energy import EpisodePhysics
 from phbench.probes import LoadedRun, load_run, probe_env, run_config
@@ -75,7 +75,7 @@ class PairedEvalError(ValueError):
 
 def check_same_task(run_dirs: Sequence[Path]) -> str:
     """The one task (and env settings) all runs share; PairedEvalError naming them otherwise."""
-    keys = ("task", "image_size", "action_repeat", "time_limit", "camera")
+    keys = ("task", *ENV_ARGUMENTS)
     seen: dict[tuple, list[str]] = {}
     for run_dir in run_dirs:
         env = run_config(Path(run_dir)).env

@@ -36,7 +36,8 @@ import numpy as np
 import torch
 from omegaconf import DictConfig, OmegaConf
 
-from phbench.envs import VectorEnv
+from phbench.envs import VectorEnv, env_arguments
+from phbench.rundir.manifest import fill_added_keys
 from phbench.rundir.records import CHECKPOINT_FILE, PHASE_PROBES_FILE, is_complete, run_folder
 
 TRAJECTORIES_DIR = "probe_trajectories"
@@ -59,24 +60,18 @@ class LoadedRun:
 
 
 def run_config(run_dir: Path) -> DictConfig:
-    """The config the run trained with (Hydra's ``.hydra/config.yaml``)."""
+    """The config the run trained with (Hydra's ``.hydra/config.yaml``), with the keys added
+    since it was recorded at the values that reproduce it (`fill_added_keys`)."""
     path = run_dir / ".hydra" / "config.yaml"
     if not path.exists():
         raise FileNotFoundError(f"{path}: not a run folder written by phbench-train")
-    return OmegaConf.load(path)
+    return fill_added_keys(OmegaConf.load(path))
 
 
 def probe_env(cfg: DictConfig, seed: int = PROBE_ENV_SEED) -> VectorEnv:
-    """One in-process env of the run's task, with its image size, repeat and time limit."""
-    return VectorEnv(
-        cfg.env.task,
-        [seed],
-        parallel=False,
-        image_size=cfg.env.image_size,
-        action_repeat=cfg.env.action_repeat,
-        time_limit=cfg.env.time_limit,
-        camera=cfg.env.camera,
-    )
+    """One in-process env of the run's task and env settings (image size, repeat, time limit,
+    camera, rendering)."""
+    return VectorEnv(cfg.env.task, [seed], parallel=False, **env_arguments(cfg.env))
 
 
 def load_run(

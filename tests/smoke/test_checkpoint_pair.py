@@ -112,10 +112,11 @@ def killed_then_resumed(tmp_path_factory) -> dict:
         "state": loop_state(folder / "last.ckpt"),
         "is_last": stream0(folder / "replay-1.npz", "is_last"),
     }
+    left["lock_pid"] = json.loads((run_dir / "run.lock").read_text())["pid"]  # SIGKILL left it
     resumed = run([sys.executable, "-m", "phbench.train"], run_dir)
     assert resumed.returncode == 0, resumed.stderr[-3000:]
     final = loop_state(folder / "last.ckpt")
-    return {"run_dir": run_dir, "left": left, "final": final}
+    return {"run_dir": run_dir, "left": left, "final": final, "resumed": resumed}
 
 
 def test_kill_between_the_writes_leaves_the_previous_pair(killed_then_resumed) -> None:
@@ -128,9 +129,17 @@ def test_kill_between_the_writes_leaves_the_previous_pair(killed_then_resumed) -
 
 
 def test_resume_completes_and_keeps_one_snapshot(killed_then_resumed) -> None:
+    """The rerun takes over the killed process's lock, loads our checkpoint explicitly (no
+    torch.load warning), ends complete with more updates than the checkpoint held, keeps only
+    the newest snapshot, and logs no update twice."""
     run_dir, final = killed_then_resumed["run_dir"], killed_then_resumed["final"]
+    left, resumed = killed_then_resumed["left"], killed_then_resumed["resumed"]
+    assert f"took over the lock of process {left['lock_pid']} on " in resumed.stdout
+    assert not (run_dir / "run.lock").exists()  # released at the end
+    assert "weights_only" not in resumed.stderr
     summary = json.loads((run_dir / "summary.json").read_text())
     assert summary["status"] == "complete" and summary["env_frames"] == 160
+    assert summary["updates"] == final["updates"] > left["state"]["updates"]
     files = sorted(p.name for p in (run_dir / "checkpoints").iterdir())
     assert files == ["last.ckpt", final["replay_file"]]
     assert (

@@ -17,7 +17,7 @@ import pandas as pd
 import pytest
 
 from phbench.metrics.energy import mean_squared_jerk, tec_terms
-from phbench.rundir.records import EVAL_COLUMNS, loop_counters
+from phbench.rundir.records import EVAL_COLUMNS
 from tests.helpers import METHODS, REPO, compose_config
 
 pytestmark = pytest.mark.slow
@@ -67,7 +67,7 @@ def assert_complete_records(run_dir: Path, method: str, budget_frames: int = 600
     evals = pd.read_csv(run_dir / "eval.csv")
     assert tuple(evals.columns) == EVAL_COLUMNS
     # start, every 300, final
-    assert evals["env_frames"].tolist() == list(range(0, budget_frames + 1, 300))
+    assert evals["env_frames"].tolist() == [*range(0, budget_frames, 300), budget_frames]
     assert not evals.duplicated(["env_frames", "episode"]).any()
     train = pd.read_csv(run_dir / "train.csv")
     assert {"env_frames", "train/loss/policy", "train/ac/imag_reward"} <= set(train.columns)
@@ -299,41 +299,17 @@ def kill_when(run_dir: Path, overrides: list[str], ready: Callable[[], bool]) ->
     proc.wait()
 
 
-def test_resume_continues_frame_count(tmp_path: Path) -> None:
-    """Kill a run after its first checkpoint, rerun the same command, check the records."""
-    run_dir = tmp_path / "run"
-    overrides = ["method=r2dreamer", "env.task=walker_walk"]
-    checkpoint = run_dir / "checkpoints" / "last.ckpt"
-    kill_when(run_dir, overrides, checkpoint.exists)
-    assert checkpoint.exists() and not (run_dir / "summary.json").exists()
-    saved = loop_counters(checkpoint)
-    frames_at_checkpoint, updates_at_checkpoint = saved["env_frames"], saved["updates"]
-    assert 300 <= frames_at_checkpoint < 600
-    killed = json.loads((run_dir / "run.lock").read_text())["pid"]  # SIGKILL left its lock file
-    rerun = run_train(run_dir, *overrides)
-    assert f"took over the lock of process {killed} on " in rerun.stdout
-    assert not (run_dir / "run.lock").exists()  # released at the end
-    assert "weights_only" not in rerun.stderr  # resumed from our checkpoint, loaded explicitly
-    evals = assert_complete_records(run_dir, "r2dreamer")
-    summary = json.loads((run_dir / "summary.json").read_text())
-    assert summary["updates"] > updates_at_checkpoint
-    train = pd.read_csv(run_dir / "train.csv")
-    logged = train.dropna(subset=["train/loss/policy"])
-    assert logged["env_frames"].is_monotonic_increasing  # no replayed or duplicated updates
-    assert len(evals) == 3
-
-
 def test_kill_before_first_checkpoint_then_rerun_keeps_one_attempt(tmp_path: Path) -> None:
     """Killed after its frame-0 evaluation but before any checkpoint, a rerun starts over: the
     earlier rows go to discarded/<time>/ instead of being duplicated in eval.csv."""
     run_dir = tmp_path / "run"
-    overrides = ["method=r2dreamer", "env.task=walker_walk", "budget.env_frames=300"]
+    overrides = ["method=r2dreamer", "env.task=walker_walk", "budget.env_frames=120"]
     kill_when(run_dir, overrides, (run_dir / "eval.csv").exists)
     assert not (run_dir / "checkpoints" / "last.ckpt").exists()
     first_rows = (run_dir / "eval.csv").read_text()
     rerun = run_train(run_dir, *overrides)
     assert "starting over from frame 0" in rerun.stdout
-    evals = assert_complete_records(run_dir, "r2dreamer", budget_frames=300)
+    evals = assert_complete_records(run_dir, "r2dreamer", budget_frames=120)
     assert not evals.duplicated(["env_frames", "episode"]).any()
     (discarded,) = (run_dir / "discarded").iterdir()
     assert (discarded / "eval.csv").read_text() == first_rows

@@ -176,6 +176,28 @@ def test_dmc_dofs_and_timesteps_match_the_suite(
     assert env.agent_dt == pytest.approx(agent_dt) and env.control_dt * 2 == env.agent_dt
 
 
+def test_dmc_plain_rendering_drops_shadows_and_multisampling_only() -> None:
+    """shadows=False, antialias=False: the same state (the physics is untouched), a frame of
+    the same scene rendered without the shadow maps and with one sample per pixel; each flag
+    alone gives a third frame, so each reaches the renderer."""
+    frames = {}
+    for shadows, antialias in ((True, True), (False, True), (True, False), (False, False)):
+        env = DMCEnv("walker_walk", seed=0, shadows=shadows, antialias=antialias)
+        first = env.reset()
+        quality = env._physics.model.vis.quality
+        assert (quality.shadowsize > 0, quality.offsamples > 0) == (shadows, antialias)
+        frames[shadows, antialias] = first["image"], first["qpos"]
+        env.close()
+    full_image, full_qpos = frames[True, True]
+    for key, (image, qpos) in frames.items():
+        np.testing.assert_array_equal(qpos, full_qpos)
+        if key != (True, True):
+            assert not np.array_equal(image, full_image), key
+            # the same scene: the frames differ at edges and in shade, not in content
+            assert np.abs(image.astype(int) - full_image.astype(int)).mean() < 20
+    assert not np.array_equal(frames[False, True][0], frames[True, False][0])
+
+
 def test_dmc_default_camera_per_domain() -> None:
     assert DMCEnv("cheetah_run", seed=0).camera == 0
     quadruped = DMCEnv("quadruped_walk", seed=0)

@@ -157,6 +157,27 @@ def test_key_added_later_with_behaviour_preserving_default_is_no_change(monkeypa
     ) == ["train.other: <unset> -> 0"]
 
 
+def test_a_recorded_config_is_read_with_the_keys_added_since(monkeypatch) -> None:
+    """`fill_added_keys` sets a listed key only where its parent node exists and the key does
+    not: a recorded value stays, and a method without constraints gains none."""
+    from omegaconf import OmegaConf
+
+    monkeypatch.setattr(
+        manifest, "ADDED_KEY_DEFAULTS", {"env.shadows": True, "method.constraints.kind": "energy"}
+    )
+    recorded = OmegaConf.create({"env": {"task": "walker_walk"}, "method": {"name": "r2dreamer"}})
+    filled = manifest.fill_added_keys(recorded)
+    assert OmegaConf.to_container(filled) == {
+        "env": {"task": "walker_walk", "shadows": True},
+        "method": {"name": "r2dreamer"},
+    }
+    smoke = OmegaConf.create({"env": {"shadows": False}, "method": {"constraints": {}}})
+    assert OmegaConf.to_container(manifest.fill_added_keys(smoke)) == {
+        "env": {"shadows": False},
+        "method": {"constraints": {"kind": "energy"}},
+    }
+
+
 def test_read_run_and_find_runs(tmp_path: Path) -> None:
     run = tmp_path / "exp" / "r2dreamer" / "walker_walk" / "seed0"
     EvalLog(run / "eval.csv").append([_row(0, 0)])

@@ -8,8 +8,22 @@ import os
 
 os.environ.setdefault("MUJOCO_GL", "egl")
 
-from phbench.envs.dmc import DMCEnv, resolve_task, suite_tasks  # noqa: E402
+from phbench.envs.dmc import (  # noqa: E402
+    ENV_ARGUMENTS,
+    DMCEnv,
+    env_arguments,
+    resolve_task,
+    suite_tasks,
+)
 from phbench.envs.gl import ensure_gl  # noqa: E402
 from phbench.envs.vector import VectorEnv  # noqa: E402
 
-__all__ = ["DMCEnv", "VectorEnv", "ensure_gl", "resolve_task", "suite_tasks"]
+__all__ = [
+    "ENV_ARGUMENTS",
+    "DMCEnv",
+    "env_arguments",
+    "VectorEnv",
+    "ensure_gl",
+    "resolve_task",
+    "suite_tasks",
+]

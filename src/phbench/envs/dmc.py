@@ -26,6 +26,15 @@ from phbench.envs.gl import ensure_gl, gl_error
 _DEFAULT_CAMERA = {"quadruped": 2, "fish": 3}
 
 
+# The `env` config keys that are DMCEnv arguments (all but `task`), in its signature's order.
+ENV_ARGUMENTS = ("image_size", "action_repeat", "time_limit", "camera", "shadows", "antialias")
+
+
+def env_arguments(env_cfg: Any) -> dict[str, Any]:
+    """The DMCEnv arguments an `env` config node holds."""
+    return {key: env_cfg[key] for key in ENV_ARGUMENTS}
+
+
 def suite_tasks() -> dict[str, tuple[str, str]]:
     """All dm_control suite tasks, keyed by "domain_task" (domains may contain underscores)."""
     ensure_gl()
@@ -66,6 +75,10 @@ class DMCEnv:
         camera: camera id; default 0 (quadruped 2, fish 3).
         render: False gives black frames instead of rendered ones (for policies that do not
             look, e.g. `reproduce/trivial_policies.py`; rendering is most of a step's time).
+        shadows: MuJoCo's shadow maps (the model's `shadowsize`); False renders without them.
+        antialias: multisample anti-aliasing (the model's `offsamples`); False renders one
+            sample per pixel. Both on is dm_control's rendering, what every study trains on;
+            the smoke budget turns both off, which makes a software-GL frame ~4x cheaper.
     """
 
     def __init__(
@@ -77,6 +90,8 @@ class DMCEnv:
         time_limit: int = 1000,
         camera: int | None = None,
         render: bool = True,
+        shadows: bool = True,
+        antialias: bool = True,
     ) -> None:
         domain, task_name = resolve_task(task)
         if action_repeat < 1 or time_limit < 1:
@@ -95,6 +110,11 @@ class DMCEnv:
         model = self._physics.model
         # Before the first reset, so that the reset's mj_forward already fills data.energy.
         model.opt.enableflags |= int(mujoco.mjtEnableBit.mjENBL_ENERGY)
+        # Read when the rendering context is made, at the first render.
+        if not shadows:
+            model.vis.quality.shadowsize = 0
+        if not antialias:
+            model.vis.quality.offsamples = 0
 
         self.task = task
         self.seed = seed
@@ -102,6 +122,7 @@ class DMCEnv:
         self.action_repeat = action_repeat
         self.time_limit = time_limit
         self.render = render
+        self.shadows, self.antialias = bool(shadows), bool(antialias)
         self.camera = _DEFAULT_CAMERA.get(domain, 0) if camera is None else camera
         self.nq, self.nv, self.nu = int(model.nq), int(model.nv), int(model.nu)
         self.control_dt = float(self._env.control_timestep())

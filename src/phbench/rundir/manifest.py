@@ -106,7 +106,24 @@ def _flatten(config: Mapping[str, Any], prefix: str = "") -> dict[str, Any]:
 # this value, so a run started before the key was added still resumes (and still counts as the
 # same cell) when the new default keeps the old behaviour; an override to another value is a
 # change like any other. A new key whose default changes what is computed does not belong here.
-ADDED_KEY_DEFAULTS: dict[str, Any] = {"method.constraints.kind": "energy"}
+ADDED_KEY_DEFAULTS: dict[str, Any] = {
+    "method.constraints.kind": "energy",
+    "env.shadows": True,
+    "env.antialias": True,
+}
+
+
+def fill_added_keys(cfg: Any) -> Any:
+    """A recorded config (an OmegaConf DictConfig, changed in place and returned) with each
+    `ADDED_KEY_DEFAULTS` key it lacks set to its default, where the key's parent node exists:
+    a run recorded before a key was added, rebuilt as the current code reads it."""
+    from omegaconf import OmegaConf
+
+    for key, value in ADDED_KEY_DEFAULTS.items():
+        parent, _, _ = key.rpartition(".")
+        if OmegaConf.select(cfg, parent) is not None and OmegaConf.select(cfg, key) is None:
+            OmegaConf.update(cfg, key, value, force_add=True)
+    return cfg
 
 
 def config_changes(previous: Mapping[str, Any], current: Mapping[str, Any]) -> list[str]:
