@@ -938,6 +938,7 @@ def test_report_loads_only_the_experiments_grid_tasks(tmp_path, monkeypatch) -> 
         "grid", fixture.EXPERIMENT, fixture.METHODS, ("cheetah_run",), fixture.SEEDS, None
     )
     out = {name: tmp_path / name for name in ("scores", "tables", "figures")}
+    monkeypatch.setattr(artefacts, "write_figures", lambda *args, **kwargs: [])  # tables only
 
     def tables_written(found) -> str:
         monkeypatch.setattr(catalog, "experiment_for_folder", lambda name: found)
