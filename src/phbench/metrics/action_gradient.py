@@ -8,9 +8,10 @@ physics state saved and restored around each try (`DMCEnv.snapshot` / `restore`)
 predictors that know no physics: the gradient of `|a|^2` (`2a`, what `action_l2` follows) and a
 random direction.
 
-Per state and predictor: the cosine with MuJoCo's gradient; per (state, action dim): whether the
-signs agree (dims where MuJoCo's difference is exactly 0 are left out); over all (state, dim)
-pairs: Spearman's rho between predictor and MuJoCo.
+Per state and predictor: the cosine with MuJoCo's gradient, averaged per episode and then over
+episodes, the interval over episodes (states along one episode are correlated); per (state,
+action dim): whether the signs agree (dims where MuJoCo's difference is exactly 0 are left out);
+over all (state, dim) pairs: Spearman's rho between predictor and MuJoCo.
 """
 
 from __future__ import annotations
@@ -95,27 +96,29 @@ def measure(
     return pd.DataFrame(rows)
 
 
-def cosines(rows: pd.DataFrame, predictor: str) -> np.ndarray:
-    """Per state: cos(predictor, mujoco); NaN where either vector is 0."""
-    out = []
-    for _, state in rows.groupby(["episode", "step"], sort=True):
+def cosines(rows: pd.DataFrame, predictor: str) -> pd.Series:
+    """Per state, indexed by (episode, step): cos(predictor, mujoco); NaN where either vector
+    is 0."""
+    out = {}
+    for key, state in rows.groupby(["episode", "step"], sort=True):
         x, y = state[predictor].to_numpy(), state["mujoco"].to_numpy()
         norm = np.linalg.norm(x) * np.linalg.norm(y)
-        out.append(float(x @ y / norm) if norm > 0 else float("nan"))
-    return np.asarray(out)
+        out[key] = float(x @ y / norm) if norm > 0 else float("nan")
+    return pd.Series(out, dtype=np.float64).rename_axis(["episode", "step"])
 
 
 def summarize(rows: pd.DataFrame) -> pd.DataFrame:
-    """Per predictor: states, mean cosine with its t 95% interval over states, the fraction of
-    (state, dim) pairs whose signs agree, and Spearman's rho over all pairs."""
+    """Per predictor: states, episodes, the cosine averaged per episode then over episodes with
+    its t 95% interval over episodes (states along one episode are correlated, episodes are
+    not), the fraction of (state, dim) pairs whose signs agree, and Spearman's rho over all
+    pairs."""
     out = []
     moved = rows[rows["mujoco"] != 0]
     for name in PREDICTORS:
-        cos = cosines(rows, name)
-        cos = cos[np.isfinite(cos)]
-        n = len(cos)
-        mean = float(cos.mean()) if n else float("nan")
-        low, high = t_interval(cos)
+        cos = cosines(rows, name).dropna()
+        per_episode = cos.groupby(level="episode").mean().to_numpy()
+        mean = float(per_episode.mean()) if len(per_episode) else float("nan")
+        low, high = t_interval(per_episode)
         agree = (
             float((np.sign(moved[name]) == np.sign(moved["mujoco"])).mean())
             if len(moved)
@@ -129,7 +132,8 @@ def summarize(rows: pd.DataFrame) -> pd.DataFrame:
         out.append(
             {
                 "predictor": name,
-                "states": n,
+                "states": len(cos),
+                "episodes": len(per_episode),
                 "cosine": mean,
                 "cosine_low": low,
                 "cosine_high": high,

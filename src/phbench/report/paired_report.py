@@ -21,6 +21,7 @@ import numpy as np
 import pandas as pd
 
 from phbench.metrics import action_gradient
+from phbench.metrics.stats import t_interval
 from phbench.report import paired
 from phbench.report.figures.save import save_figure
 from phbench.rundir import records
@@ -32,11 +33,15 @@ def _number(value: float, decimals: int = 3) -> str:
     return "" if value is None or not np.isfinite(value) else f"{value:.{decimals}f}"
 
 
-def _with_interval(row: pd.Series, prefix: str, decimals: int) -> str:
-    """`mean [low, high]` of a contrast row's columns `<prefix>mean|low|high`; `mean [n/a]`
-    where there is no interval (one parent)."""
-    mean, low, high = (_number(row[f"{prefix}{k}"], decimals) for k in ("mean", "low", "high"))
+def _interval_text(mean: float, low: float, high: float, decimals: int) -> str:
+    """`mean [low, high]`; `mean [n/a]` where there is no interval (fewer than 2 values)."""
+    mean, low, high = (_number(v, decimals) for v in (mean, low, high))
     return f"{mean} [{low}, {high}]" if low and high else f"{mean} [n/a]"
+
+
+def _with_interval(row: pd.Series, prefix: str, decimals: int) -> str:
+    """`_interval_text` of a contrast row's columns `<prefix>mean|low|high`."""
+    return _interval_text(*(row[f"{prefix}{k}"] for k in ("mean", "low", "high")), decimals)
 
 
 def rule_text(row: pd.Series, parents_planned: int) -> str:
@@ -52,6 +57,19 @@ def rule_text(row: pd.Series, parents_planned: int) -> str:
     if row["measure"] == "return" and row.get("equal_return") is True:
         text += "; equal return"
     return text
+
+
+CONTRASTS_CAPTION = (
+    "Per parent: the arm minus the arm it is against over the paired episodes (an arm with two "
+    "fork seeds enters as their mean per episode); return as a difference, TEC and MSJ as the "
+    "mean log-ratio (docs/metrics.md §14). mean [95% t CI]: over parents, Student t with "
+    "parents - 1 df (n/a with one parent). A/A null: frozen fork seed 1 minus seed 0 on the same "
+    "scale; in A/A units: the mean over the A/A's root mean square over parents. rule: a primary "
+    "contrast is detected when its interval excludes 0 and every parent has its sign, pending "
+    "until every planned parent is in; equal return: the return difference's interval lies "
+    "within +/-10% of the reference's return; every other contrast is exploratory. budget=cpu, "
+    "walker_stand; not the paper's protocol."
+)
 
 
 def contrasts_markdown(table: pd.DataFrame, parents: list[int], parents_planned: int) -> str:
@@ -78,7 +96,7 @@ def contrasts_markdown(table: pd.DataFrame, parents: list[int], parents_planned:
             rule,
         ]
         lines.append("| " + " | ".join(cells) + " |")
-    return "\n".join(lines) + "\n"
+    return "\n".join(lines) + "\n\n" + CONTRASTS_CAPTION + "\n"
 
 
 def contrasts_latex(table: pd.DataFrame, parents_planned: int) -> str:
@@ -101,15 +119,51 @@ def contrasts_latex(table: pd.DataFrame, parents_planned: int) -> str:
     return "\n".join(lines) + "\n"
 
 
+ALL_PARENTS = "all"  # the parent cell of a row that summarizes every parent's check
+
+
 def gradient_table(folder: Path) -> pd.DataFrame:
+    """Per parent and predictor `action_gradient.summarize`; with two or more parents, a row per
+    predictor (parent `ALL_PARENTS`) of the mean over parents, its cosine interval a t interval
+    over the parents' cosines."""
     frames = []
     for path in sorted(folder.glob("seed*.csv")):
         summary = action_gradient.summarize(pd.read_csv(path))
-        frames.append(summary.assign(parent_seed=int(path.stem.removeprefix("seed"))))
+        frames.append(summary.assign(parent_seed=path.stem.removeprefix("seed")))
     if not frames:
         return pd.DataFrame()
     table = pd.concat(frames, ignore_index=True)
+    if len(frames) > 1:
+        pooled = []
+        for predictor, group in table.groupby("predictor", sort=False):
+            low, high = t_interval(group["cosine"].to_numpy())
+            pooled.append(
+                {
+                    "predictor": predictor,
+                    "states": int(group["states"].sum()),
+                    "episodes": int(group["episodes"].sum()),
+                    "cosine": float(group["cosine"].mean()),
+                    "cosine_low": low,
+                    "cosine_high": high,
+                    "sign_agreement": float(group["sign_agreement"].mean()),
+                    "spearman": float(group["spearman"].mean()),
+                    "parent_seed": ALL_PARENTS,
+                }
+            )
+        table = pd.concat([table, pd.DataFrame(pooled)], ignore_index=True)
     return table[["parent_seed", *[c for c in table.columns if c != "parent_seed"]]]
+
+
+GRADIENT_CAPTION = (
+    "Along 5 episodes of each parent's pair (policy mean), every 10th agent step: the cosine "
+    "between a predictor's action gradient and MuJoCo's energy change over one agent step under "
+    "a +/- 0.05 step of each action dim (docs/metrics.md §15), averaged per episode, then over "
+    "episodes, with a Student-t 95% interval over the episodes; sign agreement: the fraction of "
+    "(state, dim) pairs with the same sign; Spearman rho: over all (state, dim) pairs. Row "
+    f"'{ALL_PARENTS}': the mean over parents, its interval a t interval over the parents' "
+    "cosines. model: the energy model's grad_a Hhat; action_l2: the gradient of |a|^2; random: a "
+    "normal direction. budget=cpu, walker_stand; not the paper's protocol."
+)
 
 
 def gradient_markdown(table: pd.DataFrame) -> str:
@@ -117,11 +171,11 @@ def gradient_markdown(table: pd.DataFrame) -> str:
     lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
     for _, r in table.iterrows():
         lines.append(
-            f"| {r['parent_seed']} | {r['predictor']} | {r['states']} | {_number(r['cosine'])} "
-            f"[{_number(r['cosine_low'])}, {_number(r['cosine_high'])}] | "
+            f"| {r['parent_seed']} | {r['predictor']} | {r['states']} | "
+            f"{_interval_text(r['cosine'], r['cosine_low'], r['cosine_high'], 3)} | "
             f"{_number(r['sign_agreement'])} | {_number(r['spearman'])} |"
         )
-    return "\n".join(lines) + "\n"
+    return "\n".join(lines) + "\n\n" + GRADIENT_CAPTION + "\n"
 
 
 def figure(means: pd.DataFrame, reference: str, x: str, path: Path, xlabel: str) -> list[Path]:
