@@ -149,3 +149,22 @@ def test_a_job_found_done_when_its_turn_comes_is_not_run(tmp_path) -> None:
     assert schedule.run(jobs.Pool("test", 1, poll_s=0.05)) is None
     assert schedule.finished == {"first", "second"} and not schedule.failed
     assert exported == ["second"] and not (tmp_path / "second.log").exists()
+
+
+def test_a_table_whose_records_were_retired_is_removed(tmp_path) -> None:
+    from phbench.report import paired_report
+
+    experiment = catalog.experiment("stage2_paired")
+    scores, tables, figures = tmp_path / "scores", tmp_path / "tables", tmp_path / "figures"
+    (scores / "action_gradient").mkdir(parents=True)
+    rows = "episode,step,dim,mujoco,model,action_l2,random\n0,10,0,1.0,0.5,0.2,0.1\n"
+    (scores / "action_gradient" / "seed0.csv").write_text(rows)
+    folder = tables / "stage2_paired" / "cpu"
+    stray = folder / "notes.txt"  # not a paired output: left alone
+    folder.mkdir(parents=True)
+    stray.write_text("")
+    written = paired_report.write(scores, experiment.paired, tables, figures, experiment)
+    assert sorted(p.name for p in written) == ["action_gradient.csv", "action_gradient.md"]
+    (scores / "action_gradient" / "seed0.csv").unlink()  # retired
+    assert paired_report.write(scores, experiment.paired, tables, figures, experiment) == []
+    assert sorted(p.name for p in folder.iterdir()) == ["notes.txt"]

@@ -208,13 +208,38 @@ def figure(means: pd.DataFrame, reference: str, x: str, path: Path, xlabel: str)
     return save_figure(fig, path.parent, path.name)
 
 
+TABLE_FILES = (
+    "action_gradient.csv",
+    "action_gradient.md",
+    "paired_arms.csv",
+    "paired_contrasts.csv",
+    "paired_contrasts.md",
+    "paired_contrasts.tex",
+)
+FIGURE_FILES = tuple(
+    f"{name}.{ext}" for name in ("paired_tec_return", "paired_tec_action") for ext in ("png", "pdf")
+)
+
+
 def write(
     scores: Path, plan: Mapping, tables_root: Path, figures_root: Path, experiment
 ) -> list[Path]:
-    """Every paired table and figure that the records allow; the paths written."""
+    """Every paired table and figure that the records allow; the paths written. A table or
+    figure of these names that the records no longer give (e.g. their family was retired for a
+    parent trained again, `reproduce/paired.py`) is removed, so none outlives its records."""
     budget = experiment.budget or "cpu"
     tables = Path(tables_root) / experiment.experiment_name / budget
     figures = Path(figures_root) / experiment.experiment_name / budget
+    written = _write_outputs(scores, plan, tables, figures, experiment)
+    for path in [tables / name for name in TABLE_FILES] + [figures / n for n in FIGURE_FILES]:
+        if path not in written and path.exists():
+            path.unlink()
+    return written
+
+
+def _write_outputs(
+    scores: Path, plan: Mapping, tables: Path, figures: Path, experiment
+) -> list[Path]:
     written: list[Path] = []
     gradient = gradient_table(scores / "action_gradient")
     if not gradient.empty:
