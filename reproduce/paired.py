@@ -187,6 +187,10 @@ class Family:
         the committed records are its own, and the job's output exists."""
         return self.complete() or (self.here() and not self.stale() and output_ok())
 
+    def output_done(self, path: Path):
+        """`done` of a job whose output is the file `path`."""
+        return lambda: self.done(path.exists)
+
     def retire(self) -> list[Path]:
         """Remove the family's committed records (git's history keeps them)."""
         scores = self.layout.scores
@@ -223,10 +227,9 @@ class Family:
         """The parent's records, once it is done; first the records it supersedes are retired.
         A complete committed family keeps its records."""
         if self.foreign():
-            if self.complete():
-                print(f"paired.py: {self.note()}", flush=True)
-                return
             print(f"paired.py: {self.note()}", flush=True)
+            if self.complete():
+                return
             for path in self.retire():
                 print(f"paired.py: retired {path}", flush=True)
         export_records(
@@ -259,6 +262,20 @@ def jobs(layout: Layout, parents: list[int], episodes: int, threads: int) -> lis
     def job(name, command, done, needs=(), export=lambda: None, run_dir=None) -> Job:
         log = layout.logs / f"{name.replace(' ', '_')}.log"
         return Job(name, command, log, list(needs), done, export, key=run_dir)
+
+    def evaluate(run_dir: Path, target: Path, *kept: object) -> list[str]:
+        """reproduce/paired_eval.py on a run (its kept pair with `--kept N`) into `target`."""
+        return python(
+            "paired_eval.py",
+            run_dir,
+            *kept,
+            "--episodes",
+            episodes,
+            "--out",
+            target,
+            "--threads",
+            threads,
+        )
 
     for p in parents:
         family = Family(layout, p)
@@ -293,7 +310,7 @@ def jobs(layout: Layout, parents: list[int], episodes: int, threads: int) -> lis
                     "--threads",
                     threads,
                 ),
-                lambda f=family, out=gradient: f.done(out.exists),
+                family.output_done(gradient),
                 [parent_name],
             )
         )
@@ -301,19 +318,8 @@ def jobs(layout: Layout, parents: list[int], episodes: int, threads: int) -> lis
         out.append(
             job(
                 f"evaluate parent {p}",
-                python(
-                    "paired_eval.py",
-                    parent_dir,
-                    "--kept",
-                    n,
-                    "--episodes",
-                    episodes,
-                    "--out",
-                    target,
-                    "--threads",
-                    threads,
-                ),
-                lambda f=family, out=target: f.done(out.exists),
+                evaluate(parent_dir, target, "--kept", n),
+                family.output_done(target),
                 [parent_name],
             )
         )
@@ -351,17 +357,8 @@ def jobs(layout: Layout, parents: list[int], episodes: int, threads: int) -> lis
             out.append(
                 job(
                     f"evaluate {p} {arm} {k}",
-                    python(
-                        "paired_eval.py",
-                        run_dir,
-                        "--episodes",
-                        episodes,
-                        "--out",
-                        target,
-                        "--threads",
-                        threads,
-                    ),
-                    lambda f=family, out=target: f.done(out.exists),
+                    evaluate(run_dir, target),
+                    family.output_done(target),
                     [fork_name],
                 )
             )
