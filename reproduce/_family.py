@@ -19,16 +19,11 @@ if TYPE_CHECKING:
 
 
 def export_records(run_dir: Path, folder: Path) -> None:
-    """A run's compact records: manifest, summary (if complete), evaluations, train trace."""
-    for name in (records.MANIFEST_FILE, records.SUMMARY_FILE):
-        if (run_dir / name).exists():
-            records.atomic_write_bytes(folder / name, (run_dir / name).read_bytes())
+    """A run's compact records: its run records (`export.write_run_records`: manifest, summary
+    if complete, train trace) and its evaluations."""
+    export.write_run_records(run_dir, folder)
     rows = reading.read_eval(run_dir / records.EVAL_FILE)
     records.atomic_write_text(folder / scores.EVAL_FILE, scores.eval_text(rows))
-    if (run_dir / records.TRAIN_FILE).exists():
-        records.atomic_write_bytes(
-            folder / scores.TRAIN_TRACE_FILE, export.train_trace_bytes(run_dir)
-        )
 
 
 @cache

@@ -137,13 +137,15 @@ def train_trace_bytes(run_dir: Path | str) -> bytes:
 
 
 def write_run_records(run_dir: Path | str, folder: Path | str) -> None:
-    """Beside a committed score: the run's manifest.json and summary.json, its train.csv
-    behaviour columns as train.csv.gz (a fresh clone keeps what the run was and did) and, where
-    the run has it, its diagnostics.json. A later export without one keeps the one there if it
-    measured this run (`reading.read_diagnostics`), and removes it if it measured another."""
+    """Beside a committed score: the run's manifest.json and summary.json (a run stopped early,
+    such as a paired parent, has none), its train.csv behaviour columns as train.csv.gz (a fresh
+    clone keeps what the run was and did) and, where the run has it, its diagnostics.json. A later
+    export without one keeps the one there if it measured this run (`reading.read_diagnostics`),
+    and removes it if it measured another."""
     run_dir, folder = Path(run_dir), Path(folder)
     for name in RUN_RECORDS:
-        records.atomic_write_bytes(folder / name, (run_dir / name).read_bytes())
+        if (run_dir / name).exists():
+            records.atomic_write_bytes(folder / name, (run_dir / name).read_bytes())
     if (run_dir / records.DIAGNOSTICS_FILE).exists():
         data = (run_dir / records.DIAGNOSTICS_FILE).read_bytes()
         records.atomic_write_bytes(folder / records.DIAGNOSTICS_FILE, data)
